@@ -1,0 +1,177 @@
+"""Ways to step the plant: through the FMU with fmpy or libcosim, or in-process.
+
+Every backend has the same small interface, used by :func:`cosim.master.run_loop`::
+
+    backend.start(scenario) -> x0            # positions then velocities at t0
+    backend.step(n, t, h, u, d) -> x         # hold u (and forces d) over [t, t + h]
+    backend.close()
+
+``x`` may be a buffer the backend reuses: copy what you keep.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CosimError
+
+BACKENDS = ("fmpy", "libcosim", "inprocess")
+
+
+def fmu_parameters(scenario) -> dict[str, float]:
+    """Parameters and start values of the FMU for a scenario."""
+    p = dict(scenario.plant)
+    out = {k: float(p[k]) for k in ("m_c", "k", "g", "c")}
+    for i, (y, v) in enumerate(zip(scenario.initial["y"], scenario.initial["v"])):
+        out[f"y{i + 1}_start"] = y
+        out[f"v{i + 1}_start"] = v
+    return out
+
+
+class InprocessBackend:
+    """The pure plant model, no FMI: the baseline for overhead and fast design work."""
+
+    name = "inprocess"
+
+    def start(self, scenario):
+        from plant_fmu.cable_model import CableModel
+
+        self.model = CableModel(scenario.plant_params(), scenario.initial["y"], scenario.initial["v"])
+        return self.model.x.copy()
+
+    def step(self, n, t, h, u, d):
+        return self.model.step(u, h, d)
+
+    def close(self):
+        pass
+
+
+class FmpyBackend:
+    """The plant FMU through fmpy's FMU2Slave, with raw ctypes calls in the loop."""
+
+    name = "fmpy"
+
+    def __init__(self, fmu_path: str | Path, logging_on: bool = False):
+        self.fmu_path = Path(fmu_path)
+        self.logging_on = logging_on
+        self.fmu = None
+
+    def start(self, scenario):
+        from .fmu import FmuInstance
+
+        n = scenario.n
+        self.fmu = FmuInstance(self.fmu_path, logging_on=self.logging_on)
+        try:
+            self.fmu.initialize(scenario.simulation["start"], fmu_parameters(scenario))
+            self._in_u = self.fmu.real_refs(["u"])
+            self._in_all = self.fmu.real_refs(["u"] + [f"d{i + 1}" for i in range(n)])
+            self._out = self.fmu.real_refs([f"y{i + 1}" for i in range(n)] + [f"v{i + 1}" for i in range(n)])
+            self._u = np.zeros(1)
+            self._ud = np.zeros(n + 1)
+            self._x = np.zeros(2 * n)
+            return self.fmu.get_reals(self._out, self._x).copy()
+        except BaseException:
+            self.close()
+            raise
+
+    def step(self, n, t, h, u, d):
+        fmu = self.fmu
+        if d is None:
+            self._u[0] = u
+            fmu.set_reals(self._in_u, self._u)
+        else:
+            self._ud[0] = u
+            self._ud[1:] = d
+            fmu.set_reals(self._in_all, self._ud)
+        fmu.do_step(t, h)
+        return fmu.get_reals(self._out, self._x)
+
+    def close(self):
+        if self.fmu is not None:
+            self.fmu.close()
+            self.fmu = None
+
+
+class LibcosimBackend:
+    """The same FMU stepped by DNV's libcosim (C++), through libcosimpy.
+
+    libcosim counts time in integer nanoseconds, so ``h`` must be a whole number of ns.
+    """
+
+    name = "libcosim"
+
+    def __init__(self, fmu_path: str | Path):
+        self.fmu_path = Path(fmu_path)
+        self.execution = None
+
+    def start(self, scenario):
+        try:
+            from libcosimpy.CosimExecution import CosimExecution
+            from libcosimpy.CosimSlave import CosimLocalSlave
+            from libcosimpy.CosimObserver import CosimObserver
+            from libcosimpy.CosimManipulator import CosimManipulator
+            from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        except ImportError:
+            raise CosimError("backend libcosim needs libcosimpy: pip install 'cable-cosim[libcosim]'") from None
+        from fmpy import read_model_description
+
+        sim = scenario.simulation
+        h_ns = sim["step"] * 1e9
+        if abs(h_ns - round(h_ns)) > 1e-6 * max(1.0, h_ns):
+            raise CosimError(f"backend libcosim: simulation.step = {sim['step']} s is not a whole number of ns")
+        if sim["start"] != 0.0:
+            raise CosimError("backend libcosim: simulation.start must be 0")
+        log_output_level(CosimLogLevel.WARNING)
+        md = read_model_description(str(self.fmu_path))
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        n = scenario.n
+        self.execution = CosimExecution.from_step_size(step_size=int(round(h_ns)))
+        slave = CosimLocalSlave(fmu_path=str(self.fmu_path), instance_name="plant")
+        self.index = self.execution.add_local_slave(local_slave=slave)
+        if self.index < 0:
+            raise CosimError(f"backend libcosim could not load {self.fmu_path}")
+        self.observer = CosimObserver.create_last_value()
+        self.manipulator = CosimManipulator.create_override()
+        self.execution.add_observer(observer=self.observer)
+        self.execution.add_manipulator(manipulator=self.manipulator)
+        for name, value in fmu_parameters(scenario).items():
+            self.execution.real_initial_value(self.index, vr[name], value)
+        self.execution.real_initial_value(self.index, vr["u"], float(scenario.initial["u"]))
+        self._vr_u = [vr["u"]]
+        self._vr_in = [vr["u"]] + [vr[f"d{i + 1}"] for i in range(n)]
+        self._vr_out = [vr[f"y{i + 1}"] for i in range(n)] + [vr[f"v{i + 1}"] for i in range(n)]
+        # one zero-length step would advance time; libcosim initialises on the first step,
+        # so the initial outputs are the start values
+        return np.array(list(scenario.initial["y"]) + list(scenario.initial["v"]), dtype=float)
+
+    def step(self, n, t, h, u, d):
+        if d is None:
+            ok = self.manipulator.slave_real_values(self.index, self._vr_u, [float(u)])
+        else:
+            ok = self.manipulator.slave_real_values(self.index, self._vr_in, [float(u), *map(float, d)])
+        if ok is False:
+            raise CosimError("libcosim: setting the input failed")
+        if not self.execution.step():
+            raise CosimError(f"libcosim: step at t = {t!r} failed")
+        return np.array(self.observer.last_real_values(self.index, self._vr_out), dtype=float)
+
+    def close(self):
+        if self.execution is not None:
+            try:
+                self.execution.stop()
+            except Exception:
+                pass
+            self.execution = None
+
+
+def make_backend(name: str, fmu_path: str | Path | None = None):
+    """A backend by name; FMU backends need ``fmu_path``."""
+    if name == "inprocess":
+        return InprocessBackend()
+    if name == "fmpy":
+        return FmpyBackend(fmu_path)
+    if name == "libcosim":
+        return LibcosimBackend(fmu_path)
+    raise CosimError(f"--backend must be one of {', '.join(BACKENDS)}, got {name!r}")

@@ -1,0 +1,159 @@
+"""Thin FMI 2.0 co-simulation layer over fmpy.
+
+The FMU is extracted once, the name to value-reference map is built once from
+its modelDescription, and every FMI status is checked in :meth:`FmuInstance._check`.
+The hot calls (``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``) go straight to the
+ctypes functions with preallocated arrays: fmpy's wrappers convert lists on every
+call, which costs more than the plant step itself.
+"""
+from __future__ import annotations
+
+import ctypes
+import logging
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CosimError
+
+log = logging.getLogger("cosim.fmu")
+
+STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+_LEVEL = (logging.INFO, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL, logging.INFO)
+
+
+class FmuInstance:
+    """One instance of an FMI 2.0 co-simulation FMU.
+
+    Use as a context manager: ``terminate`` and ``freeInstance`` are always called on
+    exit, also after an FMI error, an exception or Ctrl-C.
+    """
+
+    def __init__(self, fmu_path: str | Path, instance_name: str = "plant", logging_on: bool = False):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
+            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+        from fmpy import calloc, free
+
+        self.path = Path(fmu_path)
+        if not self.path.is_file():
+            raise CosimError(f"FMU {self.path}: no such file")
+        try:
+            self.md = read_model_description(str(self.path))
+        except Exception as e:  # fmpy raises plain Exceptions for broken archives and XML
+            raise CosimError(f"FMU {self.path}: cannot read modelDescription.xml ({e})") from None
+        if self.md.coSimulation is None:
+            raise CosimError(f"FMU {self.path}: not a co-simulation FMU")
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.unzip_dir = extract(str(self.path))
+        self.last_message = ""
+        self._logger = fmi2CallbackLoggerTYPE(self._on_log)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = self._logger
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._state = "new"
+        try:
+            self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                                   modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                   instanceName=instance_name)
+            self.slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+        except Exception as e:
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            raise CosimError(f"FMU {self.path}: fmi2Instantiate failed ({self.last_message or e})") from None
+        self._state = "instantiated"
+        self.component = self.slave.component
+        dll = self.slave.dll
+        self._set_real = dll.fmi2SetReal
+        self._get_real = dll.fmi2GetReal
+        self._do_step = dll.fmi2DoStep
+        self._do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+        self._do_step.restype = ctypes.c_int
+        for f in (self._set_real, self._get_real):
+            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+            f.restype = ctypes.c_int
+
+    # -- logging and status ------------------------------------------------------------
+    def _on_log(self, env, instance, status, category, message):
+        text = message.decode("utf-8", "replace") if message else ""
+        if status >= 3:
+            self.last_message = text
+        log.log(_LEVEL[status] if 0 <= status < len(_LEVEL) else logging.ERROR,
+                "[%s] %s", STATUS[status] if 0 <= status < len(STATUS) else status, text)
+
+    def _check(self, status: int, call: str) -> None:
+        if status > 1:
+            name = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+            detail = f": {self.last_message}" if self.last_message else ""
+            raise CosimError(f"{call} returned fmi2{name}{detail}")
+
+    def _call(self, call: str, fn, *args):
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            fn(*args)
+        except FMICallException as e:
+            self._check(e.status, call)
+
+    # -- life cycle -------------------------------------------------------------------
+    def initialize(self, start_time: float, parameters: dict[str, float]) -> None:
+        """setupExperiment, set parameters/start values, enter and exit initialization mode."""
+        self._call("fmi2SetupExperiment", self.slave.setupExperiment, None, start_time)
+        self._call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
+        self._state = "initializing"
+        names = list(parameters)
+        missing = [k for k in names if k not in self.vr]
+        if missing:
+            raise CosimError(f"FMU {self.path} has no variables named {', '.join(missing)}")
+        self._call("fmi2SetReal", self.slave.setReal, [self.vr[k] for k in names],
+                   [float(parameters[k]) for k in names])
+        self._call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
+        self._state = "stepping"
+
+    def real_refs(self, names) -> np.ndarray:
+        """A preallocated value-reference array for :meth:`set_reals` / :meth:`get_reals`."""
+        missing = [k for k in names if k not in self.vr]
+        if missing:
+            raise CosimError(f"FMU {self.path} has no variables named {', '.join(missing)}")
+        return np.array([self.vr[k] for k in names], dtype=np.uint32)
+
+    def set_reals(self, refs: np.ndarray, values: np.ndarray) -> None:
+        """fmi2SetReal with preallocated arrays (``values`` float64, same length)."""
+        status = self._set_real(self.component, refs.ctypes.data, len(refs), values.ctypes.data)
+        if status:
+            self._check(status, "fmi2SetReal")
+
+    def get_reals(self, refs: np.ndarray, out: np.ndarray) -> np.ndarray:
+        status = self._get_real(self.component, refs.ctypes.data, len(refs), out.ctypes.data)
+        if status:
+            self._check(status, "fmi2GetReal")
+        return out
+
+    def do_step(self, t: float, h: float) -> None:
+        status = self._do_step(self.component, t, h, 1)
+        if status:
+            self._check(status, f"fmi2DoStep(t={t!r}, h={h!r})")
+
+    def close(self) -> None:
+        """Terminate (if initialized) and free the instance; never raises twice."""
+        if self._state == "closed":
+            return
+        try:
+            if self._state in ("initializing", "stepping"):
+                try:
+                    self.slave.terminate()
+                except Exception as e:  # keep freeing: the instance must not leak
+                    log.warning("fmi2Terminate failed: %s", e)
+            if self._state != "new":
+                self.slave.freeInstance()
+        finally:
+            self._state = "closed"
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

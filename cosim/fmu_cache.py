@@ -1,0 +1,33 @@
+"""The plant FMU, built on demand into a cache keyed by a hash of its sources."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def cache_dir() -> Path:
+    """``$CABLE_COSIM_CACHE``, else ``$XDG_CACHE_HOME/cable-cosim``, else ``~/.cache/cable-cosim``."""
+    if os.environ.get("CABLE_COSIM_CACHE"):
+        return Path(os.environ["CABLE_COSIM_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "cable-cosim"
+
+
+def ensure_fmu(n_masses: int = 3) -> Path:
+    """Path of an up-to-date ``CableFmu.fmu`` for ``n_masses``, building it if missing or stale.
+
+    The file name carries a hash of the plant sources, the launcher and the pythonfmu
+    version, so an FMU older than the sources is never used. Concurrent callers (sweep
+    workers) may both build; each renames its own complete file into place.
+    """
+    from plant_fmu.build import build_fmu, source_digest
+
+    target = cache_dir() / f"CableFmu-n{n_masses}-{source_digest(n_masses)}.fmu"
+    if target.is_file():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
+        built = build_fmu(tmp, n_masses, cross_check=False)
+        os.replace(built, target)
+    return target

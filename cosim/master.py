@@ -1,0 +1,145 @@
+"""The fixed-step master: sample, control, hold, step.
+
+At each communication point ``t_n = t0 + n h`` the master reads the positions (the
+only measurements, plus the scenario's seeded noise), asks the controller for the
+input and holds it over ``[t_n, t_n+1)`` (zero-order hold) while the backend steps
+the plant. Everything per step goes into preallocated arrays: memory stays flat
+and nothing is allocated per step by the master.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import CosimError
+from .signals import disturbance_grid, noise_grid, reference_grid, time_grid
+
+
+@dataclass
+class RunResult:
+    """Arrays of one run, row ``n`` at ``t_n``; ``u[n]`` is held over ``[t_n, t_n+1)``."""
+
+    t: np.ndarray
+    x: np.ndarray          # positions y1..yN then velocities v1..vN
+    u: np.ndarray
+    sigma: np.ndarray      # NaN in open loop
+    ref: np.ndarray        # F*, F*', ..., F*^(2N)
+    loop_seconds: float
+    backend: str
+    open_loop: bool
+    controller: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.x.shape[1] // 2
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.x[:, : self.n]
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error as plotted in Fig. 4b: ``e_F = F* - F``."""
+        return self.ref[:, 0] - self.x[:, self.n - 1]
+
+
+def open_loop_input(scenario, ref: np.ndarray) -> np.ndarray:
+    """Fig. 2's input: the static equilibrium force of the reference, ``u = k F* - N(N+1)/2 m_c g``.
+
+    For ``N = 3`` this is ``u = k (F* - 5.886)`` with the paper's values, i.e. ``y0 = F* - 5.886``.
+    """
+    p = scenario.model_params()
+    n = p.n
+    return p.k * ref[:, 0] - n * (n + 1) / 2 * p.m_c * p.g
+
+
+def run_loop(scenario, backend, progress: bool = False) -> RunResult:
+    """Run one scenario on a started-here ``backend``; the backend is always closed afterwards."""
+    sim = scenario.simulation
+    h, steps, n = sim["step"], scenario.steps, scenario.n
+    t = time_grid(scenario)
+    ref = reference_grid(scenario, t)
+    dist = disturbance_grid(scenario, t)
+    noise = noise_grid(scenario, steps)
+    X = np.empty((steps + 1, 2 * n))
+    U = np.empty(steps + 1)
+    S = np.full(steps + 1, np.nan)
+    open_loop = bool(sim["open_loop"])
+    ctrl = None
+    if open_loop:
+        U[:] = open_loop_input(scenario, ref)
+    else:
+        from controller import FlatnessController
+
+        ctrl = FlatnessController(scenario.controller_config(), scenario.model_params(), h, ref)
+    bar = _progress(steps, progress)
+    try:
+        X[0] = backend.start(scenario)
+        y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
+        if ctrl is not None:
+            ctrl.reset(y_meas.copy(), float(scenario.initial["u"]))
+        begin = time.perf_counter()
+        for k in range(steps):
+            if ctrl is not None:
+                y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
+                u, S[k] = ctrl.step(k, y_meas)
+                if not math.isfinite(u):
+                    raise CosimError(f"controller output u = {u!r} at t = {t[k]!r}: the loop diverged")
+                U[k] = u
+            X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
+            if bar is not None and k % 2000 == 1999:
+                bar.update(2000)
+        loop_seconds = time.perf_counter() - begin
+        if ctrl is not None:  # the last row: what the controller would hold next
+            y_meas = X[steps, :n] if noise is None else X[steps, :n] + noise[steps]
+            U[steps], S[steps] = ctrl.step(steps, y_meas)
+    finally:
+        if bar is not None:
+            bar.close()
+        backend.close()
+    if not np.all(np.isfinite(X)):
+        raise CosimError("the plant state became non-finite: the loop diverged")
+    return RunResult(t=t, x=X, u=U, sigma=S, ref=ref, loop_seconds=loop_seconds, backend=backend.name,
+                     open_loop=open_loop, controller={} if ctrl is None else ctrl.info())
+
+
+def _progress(steps: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    # shown only when the run takes longer than about 2 s
+    return tqdm(total=steps, unit="step", delay=2.0, mininterval=0.5, leave=False)
+
+
+def metrics(result: RunResult, transient: float = 2.0, late: tuple[float, float] = (8.5, 10.0)) -> dict:
+    """The figures a run is judged by (see README, "metrics.json")."""
+    t, e, u = result.t, result.error, result.u
+    after = t >= transient - 1e-12
+    in_late = (t >= late[0] - 1e-12) & (t <= late[1] + 1e-12)
+    out = {
+        "steps": int(len(t) - 1),
+        "h": float(t[1] - t[0]) if len(t) > 1 else 0.0,
+        "stop_time": float(t[-1]),
+        "backend": result.backend,
+        "open_loop": result.open_loop,
+        "loop_seconds": float(result.loop_seconds),
+        "us_per_step": float(result.loop_seconds / max(1, len(t) - 1) * 1e6),
+        "max_abs_error_after_transient": float(np.max(np.abs(e[after]))) if after.any() else None,
+        "final_abs_error": float(abs(e[-1])),
+        "rms_error": float(np.sqrt(np.mean(e ** 2))),
+        "rms_error_after_transient": float(np.sqrt(np.mean(e[after] ** 2))) if after.any() else None,
+        "peak_abs_u": float(np.max(np.abs(u))),
+        "u_total_variation_late": float(np.sum(np.abs(np.diff(u[in_late])))) if in_late.sum() > 1 else None,
+    }
+    if result.open_loop:
+        y = result.y
+        late_rows = t >= 8.0
+        out["residual_oscillation_after_8s"] = (
+            [float(np.ptp(y[late_rows, i])) for i in range(result.n)] if late_rows.any() else None)
+    else:
+        out["controller"] = result.controller
+    return out

@@ -1,0 +1,435 @@
+"""The FMU's launcher binary (plant_fmu/launcher): C hosts, Python hosts, errors.
+
+A minimal FMI host written in C (tests/c_host/host.c) runs the extracted FMU in a
+subprocess with a bare environment; fmpy and libcosimpy run it in this process,
+where Python is already loaded.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant_fmu import launcher
+from plant_fmu.build import MODEL_NAME, build_fmu
+
+HERE = Path(__file__).parent
+HOST_SOURCE = HERE / "c_host" / "host.c"
+N_MASSES, STEPS, H, U = 3, 2000, 1e-3, 0.5
+# only PATH: no LD_PRELOAD, PYTHONHOME, PYTHONPATH, VIRTUAL_ENV, and no venv on the PATH
+BARE_ENV = {"PATH": "/usr/local/bin:/usr/bin:/bin"}
+FMI2_FUNCTIONS = (
+    "GetTypesPlatform GetVersion SetDebugLogging Instantiate FreeInstance SetupExperiment "
+    "EnterInitializationMode ExitInitializationMode Terminate Reset GetReal GetInteger GetBoolean "
+    "GetString SetReal SetInteger SetBoolean SetString GetFMUstate SetFMUstate FreeFMUstate "
+    "SerializedFMUstateSize SerializeFMUstate DeSerializeFMUstate GetDirectionalDerivative "
+    "SetRealInputDerivatives GetRealOutputDerivatives DoStep CancelStep GetStatus GetRealStatus "
+    "GetIntegerStatus GetBooleanStatus GetStringStatus").split()
+
+pytestmark = pytest.mark.skipif(
+    not sys.platform.startswith("linux") or launcher.find_compiler() is None,
+    reason="the launcher is built on Linux with a C compiler")
+
+PROBE_SLAVE = '''
+from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
+
+
+class Probe(Fmi2Slave):
+    """Input ``mode`` selects what doStep does: 0 step, 1 log an OK message, 2 warn, 3 raise."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.mode = 0.0
+        self.y = 0.0
+        self.register_variable(Real("mode", causality=Fmi2Causality.input,
+                                    variability=Fmi2Variability.continuous))
+        self.register_variable(Real("y", causality=Fmi2Causality.output,
+                                    variability=Fmi2Variability.continuous))
+
+    def do_step(self, current_time, step_size):
+        mode = int(self.mode)
+        if mode == 1:
+            self.log(f"probe info: 100% fine at t = {current_time!r}")
+        elif mode == 2:
+            self.log("probe warning: look here", Fmi2Status.warning)
+        elif mode == 3:
+            raise RuntimeError("probe raised on purpose")
+        self.y = current_time + step_size
+        return True
+'''
+
+
+# -- fixtures ---------------------------------------------------------------------------------
+
+def _extract(fmu: Path, dest: Path) -> Path:
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(dest)
+    return dest
+
+
+@pytest.fixture(scope="session")
+def fmu(tmp_path_factory) -> Path:
+    return build_fmu(tmp_path_factory.mktemp("launcher_fmu"), N_MASSES, cross_check=False)
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(fmu, tmp_path_factory) -> Path:
+    return _extract(fmu, tmp_path_factory.mktemp("launcher_fmu_x"))
+
+
+@pytest.fixture(scope="session")
+def md(fmu):
+    from fmpy import read_model_description
+    return read_model_description(str(fmu))
+
+
+@pytest.fixture(scope="session")
+def vr(md) -> dict:
+    return {v.name: v.valueReference for v in md.modelVariables}
+
+
+@pytest.fixture(scope="session")
+def host(tmp_path_factory) -> Path:
+    exe = tmp_path_factory.mktemp("c_host") / "host"
+    cmd = [*launcher.find_compiler(), "-O2", "-Wall", "-o", str(exe), str(HOST_SOURCE), "-ldl", "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return exe
+
+
+@pytest.fixture(scope="session")
+def probe_dir(tmp_path_factory) -> Path:
+    """A pythonfmu FMU that logs, warns or raises on demand, with the launcher installed."""
+    from pythonfmu import FmuBuilder
+
+    tmp = tmp_path_factory.mktemp("probe")
+    script = tmp / "probe.py"
+    script.write_text(PROBE_SLAVE)
+    saved = list(sys.path)
+    try:
+        raw = Path(FmuBuilder.build_FMU(script, dest=tmp / "raw"))
+    finally:
+        sys.path[:] = saved
+        sys.modules.pop("probe", None)
+    with zipfile.ZipFile(raw) as z:
+        entries = {i.filename: z.read(i.filename) for i in z.infolist() if not i.is_dir()}
+    assert launcher.install(entries, "Probe") is None
+    fmu = tmp / "Probe.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+    return _extract(fmu, tmp / "x")
+
+
+def run_host(host: Path, fmu_dir: Path, guid: str, vr_u: int, vr_y: list[int], scenario: str,
+             *extra: str) -> subprocess.CompletedProcess:
+    args = [str(host), str(fmu_dir), _model_id(fmu_dir), guid, str(vr_u),
+            ",".join(map(str, vr_y)), scenario, *extra]
+    return subprocess.run(args, env=BARE_ENV, capture_output=True, text=True, timeout=300)
+
+
+def _model_id(fmu_dir: Path) -> str:
+    return re.search(r'modelIdentifier="([^"]+)"', (fmu_dir / "modelDescription.xml").read_text()).group(1)
+
+
+def _statuses(stdout: str) -> dict:
+    """``what status`` lines of the host's output."""
+    return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+) (-?\d+)$", stdout, re.M)}
+
+
+def _log_lines(stdout: str) -> list[str]:
+    return [line for line in stdout.splitlines() if line.startswith("LOG ")]
+
+
+def _guid(fmu_dir: Path) -> str:
+    return re.search(r'guid="([^"]+)"', (fmu_dir / "modelDescription.xml").read_text()).group(1)
+
+
+def _record(fmu_dir: Path) -> dict:
+    out = {}
+    for line in (fmu_dir / "resources" / launcher.RECORD_FILE).read_text().splitlines():
+        if line and not line.startswith("#"):
+            key, _, value = line.partition("=")
+            out.setdefault(key, []).append(value)
+    return out
+
+
+# -- fmpy helpers -------------------------------------------------------------------------------
+
+class Messages:
+    """fmpy callbacks that keep the FMU's log messages as (status, text)."""
+
+    def __init__(self):
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free
+        from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+
+        self.log = []
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+
+    def _logger(self, env, name, status, category, message):
+        self.log.append((status, message.decode()))
+
+
+def _fmpy_slave(md, fmu_dir: Path, messages: Messages | None = None):
+    from fmpy.fmi2 import FMU2Slave
+
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(fmu_dir),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
+    slave.instantiate(callbacks=messages.callbacks if messages else None)
+    return slave
+
+
+def fmpy_trajectory(md, vr, fmu_dir: Path, steps: int) -> np.ndarray:
+    """Rows ``t, y1..yN`` after each step of the held input ``u = U``."""
+    slave = _fmpy_slave(md, fmu_dir)
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    slave.setReal([vr["u"]], [U])
+    vr_y = [vr[f"y{i + 1}"] for i in range(N_MASSES)]
+    rows = []
+    for i in range(steps):
+        slave.doStep(currentCommunicationPoint=i * H, communicationStepSize=H)
+        rows.append([(i + 1) * H, *slave.getReal(vr_y)])
+    slave.terminate()
+    slave.freeInstance()
+    return np.array(rows)
+
+
+@pytest.fixture(scope="session")
+def fmpy_reference(md, vr, fmu_dir) -> np.ndarray:
+    return fmpy_trajectory(md, vr, fmu_dir, STEPS)
+
+
+# -- what install() puts into the FMU -------------------------------------------------------------
+
+def test_fmu_holds_launcher_wrapper_and_record(fmu_dir, md):
+    binaries = fmu_dir / "binaries" / "linux64"
+    assert (binaries / f"{MODEL_NAME}.so").stat().st_size < (binaries / launcher.INNER_LIBRARY).stat().st_size
+    rec = _record(fmu_dir)
+    assert rec["model_identifier"] == [MODEL_NAME]
+    assert rec["guid"] == [md.guid]
+    assert rec["python_version"][0].startswith(f"{sys.version_info.major}.{sys.version_info.minor}.")
+    assert Path(rec["libpython"][0]).is_file()
+    assert rec["home"] == [sys.base_prefix]
+    assert (Path(rec["stdlib"][0]) / "encodings" / "__init__.py").is_file()
+    assert str(Path(np.__file__).resolve().parent.parent) in rec["path"]
+
+
+def test_launcher_exports_every_fmi2_function(fmu_dir):
+    binaries = fmu_dir / "binaries" / "linux64"
+    ours = ctypes.CDLL(str(binaries / f"{MODEL_NAME}.so"))
+    theirs = ctypes.CDLL(str(binaries / launcher.INNER_LIBRARY))
+    for name in FMI2_FUNCTIONS:
+        assert hasattr(theirs, "fmi2" + name), name
+        assert hasattr(ours, "fmi2" + name), name
+
+
+def test_no_compiler_keeps_plain_binary_with_one_line(monkeypatch, caplog, md):
+    monkeypatch.setattr(launcher, "find_compiler", lambda: None)
+    entries = {f"binaries/linux64/{MODEL_NAME}.so": b"plain pythonfmu binary",
+               "modelDescription.xml": f'<fmiModelDescription guid="{md.guid}"/>'.encode()}
+    with caplog.at_level("WARNING", logger="plant_fmu.launcher"):
+        message = launcher.install(entries, MODEL_NAME)
+    assert entries[f"binaries/linux64/{MODEL_NAME}.so"] == b"plain pythonfmu binary"
+    assert f"binaries/linux64/{launcher.INNER_LIBRARY}" not in entries
+    assert f"guid={md.guid}" in entries[f"resources/{launcher.RECORD_FILE}"].decode()
+    assert "C compiler" in message and "plain" in message
+    warnings = [r for r in caplog.records if r.levelname == "WARNING"]
+    assert [r.getMessage() for r in warnings] == [message]
+
+
+def test_cc_that_does_not_exist_is_reported(monkeypatch):
+    monkeypatch.setenv("CC", "/nonexistent/bin/cc")
+    assert launcher.find_compiler() is None
+    entries = {f"binaries/linux64/{MODEL_NAME}.so": b"plain"}
+    assert "CC=/nonexistent/bin/cc" in launcher.install(entries, MODEL_NAME)
+    assert entries[f"binaries/linux64/{MODEL_NAME}.so"] == b"plain"
+
+
+def test_digest_is_stable_bytes():
+    assert launcher.digest() == launcher.digest()
+    assert isinstance(launcher.digest(), bytes) and len(launcher.digest()) == 32
+
+
+# -- a C host with a bare environment ------------------------------------------------------------
+
+def test_c_host_matches_fmpy(host, fmu_dir, md, vr, fmpy_reference):
+    run = run_host(host, fmu_dir, md.guid, vr["u"], [vr[f"y{i + 1}"] for i in range(N_MASSES)], "run",
+                   str(STEPS))
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    rows = np.array([[float(x) for x in line.split()] for line in run.stdout.splitlines()
+                     if line[:1].isdigit()])
+    assert rows.shape == (STEPS, 1 + N_MASSES)
+    assert _statuses(run.stdout) == {"setupExperiment": 0, "enterInitializationMode": 0,
+                                     "exitInitializationMode": 0, "setReal": 0, "terminate": 0}
+    assert np.max(np.abs(rows - fmpy_reference)) <= 1e-12
+    # the held force moves the cable: the comparison is not between two constants
+    assert np.ptp(rows[:, 1]) > 1e-3
+
+
+def test_c_host_error_statuses(host, fmu_dir, md, vr):
+    run = run_host(host, fmu_dir, md.guid, vr["u"], [vr["y1"]], "errors")
+    assert run.returncode == 0, run.stdout + run.stderr
+    s = _statuses(run.stdout)
+    assert s["setReal_nan"] == 3
+    assert s["doStep_before_init"] == 3
+    assert s["doStep_bad_point"] == 3
+    assert s["doStep_null"] == 3
+    assert s["doStep_ok"] == 0 and s["terminate"] == 0
+    assert "freed" in run.stdout
+    log = _log_lines(run.stdout)
+    assert len(log) == 3, log  # one message per refused call, none for the NULL instance
+    assert log[0].startswith("LOG 3 ") and re.search(r"\bu = nan\b", log[0])
+    assert "fmi2DoStep" in log[1]
+    assert "currentCommunicationPoint = 0.5" in log[2]
+
+
+def test_c_host_logging_fatal_and_dead_instance(host, probe_dir):
+    vr_mode, vr_y = 0, 1
+    md_text = (probe_dir / "modelDescription.xml").read_text()
+    assert re.search(r'name="mode"[^>]*valueReference="0"', md_text)
+    run = run_host(host, probe_dir, _guid(probe_dir), vr_mode, [vr_y], "probe")
+    assert run.returncode == 0, run.stdout + run.stderr
+    s = _statuses(run.stdout)
+    assert s["step_info_logging_off"] == 0
+    assert s["step_warning"] == 1
+    assert s["setDebugLogging_all"] == 0 and s["step_info_logging_on"] == 0
+    assert s["setDebugLogging_warnings"] == 0 and s["step_info_filtered"] == 0
+    assert s["step_warning_filtered"] == 1
+    assert s["doStep_raises"] == 4
+    assert s["doStep_dead"] == 3 and s["getReal_dead"] == 3
+    assert "freed" in run.stdout
+    lines = run.stdout.splitlines()
+
+    def logged_before(what):
+        i = next(k for k, line in enumerate(lines) if line.startswith(what + " "))
+        j = max((k for k in range(i) if not lines[k].startswith("LOG ")), default=-1)
+        return lines[j + 1:i]
+
+    assert logged_before("step_info_logging_off") == []
+    assert logged_before("step_warning") == ["LOG 1 logStatusWarning: probe warning: look here"]
+    # '%' reaches a printf-style logger intact
+    assert logged_before("step_info_logging_on") == ["LOG 0 logAll: probe info: 100% fine at t = 0.002"]
+    assert logged_before("step_info_filtered") == []
+    assert len(logged_before("step_warning_filtered")) == 1
+    fatal = logged_before("doStep_raises")
+    assert fatal and fatal[0].startswith("LOG 4 ") and "probe raised on purpose" in fatal[0]
+    assert "earlier fmi2Fatal" in logged_before("doStep_dead")[0]
+
+
+@pytest.mark.parametrize("key, value, named", [
+    ("libpython", "/nonexistent/lib/libpython3.so.1.0", "/nonexistent/lib/libpython3.so.1.0"),
+    ("stdlib", "/nonexistent/lib/python3", "/nonexistent/lib/python3/encodings/__init__.py"),
+])
+def test_missing_python_gives_one_clear_message(host, fmu_dir, md, vr, tmp_path, key, value, named):
+    copy = shutil.copytree(fmu_dir, tmp_path / "fmu")
+    record = copy / "resources" / launcher.RECORD_FILE
+    record.write_text(re.sub(rf"^{key}=.*$", f"{key}={value}", record.read_text(), flags=re.M))
+    run = run_host(host, copy, md.guid, vr["u"], [vr["y1"]], "missing")
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "instantiate NULL" in run.stdout
+    log = _log_lines(run.stdout)
+    assert len(log) == 1, log
+    assert log[0].startswith("LOG 3 ")
+    for part in (named, str(record), "cosim build", "Python " + _record(fmu_dir)["python_version"][0]):
+        assert part in log[0]
+
+
+def test_wrong_guid_is_refused(host, fmu_dir, md, vr):
+    run = run_host(host, fmu_dir, "not-the-guid", vr["u"], [vr["y1"]], "missing")
+    assert run.returncode == 0 and "instantiate NULL" in run.stdout
+    assert "not-the-guid" in _log_lines(run.stdout)[0]
+
+
+def test_launcher_overhead_per_call(host, fmu_dir, md, vr):
+    run = run_host(host, fmu_dir, md.guid, vr["u"], [vr[f"y{i + 1}"] for i in range(N_MASSES)], "bench")
+    assert run.returncode == 0, run.stdout + run.stderr
+    found = dict(re.findall(r"^bench (\w+) step_us \S+ call_ns (\S+)$", run.stdout, re.M))
+    overhead_ns = float(found["launcher"]) - float(found["direct"])
+    print(run.stdout)
+    assert overhead_ns < 100.0
+
+
+# -- Python hosts: the running interpreter --------------------------------------------------------
+
+def test_fmpy_validate(fmu):
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(fmu)) == []
+
+
+def test_fmpy_uses_the_running_interpreter(md, fmu_dir):
+    before = {k: os.environ.get(k) for k in ("PYTHONHOME", "PYTHONPATH")}
+    slave = _fmpy_slave(md, fmu_dir)
+    try:
+        # the slave's module was imported into this interpreter
+        assert "cable_fmu" in sys.modules
+        assert {k: os.environ.get(k) for k in before} == before
+    finally:
+        slave.freeInstance()
+
+
+def test_launcher_does_not_change_fmpy_results(md, vr, fmpy_reference, tmp_path, monkeypatch):
+    monkeypatch.setattr(launcher, "find_compiler", lambda: None)
+    plain = _extract(build_fmu(tmp_path / "plain", N_MASSES, cross_check=False), tmp_path / "x")
+    assert not (plain / "binaries" / "linux64" / launcher.INNER_LIBRARY).exists()
+    assert np.array_equal(fmpy_trajectory(md, vr, plain, STEPS), fmpy_reference)
+
+
+def test_fmpy_error_statuses(md, vr, fmu_dir):
+    from fmpy.fmi1 import FMICallException
+
+    messages = Messages()
+    slave = _fmpy_slave(md, fmu_dir, messages)
+    try:
+        with pytest.raises(FMICallException) as e:
+            slave.setReal([vr["u"]], [math.nan])
+        assert e.value.status == 3
+        assert re.search(r"\bu = nan\b", messages.log[-1][1]) and messages.log[-1][0] == 3
+        with pytest.raises(FMICallException) as e:
+            slave.doStep(currentCommunicationPoint=0.0, communicationStepSize=H)
+        assert e.value.status == 3
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        with pytest.raises(FMICallException) as e:
+            slave.doStep(currentCommunicationPoint=0.5, communicationStepSize=H)
+        assert e.value.status == 3 and "currentCommunicationPoint" in messages.log[-1][1]
+        n = len(messages.log)
+        slave.doStep(currentCommunicationPoint=0.0, communicationStepSize=H)
+        assert len(messages.log) == n  # a good step logs nothing
+    finally:
+        slave.freeInstance()
+
+
+def test_libcosim_matches_fmpy(fmu, vr, fmpy_reference):
+    libcosim = pytest.importorskip("libcosimpy.CosimExecution")
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    steps = 200  # libcosim is slow per step
+    execution = libcosim.CosimExecution.from_step_size(step_size=int(round(H * 1e9)))
+    index = execution.add_local_slave(local_slave=CosimLocalSlave(fmu_path=str(fmu), instance_name="plant"))
+    assert index >= 0
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer=observer)
+    assert execution.real_initial_value(index, vr["u"], U)
+    vr_y = [vr[f"y{i + 1}"] for i in range(N_MASSES)]
+    rows = []
+    for _ in range(steps):
+        assert execution.step()
+        rows.append(observer.last_real_values(index, vr_y))
+    execution.stop()
+    assert np.max(np.abs(np.array(rows) - fmpy_reference[:steps, 1:])) <= 1e-12
