@@ -67,14 +67,14 @@ class FlatnessModel:
     """
 
     params: CableParams
-    T: np.ndarray = field(init=False, repr=False)
-    gamma: np.ndarray = field(init=False, repr=False)
+    T: np.ndarray = field(init=False, repr=False, compare=False)
+    gamma: np.ndarray = field(init=False, repr=False, compare=False)
     b: float = field(init=False)
-    a: np.ndarray = field(init=False, repr=False)
+    a: np.ndarray = field(init=False, repr=False, compare=False)
     d: float = field(init=False)
-    _r: np.ndarray = field(init=False, repr=False)  # e_N^T (kL/m)^N
-    _gN: float = field(init=False, repr=False)  # gravity constant of F^(2N)
-    _Tinv: np.ndarray = field(init=False, repr=False)
+    _r: np.ndarray = field(init=False, repr=False, compare=False)  # e_N^T (kL/m)^N
+    _gN: float = field(init=False, repr=False, compare=False)  # gravity constant of F^(2N)
+    _Tinv: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         p = self.params

@@ -65,13 +65,10 @@ class FmpyBackend:
         self.fmu = FmuInstance(self.fmu_path, logging_on=self.logging_on)
         try:
             self.fmu.initialize(scenario.simulation["start"], fmu_parameters(scenario))
-            self._in_u = self.fmu.real_refs(["u"])
-            self._in_all = self.fmu.real_refs(["u"] + [f"d{i + 1}" for i in range(n)])
-            self._out = self.fmu.real_refs([f"y{i + 1}" for i in range(n)] + [f"v{i + 1}" for i in range(n)])
-            self._u = np.zeros(1)
-            self._ud = np.zeros(n + 1)
-            self._x = np.zeros(2 * n)
-            return self.fmu.get_reals(self._out, self._x).copy()
+            self._in_u = self.fmu.real_port(["u"])
+            self._in_all = self.fmu.real_port(["u"] + [f"d{i + 1}" for i in range(n)])
+            self._out = self.fmu.real_port([f"y{i + 1}" for i in range(n)] + [f"v{i + 1}" for i in range(n)])
+            return self.fmu.get_port(self._out).copy()
         except BaseException:
             self.close()
             raise
@@ -79,14 +76,15 @@ class FmpyBackend:
     def step(self, n, t, h, u, d):
         fmu = self.fmu
         if d is None:
-            self._u[0] = u
-            fmu.set_reals(self._in_u, self._u)
+            self._in_u.values[0] = u
+            fmu.set_port(self._in_u)
         else:
-            self._ud[0] = u
-            self._ud[1:] = d
-            fmu.set_reals(self._in_all, self._ud)
+            ud = self._in_all.values
+            ud[0] = u
+            ud[1:] = d
+            fmu.set_port(self._in_all)
         fmu.do_step(t, h)
-        return fmu.get_reals(self._out, self._x)
+        return fmu.get_port(self._out)
 
     def close(self):
         if self.fmu is not None:

@@ -111,24 +111,25 @@ class FmuInstance:
         self._call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
         self._state = "stepping"
 
-    def real_refs(self, names) -> np.ndarray:
-        """A preallocated value-reference array for :meth:`set_reals` / :meth:`get_reals`."""
+    def real_port(self, names) -> "RealPort":
+        """Preallocated value references and values for :meth:`set_port` / :meth:`get_port`."""
         missing = [k for k in names if k not in self.vr]
         if missing:
             raise CosimError(f"FMU {self.path} has no variables named {', '.join(missing)}")
-        return np.array([self.vr[k] for k in names], dtype=np.uint32)
+        return RealPort([self.vr[k] for k in names])
 
-    def set_reals(self, refs: np.ndarray, values: np.ndarray) -> None:
-        """fmi2SetReal with preallocated arrays (``values`` float64, same length)."""
-        status = self._set_real(self.component, refs.ctypes.data, len(refs), values.ctypes.data)
+    def set_port(self, port: "RealPort") -> None:
+        """fmi2SetReal of ``port.values``."""
+        status = self._set_real(self.component, port.refs_p, port.size, port.values_p)
         if status:
             self._check(status, "fmi2SetReal")
 
-    def get_reals(self, refs: np.ndarray, out: np.ndarray) -> np.ndarray:
-        status = self._get_real(self.component, refs.ctypes.data, len(refs), out.ctypes.data)
+    def get_port(self, port: "RealPort") -> np.ndarray:
+        """fmi2GetReal into ``port.values`` (returned; reused by the next call)."""
+        status = self._get_real(self.component, port.refs_p, port.size, port.values_p)
         if status:
             self._check(status, "fmi2GetReal")
-        return out
+        return port.values
 
     def do_step(self, t: float, h: float) -> None:
         status = self._do_step(self.component, t, h, 1)
@@ -157,3 +158,17 @@ class FmuInstance:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+class RealPort:
+    """Value references and a value buffer, with their addresses taken once.
+
+    Taking ``ndarray.ctypes.data`` costs about a microsecond, more than the FMI call.
+    """
+
+    def __init__(self, refs):
+        self.refs = np.array(refs, dtype=np.uint32)
+        self.values = np.zeros(len(self.refs))
+        self.size = len(self.refs)
+        self.refs_p = self.refs.ctypes.data
+        self.values_p = self.values.ctypes.data

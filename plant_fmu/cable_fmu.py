@@ -13,6 +13,7 @@ The number of masses is read from ``resources/cable_config.json`` (written by
 import json
 import math
 import os
+from operator import itemgetter
 
 from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
@@ -60,6 +61,9 @@ class CableFmu(Fmi2Slave):
         self.u = 0.0
         self.d = [0.0] * n
         self._disturbed = False
+        self._last_get = None
+        self._get_plan = None
+        self._state_vr = {}  # valueReference -> index into self.x
         self.mode = INSTANTIATED
         self.time = 0.0
         self.model = None
@@ -94,6 +98,7 @@ class CableFmu(Fmi2Slave):
         self.register_variable(Real(name, causality=causality, variability=Fmi2Variability.continuous,
                                     initial=Fmi2Initial.calculated, description=description,
                                     getter=lambda: self.x[index], setter=None))
+        self._state_vr[self.vars[len(self.vars) - 1].value_reference] = index
 
     def _register_parameter(self, name, description):
         self.register_variable(Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
@@ -139,6 +144,17 @@ class CableFmu(Fmi2Slave):
         return var
 
     def get_real(self, vrs):
+        # fast path: a master reads the same state variables at every step
+        if vrs != self._last_get:
+            index = self._state_vr
+            if not vrs or any(vr not in index for vr in vrs):
+                return self._get_real_checked(vrs)
+            self._last_get = list(vrs)
+            self._get_plan = itemgetter(*[index[vr] for vr in vrs])
+        picked = self._get_plan(self.x)
+        return list(picked) if len(vrs) > 1 else [picked]
+
+    def _get_real_checked(self, vrs):
         out = []
         for vr in vrs:
             var = self._variable(vr, "fmi2GetReal")
@@ -208,18 +224,20 @@ class CableFmu(Fmi2Slave):
         self.mode = STEPPING
 
     def do_step(self, current_time, step_size):
+        if not (self.mode == STEPPING and 0.0 < step_size < math.inf
+                and abs(current_time - self.time) <= TIME_TOLERANCE * max(1.0, abs(self.time))):
+            return self._refuse_step(current_time, step_size)
+        self.x = self.model.step(self.u, step_size, self.d if self._disturbed else None).tolist()
+        self.time = current_time + step_size
+        return True
+
+    def _refuse_step(self, current_time, step_size):
         if self.mode != STEPPING:
             return self._error(f"fmi2DoStep is not allowed in {self.mode}")
         if not (math.isfinite(step_size) and step_size > 0):
             return self._error(f"fmi2DoStep: communicationStepSize = {step_size!r} must be finite and > 0")
-        if not (math.isfinite(current_time)
-                and abs(current_time - self.time) <= TIME_TOLERANCE * max(1.0, abs(self.time))):
-            return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} does not match "
-                               f"the end of the previous step, {self.time!r}")
-        x = self.model.step(self.u, step_size, self.d if self._disturbed else None)
-        self.x = x.tolist()
-        self.time = current_time + step_size
-        return True
+        return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} does not match "
+                           f"the end of the previous step, {self.time!r}")
 
     def terminate(self):
         if self.mode not in (INITIALIZATION, STEPPING, ERROR):

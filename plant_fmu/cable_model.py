@@ -140,6 +140,9 @@ def expm(M: np.ndarray) -> np.ndarray:
 class ZohStepper:
     """Exact zero-order-hold propagator ``x+ = Ad x + Bd u + Dd d + Gd``, cached per step size.
 
+    ``phi(h)`` is the fused ``[Ad Bd Dd Gd]`` (the first ``2n`` rows of ``expm(M h)``),
+    so one step is one matrix-vector product with ``z = [x, u, d, 1]``.
+
     The cache is bounded, so that a master with changing steps cannot grow it
     without limit. It is keyed by the step size rounded to 12 significant digits:
     masters that compute ``h`` as a difference of times in seconds (libcosim counts
@@ -153,31 +156,32 @@ class ZohStepper:
     def __init__(self, p: CableParams):
         self.p = p
         self._M = augmented_matrix(p)
-        self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._cache: dict[float, np.ndarray] = {}
 
-    def matrices(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(Ad, Bd, Dd, Gd)`` for step ``h``: the blocks of ``expm(M h)``."""
+    def phi(self, h: float) -> np.ndarray:
+        """``[Ad Bd Dd Gd]`` for step ``h``, shape ``(2n, 3n + 2)``, C-contiguous."""
         hit = self._cache.get(h)
         if hit is None:
             key = float(f"{h:.12g}")
             hit = self._cache.get(key)
             if hit is None:
-                m, n = 2 * self.p.n, self.p.n
-                E = expm(self._M * key)
-                hit = (E[:m, :m].copy(), E[:m, m].copy(), E[:m, m + 1:m + 1 + n].copy(), E[:m, m + n + 1].copy())
+                hit = np.ascontiguousarray(expm(self._M * key)[: 2 * self.p.n])
             while len(self._cache) >= self.max_cached:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = hit
             self._cache[h] = hit
         return hit
 
+    def matrices(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(Ad, Bd, Dd, Gd)`` for step ``h``: the blocks of ``expm(M h)``."""
+        P = self.phi(h)
+        m, n = 2 * self.p.n, self.p.n
+        return P[:, :m], P[:, m], P[:, m + 1:m + 1 + n], P[:, m + n + 1]
+
     def step(self, x: np.ndarray, u: float, h: float, d: np.ndarray | None = None) -> np.ndarray:
         """State after holding ``u`` (and forces ``d`` on the masses) for ``h`` seconds from ``x``."""
-        Ad, Bd, Dd, Gd = self.matrices(h)
-        out = Ad @ x + Bd * u + Gd
-        if d is not None:
-            out += Dd @ d
-        return out
+        n = self.p.n
+        return self.phi(h) @ np.concatenate([x, [u], np.zeros(n) if d is None else d, [1.0]])
 
 
 def equilibrium(p: CableParams, F: float) -> tuple[np.ndarray, float]:
@@ -197,17 +201,35 @@ def equilibrium(p: CableParams, F: float) -> tuple[np.ndarray, float]:
 
 
 class CableModel:
-    """State of one cable plus its exact step; what the FMU wraps and the in-process backend uses."""
+    """State of one cable plus its exact step; what the FMU wraps and the in-process backend uses.
+
+    The state lives in two preallocated buffers ``z = [x, u, d, 1]`` used in turn, so a
+    step allocates nothing: it is one ``np.dot`` into the other buffer.
+    """
 
     def __init__(self, p: CableParams, y0=None, v0=None):
         self.p = p
         self.stepper = ZohStepper(p)
         n = p.n
-        self.x = np.zeros(2 * n)
+        m = 2 * n
+        self._z = (np.zeros(m + n + 2), np.zeros(m + n + 2))
+        self._xv = (self._z[0][:m], self._z[1][:m])
+        self._dv = (self._z[0][m + 1:m + 1 + n], self._z[1][m + 1:m + 1 + n])
+        self._d_on = [False, False]
+        for z in self._z:
+            z[-1] = 1.0
+        self._cur = 0
+        self._m = m
         if y0 is None:
             y0 = equilibrium(p, 6.0)[0]
-        self.x[:n] = y0
-        self.x[n:] = 0.0 if v0 is None else v0
+        x = self._xv[0]
+        x[:n] = y0
+        x[n:] = 0.0 if v0 is None else v0
+
+    @property
+    def x(self) -> np.ndarray:
+        """The state ``[y_1..y_n, v_1..v_n]`` (a view: copy what you keep)."""
+        return self._xv[self._cur]
 
     @property
     def positions(self) -> np.ndarray:
@@ -217,7 +239,18 @@ class CableModel:
     def velocities(self) -> np.ndarray:
         return self.x[self.p.n:]
 
-    def step(self, u: float, h: float, d: np.ndarray | None = None) -> np.ndarray:
+    def step(self, u: float, h: float, d=None) -> np.ndarray:
         """Advance by ``h`` with ``u`` (and disturbance forces ``d``) held; returns the new state."""
-        self.x = self.stepper.step(self.x, u, h, d)
-        return self.x
+        cur = self._cur
+        z = self._z[cur]
+        z[self._m] = u
+        if d is not None:
+            self._dv[cur][:] = d
+            self._d_on[cur] = True
+        elif self._d_on[cur]:
+            self._dv[cur][:] = 0.0
+            self._d_on[cur] = False
+        nxt = 1 - cur
+        np.dot(self.stepper.phi(h), z, out=self._xv[nxt])
+        self._cur = nxt
+        return self._xv[nxt]

@@ -313,10 +313,12 @@ def test_c_host_logging_fatal_and_dead_instance(host, probe_dir):
     assert s["doStep_dead"] == 3 and s["getReal_dead"] == 3
     assert "freed" in run.stdout
     lines = run.stdout.splitlines()
+    status_line = re.compile(r"^\w+ -?\d+$|^freed$")
 
     def logged_before(what):
+        """The output lines (messages, some of several lines) between a call and the one before."""
         i = next(k for k, line in enumerate(lines) if line.startswith(what + " "))
-        j = max((k for k in range(i) if not lines[k].startswith("LOG ")), default=-1)
+        j = max((k for k in range(i) if status_line.match(lines[k])), default=-1)
         return lines[j + 1:i]
 
     assert logged_before("step_info_logging_off") == []
@@ -326,8 +328,9 @@ def test_c_host_logging_fatal_and_dead_instance(host, probe_dir):
     assert logged_before("step_info_filtered") == []
     assert len(logged_before("step_warning_filtered")) == 1
     fatal = logged_before("doStep_raises")
-    assert fatal and fatal[0].startswith("LOG 4 ") and "probe raised on purpose" in fatal[0]
-    assert "earlier fmi2Fatal" in logged_before("doStep_dead")[0]
+    assert fatal[0].startswith("LOG 4 ") and "probe raised on purpose" in "\n".join(fatal)
+    dead = logged_before("doStep_dead")
+    assert len(dead) == 1 and dead[0].startswith("LOG 3 ") and "earlier fmi2Fatal" in dead[0]
 
 
 @pytest.mark.parametrize("key, value, named", [
@@ -381,10 +384,11 @@ def test_fmpy_uses_the_running_interpreter(md, fmu_dir):
         slave.freeInstance()
 
 
-def test_launcher_does_not_change_fmpy_results(md, vr, fmpy_reference, tmp_path, monkeypatch):
-    monkeypatch.setattr(launcher, "find_compiler", lambda: None)
-    plain = _extract(build_fmu(tmp_path / "plain", N_MASSES, cross_check=False), tmp_path / "x")
-    assert not (plain / "binaries" / "linux64" / launcher.INNER_LIBRARY).exists()
+def test_launcher_does_not_change_fmpy_results(md, vr, fmu_dir, fmpy_reference, tmp_path):
+    # the same FMU with pythonfmu's plain binary put back
+    plain = shutil.copytree(fmu_dir, tmp_path / "plain")
+    binaries = plain / "binaries" / "linux64"
+    (binaries / launcher.INNER_LIBRARY).replace(binaries / f"{MODEL_NAME}.so")
     assert np.array_equal(fmpy_trajectory(md, vr, plain, STEPS), fmpy_reference)
 
 

@@ -44,8 +44,8 @@ def test_resolved_scenario_round_trips(tmp_path):
     ("[plant]\nk = \"stiff\"\n", "plant.k must be a number, > 0, got 'stiff'"),
     ("[plant]\nk = -1.0\n", "plant.k must be > 0, got -1.0"),
     ("[plant]\nn = 2.5\n", "plant.n must be an integer, >= 1 and <= 40, got 2.5"),
-    ("[controller]\nW = -5.0\n", "controller: "),
-    ("[controller]\nlaw = \"pid\"\n", "controller: "),
+    ("[controller]\nW = -5.0\n", "controller.W must be finite and > 0, got -5.0"),
+    ("[controller]\nlaw = \"pid\"\n", "controller.law must be one of ('sign', 'boundary_layer', 'equivalent'), got 'pid'"),
     ("[simulation]\nbackend = \"simulink\"\n", 'simulation.backend must be one of "fmpy", "libcosim", "inprocess"'),
     ("[simulation]\nstep = 0.0\n", "simulation.step must be > 0, got 0.0"),
     ("[simulation]\nstop = -1.0\n", "simulation.stop must be > simulation.start"),
@@ -93,5 +93,5 @@ def test_overrides_parse_as_toml_or_bare_strings():
 
 
 def test_non_hurwitz_roots_are_rejected():
-    with pytest.raises(ScenarioError, match="controller: "):
+    with pytest.raises(ScenarioError, match=r"roots: every root must have a negative real part, got \[3"):
         load_scenario(None, ["controller.gains_form=roots", "controller.roots=[-1, -2, 3, -4, -5]"])

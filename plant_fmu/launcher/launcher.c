@@ -341,6 +341,24 @@ static void restore_env(SavedEnv *saved)
     saved->set = 0;
 }
 
+/* pythonfmu's wrapper keeps its interpreter in a static std::shared_ptr and resets it
+ * from an __attribute__((destructor)) function, finalizePythonInterpreter. The wrapper
+ * cannot be unloaded (it defines STB_GNU_UNIQUE symbols), so both run at exit(): the
+ * C++ static's destructor first (an exit handler), the destructor function later (from
+ * _dl_fini), on the destroyed pointer, which is a double free that can abort the host
+ * at exit. So the launcher calls finalizePythonInterpreter from an exit handler
+ * registered after the wrapper's own, which therefore runs before them: the pointer is
+ * empty by the time they run. The handler belongs to no library (dso NULL), so it is
+ * not run when the host unloads the launcher (which would finalise Python while the
+ * wrapper stays loaded), and it points into the wrapper, which stays mapped. */
+extern int __cxa_atexit(void (*)(void *), void *, void *);
+
+static void reset_wrapper_at_exit(void *h)
+{
+    void (*finalize)(void) = (void (*)(void))dlsym(h, "finalizePythonInterpreter");
+    if (finalize) __cxa_atexit((void (*)(void *))finalize, NULL, NULL);
+}
+
 /* Make Python available and load the wrapper. On failure, log one message and return 0. */
 static int load(const fmi2CallbackFunctions *host, const char *name, const char *resource_uri,
                 SavedEnv *env)
@@ -443,6 +461,7 @@ static int load(const fmi2CallbackFunctions *host, const char *name, const char 
         return 0; /* not closed: the wrapper may already have started Python */
     }
     inner_loaded = 1;
+    reset_wrapper_at_exit(h);
     return 1;
 }
 
