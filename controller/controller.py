@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 import math
+from array import array
 
 import numpy as np
 
@@ -146,6 +147,16 @@ class ControllerConfig:
         return kappa
 
 
+def _rows_dot(rows: np.ndarray, w: np.ndarray, const: float, chunk: int = 1 << 16) -> array:
+    """``rows @ w + const`` as an ``array('d')``: indexing gives Python floats fast, at 8 bytes a value."""
+    out = array("d", bytes(8 * len(rows)))
+    view = np.frombuffer(out, dtype=float)
+    for i in range(0, len(rows), chunk):
+        np.dot(rows[i:i + chunk], w, out=view[i:i + chunk])
+    view += const
+    return out
+
+
 class FlatnessController:
     """Flatness-based sliding-mode controller for the N-mass cable.
 
@@ -176,7 +187,8 @@ class FlatnessController:
             raise ValueError(f"reference: expected shape (steps + 1, {2 * n + 1}), got {ref.shape}")
         if not np.all(np.isfinite(ref)):
             raise ValueError("reference: every value must be finite")
-        self.reference = ref
+        # the step-by-step path reads rows; the fast path keeps only the two terms below
+        self.reference = None if config.fast else ref
         self.kappa = config.kappa(n)
         self.surface = surface = SlidingSurface(self.kappa)
         b = flat.b
@@ -197,14 +209,15 @@ class FlatnessController:
         T, gamma = flat.T, flat.gamma
         c_even, c_odd = c[0::2], c[1::2]
         P, Q = c_even @ T, c_odd @ T
-        r_sigma = float(c_even @ gamma) - ref[:, : 2 * n] @ c
+        # per-step reference terms, in chunks (no full-size temporaries) into 8-byte arrays
+        r_sigma = _rows_dot(ref[:, : 2 * n], -c, float(c_even @ gamma))
         # u_eq (smc.equivalent_control): b u_eq = F*^(2N) - a.F_even - d - sum_l c[l-1] e^(l)
         wdot = np.concatenate([[0.0], c[:-1]])
         ae = flat.a + wdot[0::2]
         Pu, Qu = -(ae @ T) / b, -(wdot[1::2] @ T) / b
-        r_u = (ref[:, 2 * n] - flat.d - float(ae @ gamma) + ref[:, : 2 * n] @ wdot) / b
-        self._r_sigma = r_sigma.tolist()
-        self._r_u = r_u.tolist()
+        r_u = _rows_dot(ref, np.concatenate([wdot, [1.0]]) / b, -(flat.d + float(ae @ gamma)) / b)
+        self._r_sigma = r_sigma
+        self._r_u = r_u
         self._law_code = LAWS.index(config.law)
         self._w = None  # observer work vector, fast path only
         self._W_b = config.W / b

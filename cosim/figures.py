@@ -27,7 +27,7 @@ def open_loop_figure(result, path: Path, k: float) -> Path:
     ax.plot(result.t, result.u / k, label="y0 = u/k", color="k", lw=1.2)
     for i in range(result.n):
         ax.plot(result.t, result.y[:, i], label=f"y{i + 1}", lw=1)
-    ax.plot(result.t, result.ref[:, 0], "--", color="gray", lw=1, label="F*")
+    ax.plot(result.t, result.F_ref, "--", color="gray", lw=1, label="F*")
     ax.set(xlabel="time [s]", ylabel="position [m]", title="Fig. 2: flexible cable without control")
     ax.legend(loc="best", ncol=3, fontsize=8)
     ax.grid(alpha=0.3)
@@ -43,7 +43,7 @@ def closed_loop_figures(result, out_dir: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 4))
     for i in range(n - 1):
         ax.plot(t, result.y[:, i], lw=0.8, alpha=0.6, label=f"y{i + 1}")
-    ax.plot(t, result.ref[:, 0], "--", color="k", lw=1.2, label="F*")
+    ax.plot(t, result.F_ref, "--", color="k", lw=1.2, label="F*")
     ax.plot(t, result.y[:, n - 1], color="C3", lw=1.2, label=f"F = y{n}")
     ax.set(xlabel="time [s]", ylabel="position [m]", title="Figs. 3/4a: tracking with the sliding-mode controller")
     ax.legend(loc="best", fontsize=8)

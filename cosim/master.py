@@ -26,7 +26,7 @@ class RunResult:
     x: np.ndarray          # positions y1..yN then velocities v1..vN
     u: np.ndarray
     sigma: np.ndarray      # NaN in open loop
-    ref: np.ndarray        # F*, F*', ..., F*^(2N)
+    F_ref: np.ndarray      # the reference F*
     loop_seconds: float
     backend: str
     open_loop: bool
@@ -43,17 +43,17 @@ class RunResult:
     @property
     def error(self) -> np.ndarray:
         """Tracking error as plotted in Fig. 4b: ``e_F = F* - F``."""
-        return self.ref[:, 0] - self.x[:, self.n - 1]
+        return self.F_ref - self.x[:, self.n - 1]
 
 
-def open_loop_input(scenario, ref: np.ndarray) -> np.ndarray:
+def open_loop_input(scenario, F_ref: np.ndarray) -> np.ndarray:
     """Fig. 2's input: the static equilibrium force of the reference, ``u = k F* - N(N+1)/2 m_c g``.
 
     For ``N = 3`` this is ``u = k (F* - 5.886)`` with the paper's values, i.e. ``y0 = F* - 5.886``.
     """
     p = scenario.model_params()
     n = p.n
-    return p.k * ref[:, 0] - n * (n + 1) / 2 * p.m_c * p.g
+    return p.k * F_ref - n * (n + 1) / 2 * p.m_c * p.g
 
 
 def run_loop(scenario, backend, progress: bool = False) -> RunResult:
@@ -69,12 +69,15 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     S = np.full(steps + 1, np.nan)
     open_loop = bool(sim["open_loop"])
     ctrl = None
-    if open_loop:
-        U[:] = open_loop_input(scenario, ref)
-    else:
+    if not open_loop:
         from controller import FlatnessController
 
         ctrl = FlatnessController(scenario.controller_config(), scenario.model_params(), h, ref)
+    # the controller has taken what it needs: keep F* only (memory stays flat in the loop)
+    F_ref = ref[:, 0].copy()
+    del ref
+    if open_loop:
+        U[:] = open_loop_input(scenario, F_ref)
     bar = _progress(steps, progress)
     try:
         X[0] = backend.start(scenario)
@@ -102,7 +105,7 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
         backend.close()
     if not np.all(np.isfinite(X)):
         raise CosimError("the plant state became non-finite: the loop diverged")
-    return RunResult(t=t, x=X, u=U, sigma=S, ref=ref, loop_seconds=loop_seconds, backend=backend.name,
+    return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref, loop_seconds=loop_seconds, backend=backend.name,
                      open_loop=open_loop, controller={} if ctrl is None else ctrl.info())
 
 

@@ -29,7 +29,7 @@ def write_csv(path: Path, result, columns_extra: bool = True) -> None:
     """Quoted header, time first, one row per communication point (FMI cross-check style)."""
     n = result.n
     names = ["time", *[f"y{i + 1}" for i in range(n)], *[f"v{i + 1}" for i in range(n)], "F_ref", "u", "sigma", "e"]
-    data = np.column_stack([result.t, result.x, result.ref[:, 0], result.u, result.sigma, result.error])
+    data = np.column_stack([result.t, result.x, result.F_ref, result.u, result.sigma, result.error])
     with open(path, "w") as f:
         f.write(",".join(f'"{c}"' for c in names) + "\n")
         np.savetxt(f, data, delimiter=",", fmt="%.17g")

@@ -15,21 +15,24 @@ def time_grid(scenario) -> np.ndarray:
     return sim["start"] + sim["step"] * np.arange(scenario.steps + 1)
 
 
-def reference_grid(scenario, t: np.ndarray) -> np.ndarray:
-    """``F*, F*', ..., F*^(2N)`` on ``t``, shape ``(len(t), 2N + 1)``."""
+def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
+    """``F*, F*', ..., F*^(2N)`` on ``t``, shape ``(len(t), 2N + 1)``, evaluated in chunks."""
     from controller import Schedule
 
     n = scenario.n
     ref = scenario.reference
+    out = np.zeros((len(t), 2 * n + 1))
     if not ref["segments"]:
-        out = np.zeros((len(t), 2 * n + 1))
         out[:, 0] = ref["F0"]
         return out
     segments, F = [], ref["F0"]
     for t0, t1, F1 in ref["segments"]:
         segments.append((t0, t1, F, F1))
         F = F1
-    return Schedule(tuple(segments), order=2 * n).evaluate(t, 2 * n)
+    schedule = Schedule(tuple(segments), order=2 * n)
+    for i in range(0, len(t), chunk):
+        out[i:i + chunk] = schedule.evaluate(t[i:i + chunk], 2 * n)
+    return out
 
 
 def disturbance_grid(scenario, t: np.ndarray) -> np.ndarray | None:

@@ -6,6 +6,7 @@ where Python is already loaded.
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import math
 import os
@@ -274,7 +275,8 @@ def test_c_host_matches_fmpy(host, fmu_dir, md, vr, fmpy_reference):
                      if line[:1].isdigit()])
     assert rows.shape == (STEPS, 1 + N_MASSES)
     assert _statuses(run.stdout) == {"setupExperiment": 0, "enterInitializationMode": 0,
-                                     "exitInitializationMode": 0, "setReal": 0, "terminate": 0}
+                                     "exitInitializationMode": 0, "python_env_left": 0, "setReal": 0,
+                                     "terminate": 0}
     assert np.max(np.abs(rows - fmpy_reference)) <= 1e-12
     # the held force moves the cable: the comparison is not between two constants
     assert np.ptp(rows[:, 1]) > 1e-3
@@ -389,6 +391,10 @@ def test_launcher_does_not_change_fmpy_results(md, vr, fmu_dir, fmpy_reference, 
     plain = shutil.copytree(fmu_dir, tmp_path / "plain")
     binaries = plain / "binaries" / "linux64"
     (binaries / launcher.INNER_LIBRARY).replace(binaries / f"{MODEL_NAME}.so")
+    # plain pythonfmu can crash this process at exit (a static destroyed before the
+    # destructor function that resets it); reset it first, as the launcher does
+    wrapper = ctypes.CDLL(str(binaries / f"{MODEL_NAME}.so"))
+    atexit.register(wrapper.finalizePythonInterpreter)
     assert np.array_equal(fmpy_trajectory(md, vr, plain, STEPS), fmpy_reference)
 
 

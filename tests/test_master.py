@@ -59,7 +59,7 @@ def test_open_loop_keeps_oscillating(fmu3):
     r = run_loop(load_scenario(open_loop=True), make_backend("fmpy", fmu3))
     m = metrics(r)
     # u = k (F* - 5.886): y0 follows F* - 5.886
-    assert np.allclose(r.u / 1.0, r.ref[:, 0] - 5.886, atol=1e-12)
+    assert np.allclose(r.u / 1.0, r.F_ref - 5.886, atol=1e-12)
     assert np.allclose(r.y[0], [3.057, 5.019, 6.0])
     assert min(m["residual_oscillation_after_8s"]) > 1.0
 

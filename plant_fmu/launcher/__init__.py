@@ -83,14 +83,24 @@ def compile_launcher(cc: list[str], out: Path) -> None:
 
 
 def _libpython() -> str:
-    """The shared libpython of the running interpreter, resolved; '' for a static build."""
-    if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
-        return ""
-    libdir = Path(sysconfig.get_config_var("LIBDIR") or "")
-    # the versioned name (libpython3.11.so.1.0) is what runtime-only installs keep
-    for name in (sysconfig.get_config_var("INSTSONAME"), sysconfig.get_config_var("LDLIBRARY")):
-        if name and (libdir / name).exists():
-            return str((libdir / name).resolve())
+    """The shared libpython of the running interpreter, resolved; '' if there is none.
+
+    The versioned name (``libpython3.11.so.1.0``) comes first: runtime-only installs keep
+    only that one. Distributions whose ``python3`` is linked statically (Debian, Ubuntu)
+    may still ship the same build as a shared library in the multiarch folder.
+    """
+    var = sysconfig.get_config_var
+    stem = f"libpython{var('LDVERSION') or sysconfig.get_python_version()}"
+    names = [n for n in (var("INSTSONAME"), var("LDLIBRARY")) if n and ".so" in n]
+    names += [f"{stem}.so.1.0", f"{stem}.so"]
+    libdir = Path(var("LIBDIR") or sys.base_prefix + "/lib")
+    folders = [libdir]
+    if var("MULTIARCH"):
+        folders += [libdir / var("MULTIARCH"), Path("/usr/lib") / var("MULTIARCH")]
+    for folder in folders:
+        for name in names:
+            if (folder / name).is_file():
+                return str((folder / name).resolve())
     return ""
 
 

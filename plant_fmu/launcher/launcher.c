@@ -341,22 +341,30 @@ static void restore_env(SavedEnv *saved)
     saved->set = 0;
 }
 
-/* pythonfmu's wrapper keeps its interpreter in a static std::shared_ptr and resets it
+/* Keep the wrapper working until the process exits.
+ *
+ * pythonfmu's wrapper keeps its interpreter in a static std::shared_ptr and resets it
  * from an __attribute__((destructor)) function, finalizePythonInterpreter. The wrapper
  * cannot be unloaded (it defines STB_GNU_UNIQUE symbols), so both run at exit(): the
  * C++ static's destructor first (an exit handler), the destructor function later (from
- * _dl_fini), on the destroyed pointer, which is a double free that can abort the host
- * at exit. So the launcher calls finalizePythonInterpreter from an exit handler
- * registered after the wrapper's own, which therefore runs before them: the pointer is
- * empty by the time they run. The handler belongs to no library (dso NULL), so it is
- * not run when the host unloads the launcher (which would finalise Python while the
- * wrapper stays loaded), and it points into the wrapper, which stays mapped. */
+ * _dl_fini), on the destroyed pointer: a use after free that can abort the host at
+ * exit (plain pythonfmu has it too). So the launcher calls finalizePythonInterpreter
+ * from an exit handler registered after the wrapper's own, which therefore runs before
+ * them; they then find the pointer empty. The handler belongs to no library (dso NULL):
+ * it is not run when the host unloads the launcher, which would finalise Python while
+ * the wrapper stays loaded, and it points into the wrapper, which stays mapped.
+ *
+ * The launcher itself is made unloadable too, so that a host that loads and unloads
+ * the FMU per instance (fmpy) finds the wrapper resolved and the handler registered. */
 extern int __cxa_atexit(void (*)(void *), void *, void *);
 
-static void reset_wrapper_at_exit(void *h)
+static void pin(void *wrapper)
 {
-    void (*finalize)(void) = (void (*)(void))dlsym(h, "finalizePythonInterpreter");
+    void (*finalize)(void) = (void (*)(void))dlsym(wrapper, "finalizePythonInterpreter");
     if (finalize) __cxa_atexit((void (*)(void *))finalize, NULL, NULL);
+    Dl_info self;
+    if (dladdr((void *)&pin, &self) && self.dli_fname)
+        dlopen(self.dli_fname, RTLD_LAZY | RTLD_NOLOAD | RTLD_NODELETE);
 }
 
 /* Make Python available and load the wrapper. On failure, log one message and return 0. */
@@ -461,7 +469,7 @@ static int load(const fmi2CallbackFunctions *host, const char *name, const char 
         return 0; /* not closed: the wrapper may already have started Python */
     }
     inner_loaded = 1;
-    reset_wrapper_at_exit(h);
+    pin(h);
     return 1;
 }
 

@@ -168,6 +168,8 @@ int main(int argc, char **argv)
     if (!(c = start(&api, guid, uri))) return printf("instantiate NULL\n"), 1;
     if (strcmp(scenario, "run") == 0) {
         double u = 0.5, y[64], hstep = 1e-3;
+        /* the launcher restores the host's environment after starting Python */
+        printf("python_env_left %d\n", getenv("PYTHONHOME") != NULL || getenv("PYTHONPATH") != NULL);
         printf("setReal %d\n", api.SetReal(c, &vr_u, 1, &u));
         for (int i = 0; i < steps; i++) {
             fmi2Status s = api.DoStep(c, i * hstep, hstep, 1);

@@ -1,0 +1,58 @@
+"""The dynamic symbols a shared library exports, read from its ELF file without loading it."""
+from __future__ import annotations
+
+import struct
+
+SHT_DYNSYM = 11
+SHN_UNDEF = 0
+STB_GLOBAL, STB_WEAK, STB_GNU_UNIQUE = 1, 2, 10
+STV_DEFAULT, STV_PROTECTED = 0, 3
+
+
+class ElfError(ValueError):
+    """Not an ELF shared library, or one without a dynamic symbol table."""
+
+
+def exported_symbols(path) -> set[str]:
+    """Names of the defined, globally visible symbols in ``.dynsym`` (what ``dlsym`` can find)."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:4] != b"\x7fELF":
+        raise ElfError(f"{path} is not an ELF file")
+    if data[4] not in (1, 2) or data[5] not in (1, 2):
+        raise ElfError(f"{path}: unknown ELF class {data[4]} or byte order {data[5]}")
+    is64, e = data[4] == 2, "<" if data[5] == 1 else ">"
+    try:
+        if is64:
+            shoff, = struct.unpack_from(e + "Q", data, 0x28)
+            shentsize, shnum = struct.unpack_from(e + "HH", data, 0x3A)
+            sh_fmt, sym_fmt = e + "IIQQQQIIQQ", e + "IBBHQQ"
+        else:
+            shoff, = struct.unpack_from(e + "I", data, 0x20)
+            shentsize, shnum = struct.unpack_from(e + "HH", data, 0x2E)
+            sh_fmt, sym_fmt = e + "IIIIIIIIII", e + "IIIBBH"
+        sections = [struct.unpack_from(sh_fmt, data, shoff + i * shentsize) for i in range(shnum)]
+        dynsym = next((s for s in sections if s[1] == SHT_DYNSYM), None)
+        if dynsym is None:
+            raise ElfError(f"{path} has no dynamic symbol table")
+        # (name, type, flags, addr, offset, size, link, info, addralign, entsize)
+        offset, size, link, entsize = dynsym[4], dynsym[5], dynsym[6], dynsym[9]
+        strtab_offset = sections[link][4]
+        names = set()
+        for pos in range(offset, offset + size, entsize or struct.calcsize(sym_fmt)):
+            fields = struct.unpack_from(sym_fmt, data, pos)
+            if is64:
+                name, info, other, shndx = fields[0], fields[1], fields[2], fields[3]
+            else:
+                name, info, other, shndx = fields[0], fields[3], fields[4], fields[5]
+            if shndx == SHN_UNDEF or info >> 4 not in (STB_GLOBAL, STB_WEAK, STB_GNU_UNIQUE):
+                continue
+            if other & 3 not in (STV_DEFAULT, STV_PROTECTED):
+                continue
+            end = data.index(b"\0", strtab_offset + name)
+            names.add(data[strtab_offset + name:end].decode("ascii", "replace"))
+    except (struct.error, IndexError, ValueError) as err:
+        if isinstance(err, ElfError):
+            raise
+        raise ElfError(f"{path}: damaged ELF file ({err})") from None
+    return names

@@ -1,0 +1,469 @@
+"""Sweep specs: TOML parsed into frozen dataclasses, every problem collected at once.
+
+A spec names a base scenario, values applied to every run, and what varies::
+
+    [sweep]
+    name = "mismatch"
+    base = "paper.toml"              # relative to the spec; omit for the paper's defaults
+    metrics = ["final_abs_error", "u_total_variation_late"]
+
+    [set]                            # every run (dotted scenario keys)
+    "simulation.backend" = "inprocess"
+
+    [[case]]                         # optional named variants, each a table of overrides
+    label = "paper"
+    set = { "controller.law" = "boundary_layer" }
+
+    [[grid]]                         # a Cartesian product over the axes
+    key = "plant.m_c"
+    values = [0.07, 0.1, 0.13]       # or start, stop, num and scale = "linear" | "log"
+
+    [monte_carlo]                    # seeded samples, combined with every grid point
+    samples = 32
+    seed = 1
+    [[monte_carlo.param]]
+    key = "noise.std"
+    dist = "loguniform"              # "uniform" (low, high), "normal" (mean, std[, low, high])
+    low = 1e-7
+    high = 1e-3
+
+    [figures]                        # optional; see :class:`FigureSpec`
+    heatmap = ["plant.m_c", "plant.k"]
+
+:func:`load_spec` raises :class:`~cosim.errors.ScenarioError` holding every problem,
+one line each naming the item, the value and what is expected.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from ..errors import ScenarioError
+
+# scalar entries of cosim.master.metrics() a sweep can collect
+METRICS = (
+    "max_abs_error_after_transient",
+    "final_abs_error",
+    "rms_error",
+    "rms_error_after_transient",
+    "peak_abs_u",
+    "u_total_variation_late",
+    "loop_seconds",
+    "us_per_step",
+    "steps",
+)
+DEFAULT_METRICS = ("max_abs_error_after_transient", "final_abs_error", "rms_error_after_transient",
+                   "peak_abs_u", "u_total_variation_late", "loop_seconds")
+DISTRIBUTIONS = ("uniform", "normal", "loguniform")
+SCALES = ("linear", "log")
+_TABLES = ("sweep", "set", "case", "grid", "monte_carlo", "figures")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One grid axis: a scenario key and the values it takes, in order."""
+
+    key: str
+    values: tuple
+    scale: str = "linear"   # how figures draw it
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """One Monte Carlo parameter. ``normal`` is truncated to ``[low, high]`` when given."""
+
+    key: str
+    dist: str
+    low: float | None = None
+    high: float | None = None
+    mean: float | None = None
+    std: float | None = None
+
+    @property
+    def scale(self) -> str:
+        return "log" if self.dist == "loguniform" else "linear"
+
+
+@dataclass(frozen=True)
+class Case:
+    """A named set of overrides, e.g. one controller variant."""
+
+    label: str
+    set: tuple   # ((key, value), ...)
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """What the figures plot.
+
+    ``heatmap``: two numeric keys for the heat map (default: the grid's two numeric axes,
+    when it has exactly two). ``pareto``: the two keys whose trade-off is drawn (default:
+    ``controller.W`` and ``controller.mu`` when both vary). ``error`` and ``chattering``: the
+    metrics on the tracking and chattering axes.
+    """
+
+    heatmap: tuple = ()
+    pareto: tuple = ()
+    error: str = "max_abs_error_after_transient"
+    chattering: str = "u_total_variation_late"
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed, checked sweep spec."""
+
+    name: str
+    description: str = ""
+    base: str | None = None            # absolute path of the base scenario, None = paper defaults
+    set: tuple = ()                    # ((key, value), ...) applied to every run
+    cases: tuple = ()                  # Case, ...
+    grid: tuple = ()                   # Axis, ...
+    samples: int = 0
+    seed: int = 0
+    random: tuple = ()                 # Distribution, ...
+    metrics: tuple = DEFAULT_METRICS
+    figures: FigureSpec = field(default_factory=FigureSpec)
+    source: str = ""
+
+    @property
+    def varied_keys(self) -> tuple:
+        """Every key a run's parameters are reported under, in spec order, without repeats."""
+        keys = []
+        for c in self.cases:
+            keys += [k for k, _ in c.set]
+        keys += [a.key for a in self.grid] + [d.key for d in self.random]
+        return tuple(dict.fromkeys(keys))
+
+    def scale_of(self, key: str) -> str:
+        for a in (*self.grid, *self.random):
+            if a.key == key:
+                return a.scale
+        return "linear"
+
+    def to_dict(self) -> dict:
+        """Plain tables (JSON/TOML-ready), used to fingerprint and compare specs."""
+        return {
+            "name": self.name, "description": self.description, "base": self.base,
+            "set": {k: v for k, v in self.set},
+            "cases": [{"label": c.label, "set": {k: v for k, v in c.set}} for c in self.cases],
+            "grid": [{"key": a.key, "values": list(a.values), "scale": a.scale} for a in self.grid],
+            "monte_carlo": {"samples": self.samples, "seed": self.seed,
+                            "param": [{k: v for k, v in vars(d).items() if v is not None} for d in self.random]},
+            "metrics": list(self.metrics),
+            "figures": {"heatmap": list(self.figures.heatmap), "pareto": list(self.figures.pareto),
+                        "error": self.figures.error, "chattering": self.figures.chattering},
+        }
+
+
+# -- parsing --------------------------------------------------------------------------------
+def load_spec(path: str | Path) -> SweepSpec:
+    """Parse and check the spec at ``path``; raise :class:`ScenarioError` with every problem."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ScenarioError(f"sweep spec {path}: cannot be read ({e.strerror or e})")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"sweep spec {path}: not valid TOML ({e})")
+    return parse_spec(data, source=str(path), base_dir=path.parent)
+
+
+def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -> SweepSpec:
+    """Build a :class:`SweepSpec` from TOML tables; collect every problem before raising."""
+    problems: list[str] = []
+    for name in data:
+        if name not in _TABLES:
+            problems.append(f"{name}: unknown table; allowed: {', '.join(_TABLES)}")
+
+    head = _table(data, "sweep", problems)
+    _only(head, "sweep", ("name", "description", "base", "metrics"), problems)
+    name = head.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        problems.append(f"sweep.name must be a non-empty string, got {name!r}")
+        name = "sweep"
+    description = head.get("description", "")
+    if not isinstance(description, str):
+        problems.append(f"sweep.description must be a string, got {description!r}")
+        description = ""
+    base = head.get("base")
+    if base is not None:
+        if not isinstance(base, str):
+            problems.append(f"sweep.base must be a path to a scenario file, got {base!r}")
+            base = None
+        else:
+            p = (base_dir / base).resolve()
+            if not p.is_file():
+                problems.append(f"sweep.base must be an existing scenario file, got {base!r} (looked for {p})")
+                base = None
+            else:
+                base = str(p)
+    metrics = head.get("metrics", list(DEFAULT_METRICS))
+    if not (isinstance(metrics, list) and metrics and all(isinstance(m, str) for m in metrics)):
+        problems.append(f"sweep.metrics must be a non-empty list of metric names, got {metrics!r}")
+        metrics = list(DEFAULT_METRICS)
+    for m in metrics:
+        if m not in METRICS:
+            problems.append(f"sweep.metrics: unknown metric {m!r}; allowed: {', '.join(METRICS)}")
+    if len(set(metrics)) != len(metrics):
+        problems.append(f"sweep.metrics lists a metric twice: {metrics!r}")
+    metrics = tuple(m for m in dict.fromkeys(metrics) if m in METRICS)
+
+    fixed = tuple(flatten(_table(data, "set", problems), "set", problems))
+
+    cases = []
+    raw_cases = data.get("case", [])
+    if not isinstance(raw_cases, list):
+        problems.append("case: expected an array of tables ([[case]])")
+        raw_cases = []
+    for i, c in enumerate(raw_cases):
+        where = f"case[{i}]"
+        if not isinstance(c, dict):
+            problems.append(f"{where}: expected a table, got {c!r}")
+            continue
+        _only(c, where, ("label", "set"), problems)
+        label = c.get("label")
+        if not isinstance(label, str) or not label:
+            problems.append(f"{where}.label must be a non-empty string, got {label!r}")
+            label = f"case{i}"
+        items = tuple(flatten(c.get("set", {}), f"{where}.set", problems))
+        if not items:
+            problems.append(f"{where}.set must hold at least one scenario key = value")
+        cases.append(Case(label, items))
+    labels = [c.label for c in cases]
+    for lab in sorted({x for x in labels if labels.count(x) > 1}):
+        problems.append(f"case.label {lab!r} is used by {labels.count(lab)} cases; labels must be unique")
+
+    grid = []
+    raw_grid = data.get("grid", [])
+    if not isinstance(raw_grid, list):
+        problems.append("grid: expected an array of tables ([[grid]])")
+        raw_grid = []
+    for i, g in enumerate(raw_grid):
+        axis = _axis(g, f"grid[{i}]", problems)
+        if axis is not None:
+            grid.append(axis)
+
+    mc = _table(data, "monte_carlo", problems)
+    _only(mc, "monte_carlo", ("samples", "seed", "param"), problems)
+    samples, seed, random = 0, 0, []
+    if mc:
+        samples = mc.get("samples")
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            problems.append(f"monte_carlo.samples must be an integer >= 1, got {samples!r}")
+            samples = 0
+        seed = mc.get("seed")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            problems.append(f"monte_carlo.seed must be an integer >= 0 (the samples are seeded), got {seed!r}")
+            seed = 0
+        params = mc.get("param", [])
+        if not isinstance(params, list) or not params:
+            problems.append("monte_carlo.param must be a non-empty array of tables ([[monte_carlo.param]])")
+            params = []
+        for i, d in enumerate(params):
+            dist = _distribution(d, f"monte_carlo.param[{i}]", problems)
+            if dist is not None:
+                random.append(dist)
+
+    keys = [a.key for a in grid] + [d.key for d in random]
+    for k in sorted({k for k in keys if keys.count(k) > 1}):
+        problems.append(f"{k}: varied by more than one [[grid]] / [[monte_carlo.param]] entry; vary each key once")
+    if not (cases or grid or random):
+        problems.append(f"sweep spec {source}: varies nothing; add a [[grid]], [monte_carlo] or [[case]]")
+
+    figures = _figures(_table(data, "figures", problems), metrics, problems)
+    varied = [k for c in cases for k, _ in c.set] + keys
+    for name in ("heatmap", "pareto"):
+        for k in getattr(figures, name):
+            if k not in varied:
+                problems.append(f"figures.{name}: {k!r} is not varied by this spec; varied: {', '.join(dict.fromkeys(varied))}")
+    if problems:
+        raise ScenarioError(problems)
+    return SweepSpec(name=name, description=description, base=base, set=fixed, cases=tuple(cases),
+                     grid=tuple(grid), samples=samples, seed=seed, random=tuple(random), metrics=metrics,
+                     figures=figures, source=source)
+
+
+def flatten(table: Any, where: str, problems: list[str], prefix: str = "") -> list[tuple[str, Any]]:
+    """``{"controller": {"model": {"m_c": 0.1}}}`` and ``{"controller.model.m_c": 0.1}`` -> dotted pairs."""
+    if not isinstance(table, dict):
+        problems.append(f"{where}: expected a table of scenario key = value, got {table!r}")
+        return []
+    out = []
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out += flatten(v, where, problems, prefix=key + ".")
+        else:
+            out.append((key, v))
+    return out
+
+
+def _table(data, name, problems) -> dict:
+    value = data.get(name, {})
+    if not isinstance(value, dict):
+        problems.append(f"{name}: expected a table ([{name}]), got {value!r}")
+        return {}
+    return value
+
+
+def _only(table, where, allowed, problems):
+    for k in table:
+        if k not in allowed:
+            problems.append(f"{where}.{k}: unknown key; allowed: {', '.join(allowed)}")
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _axis(g, where, problems) -> Axis | None:
+    if not isinstance(g, dict):
+        problems.append(f"{where}: expected a table with key and values, got {g!r}")
+        return None
+    _only(g, where, ("key", "values", "start", "stop", "num", "scale"), problems)
+    key = g.get("key")
+    if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
+        problems.append(f"{where}.key must be a dotted scenario key such as \"plant.m_c\", got {key!r}")
+        return None
+    where = f"{where} ({key})"
+    scale = g.get("scale", "linear")
+    if scale not in SCALES:
+        problems.append(f"{where}.scale must be one of {', '.join(SCALES)}, got {scale!r}")
+        scale = "linear"
+    ranged = [k for k in ("start", "stop", "num") if k in g]
+    if "values" in g:
+        if ranged:
+            problems.append(f"{where}: give either values or start/stop/num, not both")
+            return None
+        values = g["values"]
+        if not isinstance(values, list) or not values:
+            problems.append(f"{where}.values must be a non-empty list, got {values!r}")
+            return None
+        if any(isinstance(v, (dict, list)) for v in values):
+            problems.append(f"{where}.values must hold numbers, strings or booleans, got {values!r}")
+            return None
+        if scale == "log" and not all(_is_num(v) and v > 0 for v in values):
+            problems.append(f"{where}.values must all be numbers > 0 with scale = \"log\", got {values!r}")
+    elif len(ranged) == 3:
+        start, stop, num = g["start"], g["stop"], g["num"]
+        bad = False
+        if not (_is_num(start) and _is_num(stop)):
+            problems.append(f"{where}: start and stop must be finite numbers, got {start!r} and {stop!r}")
+            bad = True
+        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+            problems.append(f"{where}.num must be an integer >= 1, got {num!r}")
+            bad = True
+        if not bad and scale == "log" and not (start > 0 and stop > 0):
+            problems.append(f"{where}: start and stop must be > 0 with scale = \"log\", got {start!r} and {stop!r}")
+            bad = True
+        if bad:
+            return None
+        values = _range(float(start), float(stop), num, scale)
+    else:
+        problems.append(f"{where}: give values = [...], or start, stop and num (missing "
+                        + ", ".join(k for k in ("start", "stop", "num") if k not in g) + ")")
+        return None
+    reprs = [repr(v) for v in values]
+    dup = sorted({r for r in reprs if reprs.count(r) > 1})
+    if dup:
+        problems.append(f"{where}.values lists {', '.join(dup)} more than once")
+    return Axis(key=key, values=tuple(values), scale=scale)
+
+
+def _range(start: float, stop: float, num: int, scale: str) -> list[float]:
+    """``num`` points from ``start`` to ``stop``, rounded to 12 significant digits (stable run ids)."""
+    import numpy as np
+
+    pts = np.geomspace(start, stop, num) if scale == "log" else np.linspace(start, stop, num)
+    return [round_sig(float(v)) for v in pts]
+
+
+def round_sig(v: float, digits: int = 12) -> float:
+    return float(f"{v:.{digits}g}")
+
+
+def _distribution(d, where, problems) -> Distribution | None:
+    if not isinstance(d, dict):
+        problems.append(f"{where}: expected a table with key and dist, got {d!r}")
+        return None
+    _only(d, where, ("key", "dist", "low", "high", "mean", "std"), problems)
+    key = d.get("key")
+    if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
+        problems.append(f"{where}.key must be a dotted scenario key such as \"noise.std\", got {key!r}")
+        return None
+    where = f"{where} ({key})"
+    dist = d.get("dist")
+    if dist not in DISTRIBUTIONS:
+        problems.append(f"{where}.dist must be one of {', '.join(DISTRIBUTIONS)}, got {dist!r}")
+        return None
+    nums = {}
+    for k in ("low", "high", "mean", "std"):
+        if k in d:
+            if not _is_num(d[k]):
+                problems.append(f"{where}.{k} must be a finite number, got {d[k]!r}")
+                return None
+            nums[k] = float(d[k])
+    if dist in ("uniform", "loguniform"):
+        missing = [k for k in ("low", "high") if k not in nums]
+        extra = [k for k in ("mean", "std") if k in nums]
+        if missing or extra:
+            problems.append(f"{where}: dist = \"{dist}\" takes low and high"
+                            + (f" (missing {', '.join(missing)})" if missing else "")
+                            + (f" (not {', '.join(extra)})" if extra else ""))
+            return None
+        if not nums["low"] < nums["high"]:
+            problems.append(f"{where}: low must be < high, got low = {nums['low']!r}, high = {nums['high']!r}")
+            return None
+        if dist == "loguniform" and nums["low"] <= 0:
+            problems.append(f"{where}.low must be > 0 for dist = \"loguniform\", got {nums['low']!r}")
+            return None
+    else:
+        missing = [k for k in ("mean", "std") if k not in nums]
+        if missing:
+            problems.append(f"{where}: dist = \"normal\" takes mean and std (missing {', '.join(missing)})")
+            return None
+        if nums["std"] <= 0:
+            problems.append(f"{where}.std must be > 0, got {nums['std']!r}")
+            return None
+        lo, hi = nums.get("low", -math.inf), nums.get("high", math.inf)
+        if not lo < hi:
+            problems.append(f"{where}: low must be < high, got low = {lo!r}, high = {hi!r}")
+            return None
+        if not lo <= nums["mean"] <= hi:
+            problems.append(f"{where}.mean must lie in [low, high] = [{lo!r}, {hi!r}], got {nums['mean']!r}")
+            return None
+    return Distribution(key=key, dist=dist, **nums)
+
+
+def _figures(f, metrics, problems) -> FigureSpec:
+    _only(f, "figures", ("heatmap", "pareto", "error", "chattering"), problems)
+    out = {}
+    for name in ("heatmap", "pareto"):
+        if name in f:
+            v = f[name]
+            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(k, str) for k in v) and v[0] != v[1]):
+                problems.append(f"figures.{name} must be two different scenario keys, got {v!r}")
+            else:
+                out[name] = tuple(v)
+    for name in ("error", "chattering"):
+        if name in f:
+            v = f[name]
+            if v not in metrics:
+                problems.append(f"figures.{name} must be one of sweep.metrics ({', '.join(metrics)}), got {v!r}")
+            else:
+                out[name] = v
+    defaults = FigureSpec()
+    for name in ("error", "chattering"):
+        if name not in out and getattr(defaults, name) not in metrics:
+            out[name] = metrics[0] if metrics else getattr(defaults, name)
+    return FigureSpec(**out)

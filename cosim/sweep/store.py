@@ -1,0 +1,248 @@
+"""The sweep folder: what is written, when, and how a later run resumes from it.
+
+Only the parent process writes here, so rows never interleave. Layout of ``DIR``:
+
+``sweep.json``
+    The manifest: spec (normalised), fingerprint, project version, columns, run count.
+    Written (atomically) before any run starts; it marks ``DIR`` as a sweep folder.
+``spec.toml``
+    A verbatim copy of the spec file.
+``runs.csv``
+    Every planned run: id, index, parameters and the ``--set`` overrides that repeat it
+    with ``cosim run``.
+``summary.csv``
+    One row per finished run, appended, flushed and fsynced as each run finishes.
+``*.png``
+    The figures, remade from ``summary.csv`` at the end of each invocation.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import time
+from pathlib import Path
+
+from ..errors import ScenarioError
+
+MANIFEST = "sweep.json"
+SPEC_COPY = "spec.toml"
+PLAN = "runs.csv"
+SUMMARY = "summary.csv"
+LOCK = ".lock"
+FORMAT = 1
+
+
+class SweepLocked(RuntimeError):
+    """Another ``cosim sweep`` holds the folder."""
+
+
+def project_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("cable-cosim")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "unknown"
+
+
+def columns(spec) -> list[str]:
+    """The header of ``summary.csv``."""
+    head = ["run_id", "index", "status"] + (["case"] if spec.cases else [])
+    return head + list(spec.varied_keys) + list(spec.metrics) + ["seconds", "worker", "error"]
+
+
+def fingerprint(spec, runs, scenarios) -> str:
+    """SHA-256 of what the results depend on: the columns and every run's resolved scenario.
+
+    A spec whose comments, name, description or figure options changed keeps its
+    fingerprint; one that changes any run (or the base scenario behind it) does not.
+    """
+    import hashlib
+
+    body = {"columns": columns(spec),
+            "runs": [[r.run_id, s.to_dict()] for r, s in zip(runs, scenarios)]}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def cell(value) -> str:
+    """A CSV cell: floats round-trip exactly, ``None`` is empty."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a fsynced temporary file and a rename."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - e.g. Windows
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    elif isinstance(d, list) and d and all(isinstance(v, dict) for v in d):
+        for i, v in enumerate(d):
+            out.update(_flatten(v, f"{prefix}[{i}]"))
+        out[f"{prefix}#"] = len(d)
+    else:
+        out[prefix] = d
+    return out
+
+
+class SweepFolder:
+    """``DIR`` of one sweep: checked read-only first, then opened, locked and appended to."""
+
+    def __init__(self, out: str | Path, spec, spec_text: str, runs, fp: str):
+        self.out = Path(out)
+        self.spec, self.spec_text, self.runs, self.fp = spec, spec_text, runs, fp
+        self.header = columns(spec)
+        self._summary = None
+        self._writer = None
+        self._lock_fd = None
+
+    # -- before anything is written ----------------------------------------------------
+    def check(self) -> bool:
+        """Whether ``DIR`` is new (``True``) or this sweep's folder (``False``); raise otherwise."""
+        out = self.out
+        if out.exists() and not out.is_dir():
+            raise ScenarioError(f"--out {out}: exists and is not a folder")
+        if not out.exists() or not any(not p.name.startswith(".") for p in out.iterdir()):
+            return True
+        mpath = out / MANIFEST
+        if not mpath.is_file():
+            raise ScenarioError(f"--out {out}: exists and is not a sweep folder (no {MANIFEST}); "
+                                "choose a new or empty folder")
+        try:
+            old = json.loads(mpath.read_text())
+            old_fp, old_spec = old["fingerprint"], old["spec"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ScenarioError(f"--out {out}: {MANIFEST} cannot be read ({e}); choose a new folder")
+        version = project_version()
+        if old.get("project_version") != version:
+            raise ScenarioError(f"--out {out}: written by cable-cosim {old.get('project_version')}, "
+                                f"this is {version}; results of two versions are not mixed, choose a new --out")
+        if old_fp != self.fp:
+            a, b = _flatten(old_spec), _flatten(self.spec.to_dict())
+            ignore = ("name", "description", "base") + tuple(k for k in a if k.startswith("figures."))
+            diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k not in ignore]
+            what = (f"differs in {', '.join(diff[:6])}" + (" ..." if len(diff) > 6 else "")) if diff else \
+                "resolves to different runs (the base scenario or the project's defaults changed)"
+            raise ScenarioError(f"--out {out}: holds sweep {old_spec.get('name')!r} from another spec; this spec "
+                                f"{what}. Resume with the original (copied to {out / SPEC_COPY}) "
+                                "or choose a new --out")
+        return False
+
+    # -- writing -----------------------------------------------------------------------
+    def open(self, command: str = "") -> dict[str, dict]:
+        """Create or reopen ``DIR``, take its lock, repair ``summary.csv``; the rows already there."""
+        new = self.check()
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._lock()
+        if new or not (self.out / MANIFEST).is_file():
+            write_atomic(self.out / SPEC_COPY, self.spec_text)
+            write_atomic(self.out / PLAN, self._plan_csv())
+            manifest = {"format": FORMAT, "name": self.spec.name, "description": self.spec.description,
+                        "fingerprint": self.fp, "project_version": project_version(),
+                        "spec_file": self.spec.source, "spec": self.spec.to_dict(), "runs": len(self.runs),
+                        "columns": self.header, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                        "command": command}
+            write_atomic(self.out / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
+        path = self.out / SUMMARY
+        if not path.is_file():
+            write_atomic(path, ",".join(f'"{c}"' for c in self.header) + "\n")
+        rows = self.read_rows(repair=True)
+        self._summary = open(path, "a", newline="")
+        self._writer = csv.writer(self._summary, lineterminator="\n")
+        return rows
+
+    def _lock(self):
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows: no lock
+            return
+        fd = os.open(self.out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise SweepLocked(f"--out {self.out}: another cosim sweep is writing this folder") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+
+    def _plan_csv(self) -> str:
+        buf = io.StringIO()
+        keys = list(self.spec.varied_keys)
+        head = ["run_id", "index"] + (["case"] if self.spec.cases else []) + keys + ["overrides"]
+        buf.write(",".join(f'"{c}"' for c in head) + "\n")
+        w = csv.writer(buf, lineterminator="\n")
+        for r in self.runs:
+            p = dict(r.params)
+            w.writerow([r.run_id, r.index] + ([r.case] if self.spec.cases else [])
+                       + [cell(p.get(k)) for k in keys] + [" ".join(f"--set {o}" for o in r.overrides)])
+        return buf.getvalue()
+
+    def read_rows(self, repair: bool = False) -> dict[str, dict]:
+        """Rows of ``summary.csv`` by run id (first wins). ``repair`` cuts a torn last line."""
+        path = self.out / SUMMARY
+        data = path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            keep = data.rfind(b"\n") + 1
+            if repair:
+                with open(path, "r+b") as f:
+                    f.truncate(keep)
+                    f.flush()
+                    os.fsync(f.fileno())
+            data = data[:keep]
+        reader = csv.reader(io.StringIO(data.decode("utf-8", "replace")))
+        header = next(reader, None)
+        if header != self.header:
+            raise ScenarioError(f"{path}: its header does not match this sweep's columns; choose a new --out")
+        rows = {}
+        for values in reader:
+            if len(values) != len(self.header):
+                continue
+            row = dict(zip(self.header, values))
+            rows.setdefault(row["run_id"], row)
+        return rows
+
+    def append(self, row: dict) -> None:
+        """Append one finished run, durably (flushed and fsynced before returning)."""
+        self._writer.writerow([cell(row.get(c)) for c in self.header])
+        self._summary.flush()
+        os.fsync(self._summary.fileno())
+
+    def close(self) -> None:
+        if self._summary is not None:
+            self._summary.close()
+            self._summary = None
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
