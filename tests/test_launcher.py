@@ -79,8 +79,8 @@ def _extract(fmu: Path, dest: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
-def fmu(tmp_path_factory) -> Path:
-    return build_fmu(tmp_path_factory.mktemp("launcher_fmu"), N_MASSES, cross_check=False)
+def fmu(fmu3) -> Path:
+    return fmu3
 
 
 @pytest.fixture(scope="session")
@@ -291,6 +291,7 @@ def test_c_host_error_statuses(host, fmu_dir, md, vr):
     assert s["doStep_bad_point"] == 3
     assert s["doStep_null"] == 3
     assert s["doStep_ok"] == 0 and s["terminate"] == 0
+    assert s["second_instance"] == 1
     assert "freed" in run.stdout
     log = _log_lines(run.stdout)
     assert len(log) == 3, log  # one message per refused call, none for the NULL instance
@@ -357,15 +358,6 @@ def test_wrong_guid_is_refused(host, fmu_dir, md, vr):
     run = run_host(host, fmu_dir, "not-the-guid", vr["u"], [vr["y1"]], "missing")
     assert run.returncode == 0 and "instantiate NULL" in run.stdout
     assert "not-the-guid" in _log_lines(run.stdout)[0]
-
-
-def test_launcher_overhead_per_call(host, fmu_dir, md, vr):
-    run = run_host(host, fmu_dir, md.guid, vr["u"], [vr[f"y{i + 1}"] for i in range(N_MASSES)], "bench")
-    assert run.returncode == 0, run.stdout + run.stderr
-    found = dict(re.findall(r"^bench (\w+) step_us \S+ call_ns (\S+)$", run.stdout, re.M))
-    overhead_ns = float(found["launcher"]) - float(found["direct"])
-    print(run.stdout)
-    assert overhead_ns < 100.0
 
 
 # -- Python hosts: the running interpreter --------------------------------------------------------

@@ -5,32 +5,7 @@ import scipy.linalg
 
 from plant_fmu.cable_model import CableModel, CableParams, ZohStepper, augmented_matrix, equilibrium, expm, \
     state_space
-
-
-def modal_solution(p: CableParams, y0, v0, schedule):
-    """Undamped chain under a piecewise-constant input, by its normal modes.
-
-    ``m_c y'' = k L y + m_c g 1 + u e_1`` with ``L`` symmetric negative definite, so
-    ``y = y_s + Q q`` with ``q_i(t) = q_i(0) cos(w_i t) + q_i'(0) sin(w_i t) / w_i``.
-    Written without the state-space matrices of the model under test.
-    """
-    n = p.n
-    L = np.diag([-2.0] * (n - 1) + [-1.0]) + np.diag([1.0] * (n - 1), 1) + np.diag([1.0] * (n - 1), -1)
-    K = p.k / p.m_c * L
-    lam, Q = np.linalg.eigh(K)
-    w = np.sqrt(-lam)
-    y, v = np.array(y0, float), np.array(v0, float)
-    out = [y.copy()]
-    for u, h in schedule:
-        f = np.full(n, p.g)
-        f[0] += u / p.m_c
-        ys = -np.linalg.solve(K, f)
-        q, qd = Q.T @ (y - ys), Q.T @ v
-        c, s = np.cos(w * h), np.sin(w * h)
-        y = ys + Q @ (q * c + qd * s / w)
-        v = Q @ (-q * w * s + qd * c)
-        out.append(y.copy())
-    return np.array(out)
+from plant_fmu.closed_form import modal_solution
 
 
 def test_expm_matches_scipy_on_random_and_model_matrices():

@@ -73,6 +73,7 @@ class Instance:
         self.resource_uri = Path(resource_dir).resolve().as_uri()
         self.messages: list[tuple[int, str]] = []
         self.last = ""
+        self._mark = 0
         self.c = None
         self._logger = LOGGER(self._log)
         self.callbacks = Callbacks(logger=self._logger, allocateMemory=lib.calloc, freeMemory=lib.free)
@@ -80,14 +81,15 @@ class Instance:
     def _log(self, env, instance_name, status, category, message):
         self.messages.append((status, (message or b"").decode("utf-8", "replace")))
 
-    def logged(self, since: int = 0) -> str:
-        """The FMU's warning and error messages since message ``since``, for a problem text."""
-        serious = [m for s, m in self.messages[since:] if s >= WARNING]
+    def logged(self) -> str:
+        """What the FMU logged as a warning or worse during the last call, for a problem text."""
+        serious = [m for s, m in self.messages[self._mark:] if s >= WARNING]
         return ("; the FMU logged: " + " | ".join(serious[-3:])) if serious else ""
 
     def _begin(self, name: str, **args) -> None:
         shown = ", ".join(f"{k}={_fmt(v)}" for k, v in args.items())
         self.last = f"{name}({shown}) on instance '{self.name}'"
+        self._mark = len(self.messages)
         self.lib.note(self.last)
 
     # -- life cycle -------------------------------------------------------------------

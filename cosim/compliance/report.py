@@ -28,6 +28,7 @@ class CheckResult:
     skipped: bool = False
     note: str = ""
     seconds: float = 0.0
+    exports: list | None = None  # what a child found in a binary whose symbols cannot be read statically
 
     @property
     def status(self) -> str:

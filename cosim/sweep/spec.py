@@ -282,10 +282,10 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -
 
     figures = _figures(_table(data, "figures", problems), metrics, problems)
     varied = [k for c in cases for k, _ in c.set] + keys
-    for name in ("heatmap", "pareto"):
-        for k in getattr(figures, name):
+    for fig in ("heatmap", "pareto"):
+        for k in getattr(figures, fig):
             if k not in varied:
-                problems.append(f"figures.{name}: {k!r} is not varied by this spec; varied: {', '.join(dict.fromkeys(varied))}")
+                problems.append(f"figures.{fig}: {k!r} is not varied by this spec; varied: {', '.join(dict.fromkeys(varied))}")
     if problems:
         raise ScenarioError(problems)
     return SweepSpec(name=name, description=description, base=base, set=fixed, cases=tuple(cases),

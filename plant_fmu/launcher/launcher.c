@@ -20,14 +20,14 @@
  *      - a NULL instance gives fmi2Error, and after an fmi2Fatal the instance is dead:
  *        later calls give fmi2Error without reaching the wrapper, whose Python objects
  *        are gone (freeing it then would release them twice, so it is leaked).
+ *   3. It resets the wrapper's interpreter state before the process exits, which avoids
+ *      a use after free in pythonfmu's exit-time clean-up (see pin()).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
-#include <errno.h>
 #include <limits.h>
 #include <pthread.h>
 #include <stdarg.h>
-#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>

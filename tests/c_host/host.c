@@ -6,8 +6,9 @@
  *   run      instantiate, setup, initialise, hold u = 0.5 over STEPS steps of 1e-3 s
  *            (printing "t y1 y2 ..." after each step with %.17g), terminate, free
  *   errors   the statuses of refused calls: u = NaN, doStep before initialisation,
- *            a wrong communication point; then one good step
- *   probe    for tests/ probe FMU, whose input VR_U selects what its doStep does (0 step,
+ *            a wrong communication point, a NULL instance; then one good step and a
+ *            second instance
+ *   probe    for the probe FMU of test_launcher.py, whose input VR_U selects what its doStep does (0 step,
  *            1 log an OK message, 2 log a warning, 3 raise): logging on/off and categories,
  *            then fmi2Fatal and calls on the dead instance
  *   missing  only instantiate (for an FMU whose Python is missing)
@@ -160,6 +161,10 @@ int main(int argc, char **argv)
         printf("doStep_null %d\n", api.DoStep(NULL, 0.0, 1e-3, 1));
         printf("doStep_ok %d\n", api.DoStep(c, 0.0, 1e-3, 1));
         printf("terminate %d\n", api.Terminate(c));
+        /* a second instance, in the interpreter the first one started */
+        fmi2Component c2 = start(&api, guid, uri);
+        printf("second_instance %d\n", c2 != NULL);
+        if (c2) api.FreeInstance(c2);
         api.FreeInstance(c);
         api.FreeInstance(NULL);
         printf("freed\n");

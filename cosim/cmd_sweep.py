@@ -1,0 +1,101 @@
+"""``cosim sweep``: argument parsing only; the work is in :mod:`cosim.sweep`."""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+
+SWEEP_HELP = """\
+Run a robustness study: many closed-loop runs from a sweep spec (a grid and/or seeded
+Monte Carlo samples over any scenario key, on top of a base scenario), on local cores
+or on a dask.distributed cluster. See scenarios/sweep-*.toml and docs/sweep.md.
+
+Writes to --out DIR (created if missing):
+  sweep.json    manifest: the spec (normalised), its fingerprint, the project version, columns
+  spec.toml     a copy of the spec file
+  runs.csv      every planned run: run_id, parameters, the --set overrides that repeat it with cosim run
+  summary.csv   one row per finished run (run_id, index, status, parameters, metrics, seconds,
+                worker, error), appended and fsynced as each run finishes
+  error_vs_<key>.png, heatmap.png, pareto.png   figures, remade from summary.csv at the end
+
+Resuming: run the same command again after an interruption (Ctrl-C, SIGTERM, a killed
+worker); only the runs missing from summary.csv run, no row is ever written twice.
+A DIR that holds another spec's sweep is refused. A run that fails (diverges, raises)
+is recorded with status "failed" and its error; the others go on.
+
+Exit status: 0 all runs recorded (some may have failed), 1 runs left missing (lost
+workers, rerun to finish), 2 bad input (nothing written), 130 interrupted.
+"""
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("sweep", help="robustness study: many runs, local cores or a dask cluster",
+                       description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("spec", help="sweep spec TOML file, e.g. scenarios/sweep-mismatch.toml")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds this sweep)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help=f"local worker processes (default: the number of cores, here {os.cpu_count()})")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (see `dask scheduler`)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+
+def _fail(problems, status=2) -> int:
+    for line in problems:
+        print(f"cosim sweep: error: {line}", file=sys.stderr)
+    return status
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def cmd_sweep(args) -> int:
+    from .errors import CosimError, ScenarioError
+    from .sweep import DaskPool, LocalPool, SweepLocked, execute, plan
+    from .sweep.store import SUMMARY
+
+    if args.workers is not None and args.workers < 1:
+        return _fail([f"--workers must be an integer >= 1, got {args.workers}"])
+    if args.workers is not None and args.scheduler:
+        return _fail(["--workers is for the local pool; with --scheduler the cluster's workers run the sweep"])
+    try:
+        p = plan(args.spec, args.out)
+    except ScenarioError as e:
+        return _fail(e.problems)
+    try:
+        pool = DaskPool(args.scheduler) if args.scheduler else LocalPool(args.workers or os.cpu_count() or 1)
+    except CosimError as e:
+        return _fail([str(e)], status=1)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        todo = len(p.runs)
+        print(f"cosim sweep: {p.spec.name}: {todo} runs, on {pool.describe()}, into {args.out}", file=sys.stderr)
+        command = " ".join(["cosim", "sweep", *sys.argv[2:]]) if len(sys.argv) > 2 else ""
+        report = execute(p, pool, progress=not args.no_progress, figures=not args.no_figures, command=command)
+    except ScenarioError as e:
+        return _fail(e.problems)
+    except SweepLocked as e:
+        return _fail([str(e)], status=1)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        pool.close()
+    summary = os.path.join(args.out, SUMMARY)
+    print(f"{report.total} runs: {report.before} already in {summary}, {report.ok} ok and {report.failed} failed now, "
+          f"{report.missing} missing")
+    if report.interrupted:
+        print(f"cosim sweep: interrupted; {summary} holds every finished run, run the same command to finish",
+              file=sys.stderr)
+        return 130
+    if report.lost:
+        reason = next(iter(report.lost.values()))
+        print(f"cosim sweep: {len(report.lost)} runs lost their worker ({reason}); run the same command to retry",
+              file=sys.stderr)
+        return 1
+    for path in report.figures:
+        print(f"  {path}")
+    print(args.out)
+    return 0

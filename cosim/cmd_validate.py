@@ -1,0 +1,65 @@
+"""``cosim validate FMU``: the FMU compliance suite (``cosim.compliance``) as a subcommand."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+VALIDATE_HELP = """\
+Check an FMI 2.0 co-simulation FMU, ours or any other, beyond fmpy's validator.
+
+Static: fmpy's validate_fmu, units of every Real, value references unique per type, start
+values within [min, max], the DefaultExperiment, the binary for this platform and the fmi2
+functions its capability flags require. Dynamic, each in a child process (a crash or a hang
+is a problem): the DefaultExperiment run, the cross-check (<model>_in.csv / _ref.csv / _ref.opt
+beside the FMU, compared by fmpy's validate_result rule), out-of-order calls, a NaN input, a
+non-positive step, FMU state get/set and serialisation, reset, two instances, variable steps.
+
+Prints every problem, with where it was found (modelDescription.xml line, or FMI call and
+arguments), one line per check, and a summary line last, to stdout. With --report FILE it
+also writes the report to FILE: JSON if FILE ends in .json, text otherwise.
+Exit status: 0 compliant, 1 not compliant, 2 bad usage (missing file, not FMI 2.0 CS).
+"""
+
+
+def add_parser(sub) -> None:
+    from cosim.compliance import DEFAULT_TIMEOUT
+
+    p = sub.add_parser("validate", help="check an FMI 2.0 co-simulation FMU for compliance",
+                       description=VALIDATE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("fmu", help="the FMU file (.fmu)")
+    p.add_argument("--report", metavar="FILE", help="also write the report to FILE (JSON if it ends in .json, "
+                                                    "else text)")
+    p.add_argument("--input", metavar="CSV", help="cross-check input (default: <model>_in.csv beside the FMU)")
+    p.add_argument("--reference", metavar="CSV",
+                   help="cross-check reference (default: <model>_ref.csv beside the FMU; its _ref.opt beside it)")
+    p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
+                   help=f"seconds each dynamic check may take before it counts as a hang (default {DEFAULT_TIMEOUT:g})")
+    p.add_argument("--jobs", type=int, metavar="N", help="dynamic checks run at once (default: CPU count, >= 2)")
+    p.set_defaults(func=cmd_validate)
+
+
+def cmd_validate(args) -> int:
+    from cosim.compliance import UsageError, render, to_text, validate
+
+    prog = "cosim validate"
+    if not args.timeout > 0:
+        print(f"{prog}: error: --timeout must be > 0, got {args.timeout:g}", file=sys.stderr)
+        return 2
+    if args.jobs is not None and args.jobs < 1:
+        print(f"{prog}: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    if args.report and not Path(args.report).resolve().parent.is_dir():
+        print(f"{prog}: error: --report {args.report}: the folder {Path(args.report).parent} does not exist",
+              file=sys.stderr)
+        return 2
+    try:
+        report = validate(args.fmu, input_csv=args.input, reference_csv=args.reference, timeout=args.timeout,
+                          jobs=args.jobs)
+    except UsageError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    sys.stdout.write(to_text(report))
+    if args.report:
+        Path(args.report).write_text(render(report, args.report))
+    return 0 if report.compliant else 1

@@ -1,0 +1,12 @@
+"""FMU compliance suite for FMI 2.0 co-simulation FMUs (``cosim validate``).
+
+``static`` checks the modelDescription and the binary without running it; ``dynamic``
+drives the FMU through FMI calls, one check per child process (``child``, launched by
+``suite``), so that a crash or a hang is a reported problem; ``report`` formats the
+result as text or JSON.
+"""
+from .report import CheckResult, Problem, Report, render, to_json, to_text
+from .suite import DEFAULT_TIMEOUT, UsageError, validate
+
+__all__ = ["CheckResult", "Problem", "Report", "render", "to_json", "to_text", "DEFAULT_TIMEOUT",
+           "UsageError", "validate"]

@@ -1,0 +1,537 @@
+"""Dynamic checks: each drives the FMU through FMI calls and returns the problems it found.
+
+They run in a child process (``child.py``), one check per process, so that an FMU that
+crashes or hangs takes only that check down; ``suite.py`` reports that as a problem.
+Every location is the FMI call, with its arguments, at which the problem showed.
+"""
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+from .fmi2 import ERROR, WARNING, Instance, Library, status_name
+from .model import ModelInfo
+from .report import Problem
+
+WARM_UP, COMPARE = 5, 20       # steps before a state is saved, steps compared after it
+SHORT_RUN = 50                 # steps of the reset and two-instance runs
+LAG = 3                        # steps the second instance lags behind the first
+VARIABLE_STEPS = (1.0, 0.5, 2.0, 0.25, 1.75, 3.0, 0.1, 1.4)  # factors of h, cycled
+MAX_NAN_INPUTS = 10
+
+
+class Skip(Exception):
+    """The check does not apply to this FMU (the reason is the message)."""
+
+
+class Failed(Exception):
+    """A problem that ends the check: ``location`` and ``message``."""
+
+    def __init__(self, location: str, message: str):
+        super().__init__(message)
+        self.location, self.message = location, message
+
+
+@dataclass
+class Context:
+    info: ModelInfo
+    root: Path
+    lib: Library
+    options: dict
+
+    def instance(self, name: str = "instance") -> Instance:
+        return Instance(self.lib, self.info.guid, self.root / "resources", name)
+
+    @property
+    def experiment(self) -> tuple[float, float, float]:
+        """(startTime, stopTime, stepSize) of the DefaultExperiment, with defaults for what is missing."""
+        de = self.info.default_experiment or {}
+        t0 = de.get("startTime") or 0.0
+        stop = de.get("stopTime")
+        stop = stop if stop is not None and stop > t0 else t0 + 1.0
+        h = de.get("stepSize")
+        h = h if h is not None and 0 < h <= stop - t0 else (stop - t0) / 500
+        return t0, stop, h
+
+    @property
+    def observed(self):
+        """(type, value references, names) of what the checks compare: the outputs, else the Real locals."""
+        groups = []
+        for type_ in ("Real", "Integer", "Boolean", "Enumeration"):
+            vs = self.info.of("output", type_)
+            if vs:
+                groups.append((type_, [v.vr for v in vs], [v.name for v in vs]))
+        if not groups:
+            vs = [v for v in self.info.of("local") if v.variability != "constant"]
+            if vs:
+                groups.append(("Real", [v.vr for v in vs], [v.name for v in vs]))
+        return groups
+
+    @property
+    def real_inputs(self):
+        return [v for v in self.info.of("input") if v.variability in ("continuous", "discrete")]
+
+
+# -- helpers ---------------------------------------------------------------------------------
+def expect_ok(inst: Instance, status: int, why: str = "") -> None:
+    if status > WARNING:
+        raise Failed(inst.last, f"returned {status_name(status)}, expected fmi2OK{why}{inst.logged()}")
+
+
+def expect_error(inst: Instance, status: int, rule: str) -> Problem | None:
+    """A problem unless the last call returned fmi2Error or fmi2Fatal."""
+    if status >= ERROR:
+        return None
+    return Problem("", inst.last, f"returned {status_name(status)}; {rule} must return fmi2Error or fmi2Fatal")
+
+
+def start(ctx: Context, inst: Instance, t0: float | None = None, instantiate: bool = True) -> None:
+    """Instantiate (unless reset), set up the experiment and pass through initialization mode."""
+    t0 = ctx.experiment[0] if t0 is None else t0
+    if instantiate and not inst.instantiate():
+        raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
+    expect_ok(inst, inst.setup_experiment(t0, ctx.experiment[1]))
+    expect_ok(inst, inst.enter_initialization_mode())
+    expect_ok(inst, inst.exit_initialization_mode())
+
+
+def observe(ctx: Context, inst: Instance, after: str = "") -> tuple:
+    """The observed values; a non-finite Real is a problem (``after`` names the call it followed)."""
+    row = []
+    for type_, vrs, names in ctx.observed:
+        status, values = inst.get(type_, vrs)
+        expect_ok(inst, status)
+        if type_ == "Real":
+            for name, value in zip(names, values):
+                if not math.isfinite(value):
+                    raise Failed(after or inst.last, f"{name} = {value!r} after an accepted step: "
+                                                     f"every output must be finite")
+        row += values
+    return tuple(row)
+
+
+def excitation(ctx: Context, phase: float = 0.0):
+    """Inputs for step i: start + a small sinusoid, inside [min, max]. ``None`` if the FMU has no Real input."""
+    inputs = ctx.real_inputs
+    if not inputs:
+        return None
+
+    def num(text, default):
+        try:
+            return float(text)
+        except (TypeError, ValueError):
+            return default
+
+    def at(i: int) -> list[float]:
+        out = []
+        for k, v in enumerate(inputs):
+            s = num(v.start, 0.0)
+            value = s + 0.1 * max(abs(s), 1.0) * math.sin(0.37 * i + 1.3 * k + phase)
+            lo, hi = num(v.min, -math.inf), num(v.max, math.inf)
+            out.append(min(max(value, lo), hi))
+        return out
+
+    at.vrs = [v.vr for v in inputs]
+    return at
+
+
+def run_steps(ctx: Context, inst: Instance, first: int, n: int, h: float, drive=None, t0=None) -> list[tuple]:
+    """Steps ``first .. first+n-1`` at t = t0 + i*h, inputs from ``drive``; the observed values after each."""
+    t0 = ctx.experiment[0] if t0 is None else t0
+    rows = []
+    for i in range(first, first + n):
+        if drive is not None:
+            expect_ok(inst, inst.set("Real", drive.vrs, drive(i)))
+        expect_ok(inst, inst.do_step(t0 + i * h, h))
+        step = inst.last
+        rows.append(observe(ctx, inst, after=step))
+    return rows
+
+
+def _bits(row) -> tuple:
+    return tuple(struct.pack("<d", v) if isinstance(v, float) else v for v in row)
+
+
+def first_difference(ctx: Context, a: list[tuple], b: list[tuple], first: int, h: float) -> str | None:
+    """Where two runs first differ (bit for bit), as text; ``None`` if they are identical."""
+    names = [n for _, _, ns in ctx.observed for n in ns]
+    t0 = ctx.experiment[0]
+    if len(a) != len(b):
+        return f"the runs have {len(a)} and {len(b)} steps"
+    for i, (ra, rb) in enumerate(zip(a, b)):
+        if _bits(ra) != _bits(rb):
+            j = next(k for k in range(len(ra)) if _bits((ra[k],)) != _bits((rb[k],)))
+            return f"{names[j]} after the step to t = {t0 + (first + i + 1) * h!r}: {ra[j]!r} vs. {rb[j]!r}"
+    return None
+
+
+def _close(inst: Instance) -> None:
+    inst.free_instance()
+
+
+# -- the checks --------------------------------------------------------------------------------
+def check_default_experiment_run(ctx: Context) -> list[Problem]:
+    """A plain run of the DefaultExperiment: every call fmi2OK, every output finite, then terminate."""
+    t0, stop, h = ctx.experiment
+    steps = int(round((stop - t0) / h))
+    cap = int(ctx.options.get("max_steps", 100_000))
+    inst = ctx.instance("plain")
+    try:
+        start(ctx, inst)
+        observe(ctx, inst)
+        run_steps(ctx, inst, 0, min(steps, cap), h)
+        expect_ok(inst, inst.terminate())
+    finally:
+        _close(inst)
+    return []
+
+
+def check_cross_check(ctx: Context) -> list[Problem]:
+    """The FMI cross-check: drive with ``_in.csv``, compare with ``_ref.csv`` by fmpy's rule."""
+    import numpy as np
+    from fmpy.util import read_csv, validate_result, validate_signal
+
+    cc = ctx.options.get("cross_check")
+    if not cc:
+        raise Skip(ctx.options.get("cross_check_note", "no cross-check reference"))
+    ref_path = Path(cc["reference"])
+    in_path = Path(cc["input"]) if cc.get("input") else None
+    t0, stop, h = cc["start"], cc["stop"], cc["step"]
+    by_name = {v.name: v for v in ctx.info.variables}
+    problems = []
+    reference = read_csv(str(ref_path))
+    names = [n for n in reference.dtype.names[1:]]
+    for n in names:
+        if n not in by_name:
+            problems.append(Problem("", f"{ref_path.name} column \"{n}\"", "is not a variable of the FMU"))
+    names = [n for n in names if n in by_name]
+    table, drives = None, []
+    if in_path is not None:
+        table = read_csv(str(in_path))
+        for n in table.dtype.names[1:]:
+            v = by_name.get(n)
+            if v is None or v.causality not in ("input", "parameter"):
+                problems.append(Problem("", f"{in_path.name} column \"{n}\"", "is not an input of the FMU"))
+            else:
+                drives.append(v)
+    if problems:
+        return problems
+    times = np.asarray(table["time"], dtype=float) if table is not None else None
+
+    def value_at(v, t):
+        col = np.asarray(table[v.name], dtype=float)
+        i = max(int(np.searchsorted(times, t + 1e-12 * max(1.0, abs(t)), side="right")) - 1, 0)
+        if v.type == "Real" and v.variability == "continuous" and i + 1 < len(times) and times[i + 1] > times[i]:
+            w = (t - times[i]) / (times[i + 1] - times[i])
+            return float(col[i] + w * (col[i + 1] - col[i]))
+        return float(col[i]) if v.type == "Real" else int(col[i])
+
+    def apply(inst, t):
+        for v in drives:
+            expect_ok(inst, inst.set(v.type, [v.vr], [value_at(v, t)]))
+
+    def sample(inst):
+        row = []
+        for n in names:
+            v = by_name[n]
+            status, values = inst.get(v.type, [v.vr])
+            expect_ok(inst, status)
+            row.append(values[0])
+        return row
+
+    steps = int(round((stop - t0) / h))
+    inst = ctx.instance("cross-check")
+    rows = []
+    try:
+        if not inst.instantiate():
+            raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
+        expect_ok(inst, inst.setup_experiment(t0, stop))
+        expect_ok(inst, inst.enter_initialization_mode())
+        apply(inst, t0)
+        expect_ok(inst, inst.exit_initialization_mode())
+        rows.append([t0, *sample(inst)])
+        for i in range(steps):
+            t = t0 + i * h
+            apply(inst, t)
+            expect_ok(inst, inst.do_step(t, h))
+            rows.append([t0 + (i + 1) * h, *sample(inst)])
+        expect_ok(inst, inst.terminate())
+    finally:
+        _close(inst)
+    result = np.array([tuple(r) for r in rows], dtype=[("time", float)] + [(n, float) for n in names])
+    rel_out = validate_result(result, reference.copy(), stop_time=stop)
+    if rel_out > 0:
+        worst = []
+        for n in names:
+            *_, outliers = validate_signal(t=result["time"], y=result[n], t_ref=reference["time"].copy(),
+                                           y_ref=reference[n])
+            if np.any(outliers):
+                worst.append(f"{n} ({100 * np.mean(outliers):.1f}% outside)")
+        source = f" driven by {in_path.name}" if in_path else ""
+        problems.append(Problem("", f"{ref_path.name} vs. the run{source} (t = {t0:g} .. {stop:g} s, step {h:g} s)",
+                                f"{100 * rel_out:.1f}% of the samples lie outside fmpy's validate_result band "
+                                f"around the reference: {', '.join(worst) or 'result too short'}"))
+    return problems
+
+
+def check_do_step_before_initialization(ctx: Context) -> list[Problem]:
+    t0, _, h = ctx.experiment
+    inst = ctx.instance("early-step")
+    try:
+        if not inst.instantiate():
+            raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
+        p = expect_error(inst, inst.do_step(t0, h), "fmi2DoStep before initialization (right after fmi2Instantiate)")
+    finally:
+        _close(inst)
+    return [p] if p else []
+
+
+def check_exit_initialization_twice(ctx: Context) -> list[Problem]:
+    inst = ctx.instance("exit-twice")
+    try:
+        start(ctx, inst)
+        p = expect_error(inst, inst.exit_initialization_mode(), "a second fmi2ExitInitializationMode")
+    finally:
+        _close(inst)
+    return [p] if p else []
+
+
+def check_terminate_twice(ctx: Context) -> list[Problem]:
+    _, _, h = ctx.experiment
+    inst = ctx.instance("terminate-twice")
+    try:
+        start(ctx, inst)
+        run_steps(ctx, inst, 0, 1, h)
+        expect_ok(inst, inst.terminate())
+        p = expect_error(inst, inst.terminate(), "a second fmi2Terminate")
+    finally:
+        _close(inst)
+    return [p] if p else []
+
+
+def check_nan_input(ctx: Context) -> list[Problem]:
+    """Setting NaN to each Real input must be refused by fmi2SetReal or by the following fmi2DoStep."""
+    inputs = ctx.real_inputs
+    if not inputs:
+        raise Skip("no Real input")
+    t0, _, h = ctx.experiment
+    problems = []
+    for v in inputs[:MAX_NAN_INPUTS]:
+        inst = ctx.instance(f"nan-{v.name}")
+        try:
+            start(ctx, inst)
+            if inst.set("Real", [v.vr], [math.nan]) >= ERROR:
+                continue
+            set_call = inst.last
+            if inst.do_step(t0, h) >= ERROR:
+                continue
+            after = ""
+            try:
+                observe(ctx, inst)
+            except Failed as e:
+                after = f"; afterwards {e.message.split(' after')[0]}"
+            problems.append(Problem("", set_call, f"the NaN input {v.name} was accepted: fmi2SetReal and the "
+                                    f"following fmi2DoStep returned no error (one of them must return fmi2Error "
+                                    f"or fmi2Fatal){after}"))
+        finally:
+            _close(inst)
+    return problems
+
+
+def check_non_positive_step(ctx: Context) -> list[Problem]:
+    t0, _, h = ctx.experiment
+    problems = []
+    for bad in (0.0, -h):
+        inst = ctx.instance("bad-step")
+        try:
+            start(ctx, inst)
+            run_steps(ctx, inst, 0, 1, h)
+            p = expect_error(inst, inst.do_step(t0 + h, bad), f"fmi2DoStep with communicationStepSize = {bad!r}")
+            if p:
+                problems.append(p)
+        finally:
+            _close(inst)
+    return problems
+
+
+def check_state_round_trip(ctx: Context) -> list[Problem]:
+    """fmi2GetFMUstate, run on, fmi2SetFMUstate, run again: the two runs are identical bit for bit."""
+    if not ctx.info.flags.get("canGetAndSetFMUstate"):
+        raise Skip('canGetAndSetFMUstate is not "true"')
+    _, _, h = ctx.experiment
+    drive = excitation(ctx)
+    inst = ctx.instance("state")
+    problems = []
+    try:
+        start(ctx, inst)
+        run_steps(ctx, inst, 0, WARM_UP, h, drive)
+        status, state = inst.get_state()
+        expect_ok(inst, status)
+        saved = observe(ctx, inst)
+        first = run_steps(ctx, inst, WARM_UP, COMPARE, h, drive)
+        expect_ok(inst, inst.set_state(state))
+        set_call = inst.last
+        restored = observe(ctx, inst)
+        if _bits(restored) != _bits(saved):
+            problems.append(Problem("", set_call, f"after restoring, the outputs are {list(restored)}, "
+                                    f"not the saved {list(saved)}"))
+        second = run_steps(ctx, inst, WARM_UP, COMPARE, h, drive)
+        diff = first_difference(ctx, first, second, WARM_UP, h)
+        if diff:
+            problems.append(Problem("", set_call, f"the run after fmi2SetFMUstate differs from the run after "
+                                    f"fmi2GetFMUstate (bit for bit): {diff}"))
+        expect_ok(inst, inst.free_state(state))
+    finally:
+        _close(inst)
+    return problems
+
+
+def check_state_serialization(ctx: Context) -> list[Problem]:
+    """Serialise a state, run on, deserialise it (here and into a second instance): identical runs."""
+    if not ctx.info.flags.get("canSerializeFMUstate"):
+        raise Skip('canSerializeFMUstate is not "true"')
+    _, _, h = ctx.experiment
+    drive = excitation(ctx)
+    inst, other = ctx.instance("serialize"), ctx.instance("deserialize")
+    problems = []
+    try:
+        start(ctx, inst)
+        run_steps(ctx, inst, 0, WARM_UP, h, drive)
+        status, state = inst.get_state()
+        expect_ok(inst, status)
+        status, data = inst.serialize(state)
+        expect_ok(inst, status)
+        if not data:
+            raise Failed(inst.last, "the serialized FMU state is empty (fmi2SerializedFMUstateSize gave 0)")
+        expect_ok(inst, inst.free_state(state))
+        first = run_steps(ctx, inst, WARM_UP, COMPARE, h, drive)
+        for target in (inst, other):
+            if target is other:
+                start(ctx, other)
+            status, restored = target.deserialize(data)
+            expect_ok(target, status)
+            expect_ok(target, target.set_state(restored))
+            set_call = target.last
+            again = run_steps(ctx, target, WARM_UP, COMPARE, h, drive)
+            diff = first_difference(ctx, first, again, WARM_UP, h)
+            if diff:
+                where = "the same instance" if target is inst else "a second instance"
+                problems.append(Problem("", set_call, f"the run after fmi2DeSerializeFMUstate into {where} differs "
+                                        f"from the run after serialising (bit for bit): {diff}"))
+            expect_ok(target, target.free_state(restored))
+    finally:
+        _close(other)
+        _close(inst)
+    return problems
+
+
+def check_reset(ctx: Context) -> list[Problem]:
+    """A run, fmi2Reset (in step mode, and after fmi2Terminate), the same run: identical results."""
+    _, _, h = ctx.experiment
+    drive = excitation(ctx)
+    inst = ctx.instance("reset")
+    problems = []
+    try:
+        start(ctx, inst)
+        first = [observe(ctx, inst)] + run_steps(ctx, inst, 0, SHORT_RUN, h, drive)
+        for terminate in (False, True):
+            if terminate:
+                expect_ok(inst, inst.terminate())
+            expect_ok(inst, inst.reset())
+            reset_call = inst.last
+            start(ctx, inst, instantiate=False)
+            again = [observe(ctx, inst)] + run_steps(ctx, inst, 0, SHORT_RUN, h, drive)
+            diff = first_difference(ctx, first, again, -1, h)
+            if diff:
+                problems.append(Problem("", reset_call, f"the run after fmi2Reset"
+                                        f"{' (after fmi2Terminate)' if terminate else ' (in step mode)'} differs "
+                                        f"from the first run: {diff}"))
+    finally:
+        _close(inst)
+    return problems
+
+
+def check_two_instances(ctx: Context) -> list[Problem]:
+    """Two instances stepped in turn, with different inputs, give what each gives alone."""
+    if ctx.info.flags.get("canBeInstantiatedOnlyOncePerProcess"):
+        raise Skip('canBeInstantiatedOnlyOncePerProcess is "true"')
+    _, _, h = ctx.experiment
+    drives = {"a": excitation(ctx, 0.0), "b": excitation(ctx, 2.0)}
+    together = {"a": [], "b": []}
+    a, b = ctx.instance("a"), ctx.instance("b")
+    try:
+        start(ctx, a)
+        start(ctx, b)
+        for i in range(SHORT_RUN + LAG):
+            if i < SHORT_RUN:
+                together["a"] += run_steps(ctx, a, i, 1, h, drives["a"])
+            if i >= LAG:
+                together["b"] += run_steps(ctx, b, i - LAG, 1, h, drives["b"])
+    finally:
+        _close(b)
+        _close(a)
+    problems = []
+    for name in ("a", "b"):
+        alone = ctx.instance(f"{name}-alone")
+        try:
+            start(ctx, alone)
+            solo = run_steps(ctx, alone, 0, SHORT_RUN, h, drives[name])
+        finally:
+            _close(alone)
+        diff = first_difference(ctx, solo, together[name], 0, h)
+        if diff:
+            problems.append(Problem("", f"instance '{name}' stepped in turn with instance "
+                                    f"'{'b' if name == 'a' else 'a'}' (fmi2DoStep, step {h!r})",
+                                    f"differs from the same run alone: {diff}"))
+    return problems
+
+
+def check_variable_steps(ctx: Context) -> list[Problem]:
+    """Varying communication steps (0.1 h .. 3 h) run with fmi2OK and finite outputs."""
+    if not ctx.info.flags.get("canHandleVariableCommunicationStepSize"):
+        raise Skip('canHandleVariableCommunicationStepSize is not "true"')
+    t0, stop, h = ctx.experiment
+    end = min(stop, t0 + SHORT_RUN * h)
+    drive = excitation(ctx)
+    inst = ctx.instance("variable-steps")
+    try:
+        start(ctx, inst)
+        t, i = t0, 0
+        while t < end - 1e-12 * max(1.0, abs(end)):
+            dt = min(VARIABLE_STEPS[i % len(VARIABLE_STEPS)] * h, end - t)
+            if drive is not None:
+                expect_ok(inst, inst.set("Real", drive.vrs, drive(i)))
+            expect_ok(inst, inst.do_step(t, dt))
+            observe(ctx, inst, after=inst.last)
+            t, i = t + dt, i + 1
+        expect_ok(inst, inst.terminate())
+    finally:
+        _close(inst)
+    return []
+
+
+def binary_exports(ctx: Context) -> list[str]:
+    """The fmi2 functions the loaded binary offers (for binaries whose symbols cannot be read statically)."""
+    from .static import CORE_FUNCTIONS, FLAG_FUNCTIONS
+
+    names = set(CORE_FUNCTIONS) | {f for fs in FLAG_FUNCTIONS.values() for f in fs} | {"fmi2GetRealOutputDerivatives"}
+    return sorted(n for n in names if hasattr(ctx.lib.dll, n))
+
+
+# check name -> function, in report order
+CHECKS = {
+    "run.default-experiment": check_default_experiment_run,
+    "run.cross-check": check_cross_check,
+    "sequence.do-step-before-initialization": check_do_step_before_initialization,
+    "sequence.exit-initialization-twice": check_exit_initialization_twice,
+    "sequence.terminate-twice": check_terminate_twice,
+    "input.nan": check_nan_input,
+    "step.non-positive": check_non_positive_step,
+    "state.get-set": check_state_round_trip,
+    "state.serialize": check_state_serialization,
+    "reset.same-run": check_reset,
+    "instances.independent": check_two_instances,
+    "step.variable": check_variable_steps,
+}

@@ -1,0 +1,182 @@
+"""Run the whole suite on one FMU: static checks here, each dynamic check in a child process.
+
+A child that dies on a signal, exits without a result or does not finish within the
+timeout is a problem of that check, located at the FMI call it was making (from its
+trace file). Children run a few at a time; the report lists checks in a fixed order.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from .dynamic import CHECKS
+from .model import ModelError, read_model_info
+from .report import CheckResult, Problem, Report
+from .static import check_binary, platform_binary, static_checks
+
+DEFAULT_TIMEOUT = 60.0
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder holding cosim/
+
+
+class UsageError(ValueError):
+    """Not something this suite can check (missing file, not a zip, not FMI 2.0 co-simulation)."""
+
+
+def _extract(fmu: Path, dest: Path) -> list[Problem]:
+    problems = []
+    with zipfile.ZipFile(fmu) as z:
+        for member in z.infolist():
+            name = member.filename
+            if name.startswith(("/", "\\")) or ".." in Path(name).parts:
+                problems.append(Problem("fmu.archive", name, "the path leaves the FMU's folder; not extracted"))
+                continue
+            z.extract(member, dest)
+    return problems
+
+
+def _cross_check_options(fmu: Path, info, input_csv, reference_csv) -> dict:
+    from fmpy.util import read_ref_opt_file
+
+    stem = fmu.stem
+    ref = Path(reference_csv) if reference_csv else fmu.with_name(f"{stem}_ref.csv")
+    inp = Path(input_csv) if input_csv else fmu.with_name(f"{stem}_in.csv")
+    if not ref.is_file():
+        return {"cross_check_note": f"no {ref.name} beside the FMU (give --reference)"}
+    opt_file = ref.with_name(ref.name[:-len("_ref.csv")] + "_ref.opt") if ref.name.endswith("_ref.csv") else None
+    de = info.default_experiment or {}
+    start, stop, step = de.get("startTime") or 0.0, de.get("stopTime"), de.get("stepSize")
+    if opt_file is not None and opt_file.is_file():
+        try:
+            opt = read_ref_opt_file(str(opt_file))
+        except Exception as e:  # fmpy raises a bare Exception on a bad .opt file
+            return {"cross_check_problem": (opt_file.name, str(e))}
+        start, stop, step = opt["StartTime"], opt["StopTime"], opt["StepSize"]
+    if stop is None or not step or step <= 0:
+        return {"cross_check_problem": (opt_file.name if opt_file else ref.name,
+                                        "no StopTime and StepSize > 0 (neither a _ref.opt file nor the "
+                                        "DefaultExperiment gives them)")}
+    return {"cross_check": {"reference": str(ref.resolve()), "input": str(inp.resolve()) if inp.is_file() else None,
+                            "start": start, "stop": stop, "step": step}}
+
+
+def _last_call(trace: Path) -> str:
+    try:
+        lines = trace.read_text(errors="replace").splitlines()
+    except OSError:
+        lines = []
+    return lines[-1] if lines else "before its first FMI call"
+
+
+def _run_child(check: str, work: Path, timeout: float) -> CheckResult:
+    """One check in a child process; a crash, a hang or a lost result are problems."""
+    result_file, trace = work / f"{check}.result.json", work / f"{check}.trace"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(PACKAGE_ROOT), os.environ.get("PYTHONPATH")])))
+    cmd = [sys.executable, "-m", "cosim.compliance.child", check, str(work / "config.json"), str(result_file), str(trace)]
+    began = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=work, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    r = CheckResult(check)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # the child's own process group (start_new_session)
+        proc.communicate()
+        r.problems.append(Problem(check, f"during {_last_call(trace)}",
+                                  f"no answer after {timeout:g} s: the FMU hangs (the process was killed)"))
+        r.seconds = time.monotonic() - began
+        return r
+    r.seconds = time.monotonic() - began
+    if proc.returncode < 0:
+        try:
+            name = signal.Signals(-proc.returncode).name
+        except ValueError:
+            name = f"signal {-proc.returncode}"
+        r.problems.append(Problem(check, f"during {_last_call(trace)}", f"the FMU crashed the process ({name})"))
+        return r
+    if not result_file.is_file():
+        tail = (err.decode(errors="replace").strip().splitlines() or ["no output"])[-1]
+        r.problems.append(Problem(check, f"during {_last_call(trace)}",
+                                  f"the process exited with status {proc.returncode} without a result: {tail}"))
+        return r
+    data = json.loads(result_file.read_text())
+    r.skipped, r.note = data.get("skipped", False), data.get("note", "")
+    r.problems = [Problem(check, p["location"], p["message"]) for p in data.get("problems", [])]
+    r.exports = data.get("exports")
+    return r
+
+
+def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_TIMEOUT, jobs: int | None = None,
+             max_steps: int = 100_000, only: list[str] | None = None) -> Report:
+    """Check the FMI 2.0 co-simulation FMU ``fmu`` and return the :class:`Report`.
+
+    ``input_csv``/``reference_csv`` default to ``<stem>_in.csv``/``<stem>_ref.csv`` beside
+    the FMU; ``timeout`` is per dynamic check [s]; ``only`` restricts the dynamic checks
+    (by name). Raises :class:`UsageError` for what cannot be checked at all.
+    """
+    fmu = Path(fmu)
+    if not fmu.is_file():
+        raise UsageError(f"{fmu}: no such file")
+    if not zipfile.is_zipfile(fmu):
+        raise UsageError(f"{fmu} is not an FMU (not a zip archive)")
+    for given in (input_csv, reference_csv):
+        if given is not None and not Path(given).is_file():
+            raise UsageError(f"{given}: no such file")
+    unknown = sorted(set(only or ()) - set(CHECKS))
+    if unknown:
+        raise UsageError(f"unknown check {', '.join(unknown)}; the dynamic checks are {', '.join(CHECKS)}")
+    report = Report(str(fmu))
+    with zipfile.ZipFile(fmu) as z:
+        try:
+            xml = z.read("modelDescription.xml")
+        except KeyError:
+            report.results.append(CheckResult("xml.fmpy", [Problem("xml.fmpy", fmu.name, "the FMU has no "
+                                                                   "modelDescription.xml")]))
+            return report
+    try:
+        info = read_model_info(xml)
+    except ModelError as e:
+        report.results.append(CheckResult("xml.fmpy", [Problem("xml.fmpy", "modelDescription.xml", str(e))]))
+        return report
+    if info.fmi_version != "2.0":
+        raise UsageError(f"{fmu} is an FMI {info.fmi_version or '(no fmiVersion)'} FMU; "
+                         f"cosim validate checks FMI 2.0 co-simulation FMUs")
+    if info.model_identifier is None:
+        raise UsageError(f"{fmu} has no <CoSimulation> element (model exchange only); "
+                         f"cosim validate checks FMI 2.0 co-simulation FMUs")
+
+    with tempfile.TemporaryDirectory(prefix="cosim_validate_") as tmp:
+        work = Path(tmp)
+        root = work / "fmu"
+        archive = CheckResult("fmu.archive", _extract(fmu, root))
+        report.results.append(archive)
+        report.results += static_checks(fmu, root, info)
+
+        options = {"max_steps": max_steps, **_cross_check_options(fmu, info, input_csv, reference_csv)}
+        (work / "config.json").write_text(json.dumps({"root": str(root), "info": info.to_dict(), "options": options}))
+        binary = next(r for r in report.results if r.name == "binary.exports")
+        if any("cannot read its exported symbols" in p.message for p in binary.problems):
+            exports = _run_child("binary.exports", work, timeout)
+            if getattr(exports, "exports", None) is not None:
+                report.results[report.results.index(binary)] = check_binary(root, info, set(exports.exports))
+        names = [n for n in CHECKS if not only or n in only]
+        if not platform_binary(root, info).is_file():
+            report.results += [CheckResult(n, skipped=True, note="no binary for this platform") for n in names]
+            return report
+        jobs = jobs or max(2, os.cpu_count() or 1)
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            dynamic = list(pool.map(lambda n: _run_child(n, work, timeout), names))
+        problem = options.get("cross_check_problem")
+        for r in dynamic:
+            if r.name == "run.cross-check" and problem:
+                r.skipped, r.note = False, ""
+                r.problems = [Problem(r.name, problem[0], problem[1])]
+        report.results += dynamic
+    return report

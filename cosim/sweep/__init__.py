@@ -1,0 +1,19 @@
+"""``cosim sweep``: robustness studies over many closed-loop runs, resumable, nothing lost.
+
+:mod:`~cosim.sweep.spec` parses a spec into frozen dataclasses, :mod:`~cosim.sweep.expand`
+turns it into a deterministic list of runs with stable ids, :mod:`~cosim.sweep.pools`
+runs them in a local process pool or on a dask.distributed cluster,
+:mod:`~cosim.sweep.store` records each finished run durably in ``DIR/summary.csv`` and
+:mod:`~cosim.sweep.figures` draws the results.
+"""
+from .driver import Plan, Report, execute, plan
+from .pools import DaskPool, LocalPool, Task, run_one
+from .expand import Run, expand, resolve, run_id
+from .spec import METRICS, Axis, Case, Distribution, FigureSpec, SweepSpec, load_spec, parse_spec
+from .store import SUMMARY, SweepFolder, SweepLocked
+
+__all__ = [
+    "Axis", "Case", "DaskPool", "Distribution", "FigureSpec", "LocalPool", "METRICS", "Plan", "Report", "Run",
+    "SUMMARY", "SweepFolder", "SweepLocked", "SweepSpec", "Task", "execute", "expand", "load_spec", "parse_spec",
+    "plan", "resolve", "run_id", "run_one",
+]

@@ -1,0 +1,125 @@
+"""One invocation of a sweep: plan, check the folder, run what is missing, record, draw."""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .expand import Run, expand, resolve
+from .spec import SweepSpec, load_spec
+from .store import SweepFolder, fingerprint
+
+
+@dataclass
+class Plan:
+    """A checked sweep bound to its output folder; nothing has been written yet."""
+
+    spec: SweepSpec
+    runs: tuple[Run, ...]
+    scenarios: list
+    folder: SweepFolder
+    fresh: bool          # the folder is new
+
+
+@dataclass
+class Report:
+    total: int
+    before: int = 0                     # rows already in summary.csv
+    ok: int = 0                         # finished in this invocation
+    failed: int = 0
+    lost: dict = field(default_factory=dict)   # run id -> why its worker was lost
+    interrupted: bool = False
+    figures: list = field(default_factory=list)
+
+    @property
+    def missing(self) -> int:
+        return self.total - self.before - self.ok - self.failed
+
+
+def plan(spec_path: str | Path, out: str | Path) -> Plan:
+    """Parse, expand and resolve the spec, and check ``out`` against it (read-only).
+
+    Raises :class:`~cosim.errors.ScenarioError` for a bad spec, or an ``out`` that holds
+    another sweep.
+    """
+    spec_path = Path(spec_path)
+    spec = load_spec(spec_path)
+    runs = expand(spec)
+    scenarios = resolve(spec, runs)
+    folder = SweepFolder(out, spec, spec_path.read_text(), runs, fingerprint(spec, runs, scenarios))
+    fresh = folder.check()
+    return Plan(spec, runs, scenarios, folder, fresh)
+
+
+def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command: str = "") -> Report:
+    """Run every run of ``p`` that ``summary.csv`` lacks on ``pool``; append each row as it comes.
+
+    ``KeyboardInterrupt`` (Ctrl-C, or SIGTERM turned into it by the CLI) stops the pool and
+    leaves ``summary.csv`` holding every finished run; the report says ``interrupted``.
+    """
+    from .pools import Task
+
+    folder = p.folder
+    done = folder.open(command=command)
+    report = Report(total=len(p.runs), before=sum(1 for r in p.runs if r.run_id in done))
+    try:
+        missing = [(r, s) for r, s in zip(p.runs, p.scenarios) if r.run_id not in done]
+        fmus = _fmus([s for _, s in missing])
+        tasks = [Task(r.run_id, s, p.spec.metrics, fmus.get(s.n) if s.simulation["backend"] != "inprocess" else None)
+                 for r, s in missing]
+        by_id = {r.run_id: r for r, _ in missing}
+        bar = _bar(report, progress)
+        results = pool.results(tasks) if tasks else iter(())
+        try:
+            for outcome in results:
+                if outcome.row is None:
+                    report.lost[outcome.run_id] = outcome.lost
+                    continue
+                run = by_id[outcome.run_id]
+                row = dict(outcome.row, index=run.index, case=run.case, **{k: v for k, v in run.params})
+                folder.append(row)
+                if row["status"] == "ok":
+                    report.ok += 1
+                else:
+                    report.failed += 1
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(failed=report.failed, refresh=False)
+        except KeyboardInterrupt:
+            report.interrupted = True
+        finally:
+            close = getattr(results, "close", None)
+            if close is not None:
+                try:
+                    close()
+                except KeyboardInterrupt:  # a second Ctrl-C while the pool stops
+                    report.interrupted = True
+            if bar is not None:
+                bar.close()
+        if figures and not report.interrupted:
+            from .figures import make_figures
+
+            report.figures = make_figures(p.spec, list(folder.read_rows().values()), folder.out)
+    finally:
+        folder.close()
+    return report
+
+
+def _fmus(scenarios) -> dict:
+    """Build or find the cached FMU once per number of masses, in the parent, before dispatching."""
+    from ..fmu_cache import ensure_fmu
+
+    out = {}
+    for s in scenarios:
+        if s.simulation["backend"] != "inprocess" and s.n not in out:
+            out[s.n] = str(ensure_fmu(s.n))
+    return out
+
+
+def _bar(report: Report, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=report.total, initial=report.before, unit="run", desc="sweep", file=sys.stderr,
+                mininterval=0.5, smoothing=0.1, dynamic_ncols=True)

@@ -1,0 +1,238 @@
+"""Running a sweep's runs: in a local process pool or on a dask.distributed cluster.
+
+Both pools take the same :class:`Task` objects and give back one :class:`Outcome` per
+task as it finishes. A run that raises (diverges, a bad FMU, ...) comes back as a row
+with ``status = "failed"`` and its error; only a lost worker (killed process, broken
+pool, lost cluster) gives an outcome without a row, and that run stays missing, to be
+run again by the next invocation.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import sys
+import time
+import uuid
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+log = logging.getLogger("cosim.sweep")
+
+MAX_POOL_RESTARTS = 3
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a worker needs for one run: the resolved scenario travels, not the spec file."""
+
+    run_id: str
+    scenario: Any
+    metrics: tuple
+    fmu_path: str | None = None
+
+
+@dataclass(frozen=True)
+class Outcome:
+    run_id: str
+    row: dict | None          # None: the worker was lost, the run is still missing
+    lost: str = ""
+
+
+def one_line(e: BaseException, limit: int = 400) -> str:
+    text = f"{type(e).__name__}: {e}".replace("\r", " ").replace("\n", " ")
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
+    """Run one task in this worker process (its own FMU instance) and return its summary row."""
+    from ..master import metrics
+    from ..runner import run_scenario
+
+    begin = time.perf_counter()
+    row = {"run_id": task.run_id, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # overflow warnings of a diverging run: the error says it
+            m = metrics(run_scenario(task.scenario, fmu_path=_fmu_for(task, fmu_blob)))
+        row.update(status="ok", error="")
+        row.update({k: m.get(k) for k in task.metrics})
+    except Exception as e:  # recorded, and the sweep goes on
+        row.update(status="failed", error=one_line(e))
+    row["seconds"] = round(time.perf_counter() - begin, 6)
+    return row
+
+
+def _fmu_for(task: Task, blob: tuple | None) -> str | None:
+    """The FMU this worker uses: the parent's path if it sees it, else the shipped copy, else a build."""
+    if task.scenario.simulation["backend"] == "inprocess":
+        return None
+    if task.fmu_path and Path(task.fmu_path).is_file():
+        return task.fmu_path
+    from ..fmu_cache import cache_dir, ensure_fmu
+
+    if blob is not None:
+        name, data = blob
+        target = cache_dir() / name
+        if not target.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = target.with_name(f".{name}.{os.getpid()}.tmp")
+            tmp.write_bytes(data)
+            os.replace(tmp, target)
+        return str(target)
+    return str(ensure_fmu(task.scenario.n))
+
+
+def _ignore_sigint():
+    """Worker initializer: Ctrl-C reaches the whole process group; only the parent acts on it."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# -- the local process pool ---------------------------------------------------------------
+class LocalPool:
+    """``concurrent.futures.ProcessPoolExecutor`` with ``workers`` processes.
+
+    Workers are forked from a clean forkserver (spawned where there is none), so they hold
+    none of the parent's open files or threads. If a worker process dies, the pool is
+    rebuilt and the runs in flight are submitted again, up to :data:`MAX_POOL_RESTARTS` times.
+    """
+
+    def __init__(self, workers: int):
+        self.workers = workers
+
+    def describe(self) -> str:
+        return f"{self.workers} local worker process{'es' if self.workers != 1 else ''}"
+
+    def _make(self):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        try:
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(["cosim.sweep.pools", "cosim.runner", "cosim.master", "controller",
+                                        "fmpy"])
+        except ValueError:  # pragma: no cover - no forkserver on this platform
+            ctx = mp.get_context("spawn")
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_ignore_sigint)
+
+    def results(self, tasks: list[Task]) -> Iterator[Outcome]:
+        from concurrent.futures import as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        pending = {t.run_id: t for t in tasks}
+        restarts = 0
+        while pending:
+            pool = self._make()
+            broken = ""
+            try:
+                futures = {pool.submit(run_one, t): rid for rid, t in pending.items()}
+                for f in as_completed(futures):
+                    rid = futures[f]
+                    try:
+                        row = f.result()
+                    except BrokenProcessPool as e:
+                        broken = one_line(e)
+                        continue
+                    del pending[rid]
+                    yield Outcome(rid, row)
+            finally:
+                _stop(pool)
+            if pending:
+                restarts += 1
+                if restarts > MAX_POOL_RESTARTS:
+                    for rid in list(pending):
+                        yield Outcome(rid, None, lost=f"worker processes died {restarts} times ({broken})")
+                    return
+                print(f"cosim sweep: a worker process died ({broken}); restarting the pool for the "
+                      f"{len(pending)} runs not done", file=sys.stderr)
+
+    def close(self):
+        pass
+
+
+def _stop(pool) -> None:
+    """Shut the pool down now: drop queued runs and end the worker processes."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(timeout=5)
+        if p.is_alive():  # pragma: no cover - a worker stuck in C code
+            p.kill()
+            p.join(timeout=5)
+
+
+# -- a dask.distributed cluster -----------------------------------------------------------
+class DaskPool:
+    """The same runs on a dask.distributed scheduler, through ``distributed.Client``.
+
+    Each run is one task; dask retries tasks whose worker died on other workers. The
+    parent's FMU is shipped to every worker once, so workers need the project installed
+    but nothing built.
+    """
+
+    def __init__(self, address: str, timeout: float = 10.0):
+        from ..errors import CosimError
+
+        try:
+            from distributed import Client
+        except ImportError:  # pragma: no cover
+            raise CosimError("--scheduler needs dask.distributed: pip install distributed") from None
+        self.address = address
+        try:
+            self.client = Client(address, timeout=f"{timeout}s", set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            raise CosimError(f"--scheduler {address}: cannot reach a dask scheduler ({one_line(e)})") from None
+
+    def describe(self) -> str:
+        info = self.client.scheduler_info()
+        workers = info.get("workers", {})
+        threads = sum(w.get("nthreads", 1) for w in workers.values())
+        return f"dask scheduler {self.address} ({len(workers)} workers, {threads} threads)"
+
+    def results(self, tasks: list[Task]) -> Iterator[Outcome]:
+        from distributed import as_completed
+
+        blobs = {}
+        for t in tasks:
+            if t.fmu_path and t.fmu_path not in blobs:
+                p = Path(t.fmu_path)
+                blobs[t.fmu_path] = self.client.scatter((p.name, p.read_bytes()), broadcast=True, hash=False)
+        token = uuid.uuid4().hex[:8]
+        futures = {}
+        for t in tasks:
+            f = self.client.submit(run_one, t, blobs.get(t.fmu_path), key=f"cosim-run-{t.run_id}-{token}",
+                                   pure=False)
+            futures[f] = t.run_id
+        try:
+            for f in as_completed(futures):
+                rid = futures[f]
+                if f.status == "finished":
+                    try:
+                        yield Outcome(rid, f.result())
+                        continue
+                    except Exception as e:  # lost between status and result
+                        yield Outcome(rid, None, lost=one_line(e))
+                        continue
+                try:
+                    exc = f.exception()
+                    reason = one_line(exc) if exc is not None else f.status
+                except Exception as e:  # cancelled
+                    reason = one_line(e)
+                yield Outcome(rid, None, lost=reason)
+        finally:
+            self.client.cancel(list(futures))
+            for b in blobs.values():
+                self.client.cancel(b)
+
+    def close(self):
+        try:
+            self.client.close(timeout=5)
+        except Exception:  # pragma: no cover - the scheduler went away
+            pass
