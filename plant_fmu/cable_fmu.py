@@ -15,6 +15,7 @@ import math
 import os
 from operator import itemgetter
 
+import numpy as np
 from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
@@ -58,6 +59,10 @@ class CableFmu(Fmi2Slave):
         for i in range(n):
             self.par[f"y{i + 1}_start"] = float(y_eq[i])
             self.par[f"v{i + 1}_start"] = 0.0
+        # u and the state live in one array that the FMU's launcher may share (see _share)
+        self._io = np.zeros(1 + 2 * n)
+        self._x = self._io[1:]
+        self._accepting = np.zeros(1, dtype=np.intc)
         self.u = 0.0
         self.d = [0.0] * n
         self._disturbed = False
@@ -92,6 +97,57 @@ class CableFmu(Fmi2Slave):
                                         description=f"external disturbance force on mass {i + 1} (eta)",
                                         getter=lambda i=i: self.d[i],
                                         setter=lambda v, i=i: self._set_input(f"d{i + 1}", v, i)))
+        self.shared = self._share()
+
+    # -- u, the state and the mode live in shared memory -------------------------------
+    @property
+    def u(self):
+        return float(self._io[0])
+
+    @u.setter
+    def u(self, value):
+        self._io[0] = value
+
+    @property
+    def x(self):
+        return self._x
+
+    @x.setter
+    def x(self, values):
+        self._x[:] = values
+
+    @property
+    def mode(self):
+        return self._mode
+
+    @mode.setter
+    def mode(self, value):
+        self._mode = value
+        self._accepting[0] = value not in (TERMINATED, ERROR)
+
+    def _share(self):
+        """Let the FMU's launcher answer fmi2SetReal(u) and fmi2GetReal(y, v) from ``_io``.
+
+        pythonfmu costs about a microsecond per call before this code runs; the launcher
+        (plant_fmu/launcher) serves the plain case of those calls from the shared array and
+        passes everything else (non-finite values, other variables, refused modes) here.
+        Without the launcher (plain pythonfmu binary, or at build time) nothing is shared.
+        """
+        path = os.path.join(self.resources or "", os.pardir, "binaries", "linux64", f"{self.modelName}.so")
+        if not os.path.isfile(path):
+            return False
+        try:
+            import ctypes
+
+            share = ctypes.CDLL(path).cable_launcher_share
+        except (OSError, AttributeError):
+            return False
+        share.restype = ctypes.c_int
+        share.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p]
+        names = ["u"] + [f"y{i + 1}" for i in range(self.n)] + [f"v{i + 1}" for i in range(self.n)]
+        by_name = {v.name: v.value_reference for v in self.vars.values()}
+        vrs = (ctypes.c_uint * len(names))(*[by_name[k] for k in names])
+        return bool(share(self._io.ctypes.data, len(names), ctypes.addressof(vrs), 1, self._accepting.ctypes.data))
 
     # -- variables -----------------------------------------------------------------
     def _register_state(self, name, index, causality, description):
@@ -227,7 +283,7 @@ class CableFmu(Fmi2Slave):
         if not (self.mode == STEPPING and 0.0 < step_size < math.inf
                 and abs(current_time - self.time) <= TIME_TOLERANCE * max(1.0, abs(self.time))):
             return self._refuse_step(current_time, step_size)
-        self.x = self.model.step(self.u, step_size, self.d if self._disturbed else None).tolist()
+        self._x[:] = self.model.step(self._io[0], step_size, self.d if self._disturbed else None)
         self.time = current_time + step_size
         return True
 
@@ -247,7 +303,7 @@ class CableFmu(Fmi2Slave):
     # -- FMU state: everything that determines the future, as exact floats ------------
     def _get_fmu_state(self):
         return {"n": self.n, "mode": self.mode, "time": self.time, "u": self.u, "d": list(self.d),
-                "x": list(self.x), "par": dict(self.par)}
+                "x": self._x.tolist(), "par": dict(self.par)}
 
     def _set_fmu_state(self, state):
         problem = _state_problem(state, self.n)

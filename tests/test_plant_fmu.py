@@ -262,3 +262,27 @@ def test_cross_check_files_match_the_fmu(fmu3):
                        output=["y1", "y2", "y3"])
     assert validate_result(res, ref) == 0
     assert np.max(np.abs(res["y3"] - ref["y3"])) < 1e-9
+
+
+def test_inputs_are_refused_after_terminate_and_read_back_before(harness):
+    # fmi2SetReal(u) and fmi2GetReal take the launcher's shared-memory path in step mode;
+    # the model's mode still decides
+    h = harness()
+    h.start()
+    assert h.set(u=0.25) == 0 and h.get("u") == [0.25]
+    assert h.call("doStep", 0.0, 1e-3) == 0
+    assert h.call("terminate") == 0
+    assert h.set(u=0.5) == FMI_ERROR
+    assert any("u = 0.5 rejected: inputs cannot be set in terminated" in m for m in h.errors())
+    assert h.get("u") == [0.25]
+
+
+def test_inputs_set_before_initialization_are_used(harness):
+    h = harness()
+    assert h.set(u=1.5) == 0
+    h.start()
+    assert h.get("u") == [1.5]
+    p = CableParams()
+    model = CableModel(p, equilibrium(p, 6.0)[0])
+    assert h.call("doStep", 0.0, 1e-2) == 0
+    assert np.array_equal(h.get("y1", "y2", "y3"), model.step(1.5, 1e-2)[:3])

@@ -49,7 +49,7 @@ def _cross_check_options(fmu: Path, info, input_csv, reference_csv) -> dict:
     ref = Path(reference_csv) if reference_csv else fmu.with_name(f"{stem}_ref.csv")
     inp = Path(input_csv) if input_csv else fmu.with_name(f"{stem}_in.csv")
     if not ref.is_file():
-        return {"cross_check_note": f"no {ref.name} beside the FMU (give --reference)"}
+        return {"cross_check_note": f"no {ref.name} beside the FMU; give --reference"}
     opt_file = ref.with_name(ref.name[:-len("_ref.csv")] + "_ref.opt") if ref.name.endswith("_ref.csv") else None
     de = info.default_experiment or {}
     start, stop, step = de.get("startTime") or 0.0, de.get("stopTime"), de.get("stepSize")
@@ -114,12 +114,12 @@ def _run_child(check: str, work: Path, timeout: float) -> CheckResult:
 
 
 def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_TIMEOUT, jobs: int | None = None,
-             max_steps: int = 100_000, only: list[str] | None = None) -> Report:
+             max_steps: int = 100_000, only=None) -> Report:
     """Check the FMI 2.0 co-simulation FMU ``fmu`` and return the :class:`Report`.
 
     ``input_csv``/``reference_csv`` default to ``<stem>_in.csv``/``<stem>_ref.csv`` beside
-    the FMU; ``timeout`` is per dynamic check [s]; ``only`` restricts the dynamic checks
-    (by name). Raises :class:`UsageError` for what cannot be checked at all.
+    the FMU; ``timeout`` is per dynamic check [s]; ``only`` names the dynamic checks to run
+    (``None``: all of them; empty: none). Raises :class:`UsageError` for what cannot be checked at all.
     """
     fmu = Path(fmu)
     if not fmu.is_file():
@@ -166,7 +166,7 @@ def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_T
             exports = _run_child("binary.exports", work, timeout)
             if getattr(exports, "exports", None) is not None:
                 report.results[report.results.index(binary)] = check_binary(root, info, set(exports.exports))
-        names = [n for n in CHECKS if not only or n in only]
+        names = [n for n in CHECKS if only is None or n in only]
         if not platform_binary(root, info).is_file():
             report.results += [CheckResult(n, skipped=True, note="no binary for this platform") for n in names]
             return report

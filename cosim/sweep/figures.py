@@ -101,6 +101,11 @@ def _versus(spec, rows, failed, key, keys, metrics, out: Path) -> Path | None:
     groups = defaultdict(list)
     for r, x in zip(rows, xs):
         groups[tuple(r.get(k, "") for k in others)].append((x, r))
+    if len(groups) > MAX_LINES and len(others) == 1:
+        # one other axis with many values: a line for every few of them, ends included
+        order = sorted(groups, key=lambda g: (_num(g[0]) is None, _num(g[0]) or 0.0, g[0]))
+        pick = sorted({round(i * (len(order) - 1) / (MAX_LINES - 2)) for i in range(MAX_LINES - 1)})
+        groups = {order[i]: groups[order[i]] for i in pick}
     few = len(groups) <= MAX_LINES and all(len(set(x for x, _ in g)) > 1 for g in groups.values()) \
         if numeric else len(groups) <= MAX_LINES
     cats = sorted(set(xs), key=str) if not numeric else None
@@ -154,7 +159,8 @@ def _heatmap(spec, rows, pair, metrics, path: Path) -> Path | None:
     ys = sorted({_num(r.get(ky)) for r in rows} - {None})
     if len(xs) < 2 or len(ys) < 2 or len(xs) * len(ys) > 4000:
         return None
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.6 * len(metrics), 4.6), squeeze=False)
+    size = 1.0 if len(xs) <= 10 else 1.35
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.6 * size * len(metrics), 4.6 * size), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
         cells = defaultdict(list)
         for r in rows:
@@ -169,18 +175,24 @@ def _heatmap(spec, rows, pair, metrics, path: Path) -> Path | None:
             if finite.size and finite.min() > 0 and finite.max() / finite.min() > 10 else None
         im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis", norm=norm)
         fig.colorbar(im, ax=ax, label=_label(metric))
-        if len(xs) * len(ys) <= 150:
+        if len(xs) * len(ys) <= 200:
             for i in range(len(ys)):
                 for j in range(len(xs)):
                     if np.isfinite(Z[i, j]):
-                        ax.text(j, i, f"{Z[i, j]:.2g}", ha="center", va="center", fontsize=6, color="w")
+                        ax.text(j, i, _short(Z[i, j]), ha="center", va="center",
+                                fontsize=6 if len(xs) <= 10 else 5, color="w")
         step_x = max(1, len(xs) // 8)
         step_y = max(1, len(ys) // 8)
-        ax.set_xticks(range(0, len(xs), step_x), [f"{v:g}" for v in xs[::step_x]])
+        ax.set_xticks(range(0, len(xs), step_x), [f"{v:g}" for v in xs[::step_x]], rotation=45, ha="right")
         ax.set_yticks(range(0, len(ys), step_y), [f"{v:g}" for v in ys[::step_y]])
         ax.set(xlabel=kx, ylabel=ky, title=_label(metric))
     fig.suptitle(f"{spec.name}: {kx} x {ky}", fontsize=10)
     return _save(fig, path)
+
+
+def _short(v: float) -> str:
+    """A cell label: 2 significant digits, thousands as k."""
+    return f"{v / 1000:.2g}k" if abs(v) >= 1000 else f"{v:.2g}"
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:

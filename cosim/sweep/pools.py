@@ -85,11 +85,28 @@ def _fmu_for(task: Task, blob: tuple | None) -> str | None:
     return str(ensure_fmu(task.scenario.n))
 
 
-def _ignore_sigint():
-    """Worker initializer: Ctrl-C reaches the whole process group; only the parent acts on it."""
+def _init_worker(parent_pid: int):
+    """Worker initializer: leave Ctrl-C to the parent, and exit if the parent dies.
+
+    Ctrl-C reaches the whole process group; only the parent acts on it (it ends the
+    workers). A parent killed outright (SIGKILL) cannot, so each worker watches it.
+    """
     import signal
+    import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch():
+        while True:
+            time.sleep(0.5)
+            try:
+                os.kill(parent_pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            except PermissionError:  # pragma: no cover - pid reused by another user's process
+                os._exit(1)
+
+    threading.Thread(target=watch, name="cosim-parent-watch", daemon=True).start()
 
 
 # -- the local process pool ---------------------------------------------------------------
@@ -117,7 +134,8 @@ class LocalPool:
                                         "fmpy"])
         except ValueError:  # pragma: no cover - no forkserver on this platform
             ctx = mp.get_context("spawn")
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_ignore_sigint)
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
+                                   initargs=(os.getpid(),))
 
     def results(self, tasks: list[Task]) -> Iterator[Outcome]:
         from concurrent.futures import as_completed
@@ -186,7 +204,7 @@ class DaskPool:
             raise CosimError("--scheduler needs dask.distributed: pip install distributed") from None
         self.address = address
         try:
-            self.client = Client(address, timeout=f"{timeout}s", set_as_default=False)
+            self.client = Client(address, timeout=f"{timeout}s")
         except (OSError, TimeoutError) as e:
             raise CosimError(f"--scheduler {address}: cannot reach a dask scheduler ({one_line(e)})") from None
 

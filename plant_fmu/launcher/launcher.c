@@ -25,6 +25,7 @@
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <math.h>
 #include <limits.h>
 #include <pthread.h>
 #include <stdarg.h>
@@ -69,6 +70,24 @@ typedef struct {
 static Record record;
 static char root_dir[PATH_MAX]; /* the extracted FMU: binaries/ and resources/ live here */
 
+/* --- memory the model shares ------------------------------------------------------------
+ * pythonfmu costs about a microsecond per call before the model's Python runs. The model
+ * may share the array holding its inputs and outputs (cable_launcher_share); the launcher
+ * then answers the plain case of fmi2SetReal (finite values for shared inputs, while the
+ * model accepts inputs) and of fmi2GetReal (shared variables) from that array. Anything
+ * else -- a NaN, an unknown reference, a refused mode -- goes to the model as before, so
+ * that the model's own checks and messages decide. */
+
+#define SHARED_MAX_VR 1024
+
+typedef struct {
+    double *values;         /* the model's array: inputs first */
+    const int *accepting;   /* nonzero while the model accepts inputs */
+    int n_inputs;
+    int on;
+    unsigned short slot[SHARED_MAX_VR]; /* valueReference -> index + 1; 0: not shared */
+} Shared;
+
 /* --- one instance -------------------------------------------------------------------- */
 
 typedef struct {
@@ -82,7 +101,12 @@ typedef struct {
     char **categories;              /* empty: every category */
     fmi2Status worst;               /* worst status the wrapper logged during the current call */
     int dead;                       /* the wrapper returned fmi2Fatal */
+    Shared shared;                  /* memory the model shares, if it did */
 } Launcher;
+
+/* The instance being created (fmi2Instantiate, fmi2Reset hold load_lock meanwhile): the
+ * model's constructor calls cable_launcher_share() from inside that call. */
+static Launcher *attaching;
 
 /* Send one message to the host. The FMI logger takes a printf format: escape '%'. */
 static void emit(const fmi2CallbackFunctions *host, const char *name, fmi2Status status,
@@ -522,8 +546,10 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     }
     if (ok) {
         /* logging on, so that the wrapper hands every message to relay() */
+        attaching = L;
         L->inner = inner.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &L->to_inner,
                                      visible, fmi2True);
+        attaching = NULL;
         if (!L->inner)
             say(functions, name, fmi2Error,
                 "fmi2Instantiate: pythonfmu could not create the model (see the message before). "
@@ -593,6 +619,81 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
     return finish(L, s);
 }
 
+/* Called by the model, from inside fmi2Instantiate or fmi2Reset: returns 1 if sharing is on.
+ * values[k] holds the variable with valueReference vrs[k]; the first n_inputs are inputs. */
+EXPORT int cable_launcher_share(double *values, int n_values, const unsigned *vrs, int n_inputs,
+                                const int *accepting)
+{
+    Launcher *L = attaching;
+    if (!L || L->magic != MAGIC || !values || !vrs || !accepting || n_values <= 0 || n_inputs < 0 ||
+        n_inputs > n_values || n_values >= 0xffff)
+        return 0;
+    for (int k = 0; k < n_values; k++)
+        if (vrs[k] >= SHARED_MAX_VR) return 0;
+    memset(L->shared.slot, 0, sizeof L->shared.slot);
+    for (int k = 0; k < n_values; k++) L->shared.slot[vrs[k]] = (unsigned short)(k + 1);
+    L->shared.values = values;
+    L->shared.accepting = accepting;
+    L->shared.n_inputs = n_inputs;
+    L->shared.on = 1;
+    return 1;
+}
+
+static inline int shared_slot(const Shared *S, fmi2ValueReference vr)
+{
+    return vr < SHARED_MAX_VR ? (int)S->slot[vr] - 1 : -1;
+}
+
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    Launcher *L = c;
+    if (!usable(L, "SetReal")) return fmi2Error;
+    Shared *S = &L->shared;
+    if (S->on && *S->accepting && vr && value) {
+        size_t i;
+        for (i = 0; i < nvr; i++) {
+            int k = shared_slot(S, vr[i]);
+            if (k < 0 || k >= S->n_inputs || !isfinite(value[i])) break;
+        }
+        if (i == nvr) {
+            for (i = 0; i < nvr; i++) S->values[shared_slot(S, vr[i])] = value[i];
+            return fmi2OK;
+        }
+    }
+    return finish(L, inner.SetReal(L->inner, vr, nvr, value));
+}
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    Launcher *L = c;
+    if (!usable(L, "GetReal")) return fmi2Error;
+    Shared *S = &L->shared;
+    if (S->on && vr && value) {
+        size_t i;
+        for (i = 0; i < nvr; i++)
+            if (shared_slot(S, vr[i]) < 0) break;
+        if (i == nvr) {
+            for (i = 0; i < nvr; i++) value[i] = S->values[shared_slot(S, vr[i])];
+            return fmi2OK;
+        }
+    }
+    return finish(L, inner.GetReal(L->inner, vr, nvr, value));
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c)
+{
+    Launcher *L = c;
+    if (!usable(L, "Reset")) return fmi2Error;
+    /* pythonfmu replaces the model object: the old array goes, the new model shares anew */
+    pthread_mutex_lock(&load_lock);
+    L->shared.on = 0;
+    attaching = L;
+    fmi2Status s = inner.Reset(L->inner);
+    attaching = NULL;
+    pthread_mutex_unlock(&load_lock);
+    return finish(L, s);
+}
+
 #define FORWARD(fn, params, args)                 \
     EXPORT fmi2Status fmi2##fn params             \
     {                                             \
@@ -603,4 +704,33 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
             return finish(L, inner.fn args);      \
         }                                         \
     }
-FMI2_STATUS_FUNCTIONS(FORWARD)
+#define FORWARD_UNLESS_OWN(fn, params, args) FORWARD_##fn(fn, params, args)
+#define FORWARD_SetupExperiment FORWARD
+#define FORWARD_EnterInitializationMode FORWARD
+#define FORWARD_ExitInitializationMode FORWARD
+#define FORWARD_Terminate FORWARD
+#define FORWARD_Reset(fn, params, args)
+#define FORWARD_GetReal(fn, params, args)
+#define FORWARD_GetInteger FORWARD
+#define FORWARD_GetBoolean FORWARD
+#define FORWARD_GetString FORWARD
+#define FORWARD_SetReal(fn, params, args)
+#define FORWARD_SetInteger FORWARD
+#define FORWARD_SetBoolean FORWARD
+#define FORWARD_SetString FORWARD
+#define FORWARD_GetFMUstate FORWARD
+#define FORWARD_SetFMUstate FORWARD
+#define FORWARD_FreeFMUstate FORWARD
+#define FORWARD_SerializedFMUstateSize FORWARD
+#define FORWARD_SerializeFMUstate FORWARD
+#define FORWARD_DeSerializeFMUstate FORWARD
+#define FORWARD_GetDirectionalDerivative FORWARD
+#define FORWARD_SetRealInputDerivatives FORWARD
+#define FORWARD_GetRealOutputDerivatives FORWARD
+#define FORWARD_CancelStep FORWARD
+#define FORWARD_GetStatus FORWARD
+#define FORWARD_GetRealStatus FORWARD
+#define FORWARD_GetIntegerStatus FORWARD
+#define FORWARD_GetBooleanStatus FORWARD
+#define FORWARD_GetStringStatus FORWARD
+FMI2_STATUS_FUNCTIONS(FORWARD_UNLESS_OWN)
