@@ -112,7 +112,7 @@ def _summary(m: dict) -> None:
     print(f"  |e| at t = {m['stop_time']:g} s  {m['final_abs_error']:.3e} m")
     print(f"  peak |u|           {m['peak_abs_u']:.3f} N")
     if m.get("u_total_variation_late") is not None:
-        print(f"  TV(u) on [8.5, 10] {m['u_total_variation_late']:.3f} N")
+        print(f"  TV(u) on [8.5, 10] {m['u_total_variation_late']:.3g} N")
     print(f"  loop               {m['loop_seconds']:.3f} s ({m['us_per_step']:.1f} us/step)")
 
 

@@ -74,7 +74,7 @@ def cmd_sweep(args) -> int:
     try:
         todo = len(p.runs)
         print(f"cosim sweep: {p.spec.name}: {todo} runs, on {pool.describe()}, into {args.out}", file=sys.stderr)
-        command = " ".join(["cosim", "sweep", *sys.argv[2:]]) if len(sys.argv) > 2 else ""
+        command = " ".join(["cosim", *sys.argv[1:]])
         report = execute(p, pool, progress=not args.no_progress, figures=not args.no_figures, command=command)
     except ScenarioError as e:
         return _fail(e.problems)

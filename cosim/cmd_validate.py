@@ -22,9 +22,10 @@ Exit status: 0 compliant, 1 not compliant, 2 bad usage (missing file, not FMI 2.
 """
 
 
-def add_parser(sub) -> None:
-    from cosim.compliance import DEFAULT_TIMEOUT
+DEFAULT_TIMEOUT = 60.0  # seconds per dynamic check (cosim.compliance is imported only when the command runs)
 
+
+def add_parser(sub) -> None:
     p = sub.add_parser("validate", help="check an FMI 2.0 co-simulation FMU for compliance",
                        description=VALIDATE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("fmu", help="the FMU file (.fmu)")

@@ -63,6 +63,7 @@ class CableFmu(Fmi2Slave):
         self._io = np.zeros(1 + 2 * n)
         self._x = self._io[1:]
         self._accepting = np.zeros(1, dtype=np.intc)
+        self._ones = np.ones(2 * n)
         self.u = 0.0
         self.d = [0.0] * n
         self._disturbed = False
@@ -283,7 +284,12 @@ class CableFmu(Fmi2Slave):
         if not (self.mode == STEPPING and 0.0 < step_size < math.inf
                 and abs(current_time - self.time) <= TIME_TOLERANCE * max(1.0, abs(self.time))):
             return self._refuse_step(current_time, step_size)
-        self._x[:] = self.model.step(self._io[0], step_size, self.d if self._disturbed else None)
+        x = self.model.step(self._io[0], step_size, self.d if self._disturbed else None)
+        if not math.isfinite(x.dot(self._ones)):  # NaN or overflow anywhere in the state
+            self.model.undo()
+            return self._error(f"fmi2DoStep: communicationStepSize = {step_size!r} with u = {self.u!r} "
+                               f"would leave a non-finite state; the step is refused")
+        self._x[:] = x
         self.time = current_time + step_size
         return True
 

@@ -165,7 +165,9 @@ class ZohStepper:
             key = float(f"{h:.12g}")
             hit = self._cache.get(key)
             if hit is None:
-                hit = np.ascontiguousarray(expm(self._M * key)[: 2 * self.p.n])
+                # an absurd h overflows: the step then sees a non-finite state and refuses it
+                with np.errstate(over="ignore", invalid="ignore"):
+                    hit = np.ascontiguousarray(expm(self._M * key)[: 2 * self.p.n])
             while len(self._cache) >= self.max_cached:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = hit
@@ -254,3 +256,7 @@ class CableModel:
         np.dot(self.stepper.phi(h), z, out=self._xv[nxt])
         self._cur = nxt
         return self._xv[nxt]
+
+    def undo(self) -> None:
+        """Go back to the state before the last :meth:`step` (its buffer is still there)."""
+        self._cur = 1 - self._cur

@@ -286,3 +286,16 @@ def test_inputs_set_before_initialization_are_used(harness):
     model = CableModel(p, equilibrium(p, 6.0)[0])
     assert h.call("doStep", 0.0, 1e-2) == 0
     assert np.array_equal(h.get("y1", "y2", "y3"), model.step(1.5, 1e-2)[:3])
+
+
+@pytest.mark.parametrize("step, u", [(1e200, 0.0), (1e200, 1.0)])
+def test_a_step_that_would_overflow_is_refused_and_changes_nothing(harness, step, u):
+    h = harness()
+    h.start()
+    assert h.set(u=u) == 0
+    before = h.get("y1", "y2", "y3", "v1", "v2", "v3")
+    assert h.call("doStep", 0.0, step) == FMI_ERROR
+    assert any("non-finite state" in m for m in h.errors())
+    assert h.get("y1", "y2", "y3", "v1", "v2", "v3") == before
+    assert h.set(u=0.0) == 0
+    assert h.call("doStep", 0.0, 1e-3) == 0

@@ -129,23 +129,25 @@ def test_an_fmu_whose_do_step_raises_fails_the_run(fmu3, tmp_path):
     (p,) = failed["run.default-experiment"]
     assert p.location.startswith("fmi2DoStep(currentCommunicationPoint=0.0, communicationStepSize=0.001")
     assert re.match(r"returned fmi2(Error|Fatal), expected fmi2OK", p.message)
-    assert "deliberate failure in do_step" in p.message  # what the FMU logged
+    assert "RuntimeError('deliberate failure in do_step')" in p.message  # what the FMU logged
+    assert "\n" not in p.message
 
 
 def test_an_fmu_that_accepts_nan_fails_the_nan_check(fmu3, tmp_path):
     def patch(source: bytes) -> bytes:
-        return _sub(r"        if not math\.isfinite\(value\):\n            return self\._error\(f\"\{name\} = "
-                    r"\{value!r\} rejected: an input force must be finite\"\)\n", "", source.decode()).encode()
+        # drop the input check, and the step's own guard against a non-finite state
+        text = _sub(r"        if not math\.isfinite\(value\):\n            return self\._error\(f\"\{name\} = "
+                    r"\{value!r\} rejected: an input force must be finite\"\)\n", "", source.decode())
+        return _sub(r"if not math\.isfinite\(x\.dot\(self\._ones\)\):", "if False:", text).encode()
 
     broken = _copy(fmu3, tmp_path / "AcceptsNan.fmu", resources__cable_fmu_dot_py=patch)
     report = validate(broken, only=["input.nan"])
     problems = _failed(report)["input.nan"]
-    assert [p.location for p in problems] == [
-        f"fmi2SetReal(vr=[{vr}], value=[nan]) on instance 'nan-{name}'" for vr, name in
-        [(0, "u"), (10, "d1"), (11, "d2"), (12, "d3")]] or len(problems) == 4
-    assert problems[0].location.startswith("fmi2SetReal(vr=[0], value=[nan])")
+    assert [p.location for p in problems] == [  # every Real input: u, d1, d2, d3
+        f"fmi2SetReal(vr=[{vr}], value=[nan]) on instance 'nan-{name}'"
+        for vr, name in [(0, "u"), (17, "d1"), (18, "d2"), (19, "d3")]]
     assert "the NaN input u was accepted" in problems[0].message
-    assert "y1 = nan" in problems[0].message
+    assert "afterwards y1 = nan" in problems[0].message
 
 
 def test_usage_errors_are_one_line_and_status_2(fmu3, tmp_path, capsys):
@@ -222,7 +224,7 @@ def test_a_third_party_c_fmu_passes_every_check(first_order, capsys):
 
 def test_a_wrong_reference_fails_the_cross_check(first_order, tmp_path):
     fmu = shutil.copy(first_order, tmp_path / "FirstOrder.fmu")
-    _write_cross_check(tmp_path, K=2.2)
+    _write_cross_check(tmp_path, K=3.0)  # fmpy's band is 10% of the range wide
     (p,) = _failed(validate(fmu, only=["run.cross-check"]))["run.cross-check"]
     assert p.location == "FirstOrder_ref.csv vs. the run driven by FirstOrder_in.csv (t = 0 .. 5 s, step 0.01 s)"
     assert "outside fmpy's validate_result band around the reference: y (" in p.message

@@ -43,7 +43,7 @@ def run(check: str, config: dict, trace_fd: int | None) -> dict:
         problems = [Problem(check, e.location, e.message)]
     except AttributeError as e:  # a function missing from the binary
         return {"problems": [{"check": check, "location": lib.path.name, "message": f"cannot call: {e}"}]}
-    return {"problems": [dict(asdict(p), check=check) for p in problems]}
+    return {"problems": [dict(asdict(p), check=check) for p in problems], "note": ctx.note}
 
 
 def main(argv=None) -> int:

@@ -2,7 +2,8 @@
 
 They run in a child process (``child.py``), one check per process, so that an FMU that
 crashes or hangs takes only that check down; ``suite.py`` reports that as a problem.
-Every location is the FMI call, with its arguments, at which the problem showed.
+Every location is the FMI call, with its arguments, at which the problem showed; the
+child fills in the check's name.
 """
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ class Context:
     root: Path
     lib: Library
     options: dict
+    note: str = ""  # shown beside a check that ran but did less than its full job
 
     def instance(self, name: str = "instance") -> Instance:
         return Instance(self.lib, self.info.guid, self.root / "resources", name)
@@ -68,6 +70,11 @@ class Context:
             if vs:
                 groups.append(("Real", [v.vr for v in vs], [v.name for v in vs]))
         return groups
+
+    @property
+    def once(self) -> bool:
+        """The FMU may be instantiated only once per process: checks use a single instance."""
+        return bool(self.info.flags.get("canBeInstantiatedOnlyOncePerProcess"))
 
     @property
     def real_inputs(self):
@@ -167,16 +174,14 @@ def first_difference(ctx: Context, a: list[tuple], b: list[tuple], first: int, h
     return None
 
 
-def _close(inst: Instance) -> None:
-    inst.free_instance()
-
-
 # -- the checks --------------------------------------------------------------------------------
 def check_default_experiment_run(ctx: Context) -> list[Problem]:
     """A plain run of the DefaultExperiment: every call fmi2OK, every output finite, then terminate."""
     t0, stop, h = ctx.experiment
     steps = int(round((stop - t0) / h))
     cap = int(ctx.options.get("max_steps", 100_000))
+    if steps > cap:
+        ctx.note = f"the first {cap} of {steps} steps"
     inst = ctx.instance("plain")
     try:
         start(ctx, inst)
@@ -184,7 +189,7 @@ def check_default_experiment_run(ctx: Context) -> list[Problem]:
         run_steps(ctx, inst, 0, min(steps, cap), h)
         expect_ok(inst, inst.terminate())
     finally:
-        _close(inst)
+        inst.free_instance()
     return []
 
 
@@ -207,18 +212,20 @@ def check_cross_check(ctx: Context) -> list[Problem]:
         if n not in by_name:
             problems.append(Problem("", f"{ref_path.name} column \"{n}\"", "is not a variable of the FMU"))
     names = [n for n in names if n in by_name]
-    table, drives = None, []
+    table, drives, parameters = None, [], []
     if in_path is not None:
         table = read_csv(str(in_path))
         for n in table.dtype.names[1:]:
             v = by_name.get(n)
-            if v is None or v.causality not in ("input", "parameter"):
-                problems.append(Problem("", f"{in_path.name} column \"{n}\"", "is not an input of the FMU"))
-            else:
+            if v is not None and v.causality == "input":
                 drives.append(v)
+            elif v is not None and v.causality == "parameter":
+                parameters.append(v)  # set once, in initialization mode
+            else:
+                problems.append(Problem("", f"{in_path.name} column \"{n}\"", "is not an input of the FMU"))
     if problems:
         return problems
-    times = np.asarray(table["time"], dtype=float) if table is not None else None
+    times = np.asarray(table[table.dtype.names[0]], dtype=float) if table is not None else None
 
     def value_at(v, t):
         col = np.asarray(table[v.name], dtype=float)
@@ -228,8 +235,8 @@ def check_cross_check(ctx: Context) -> list[Problem]:
             return float(col[i] + w * (col[i + 1] - col[i]))
         return float(col[i]) if v.type == "Real" else int(col[i])
 
-    def apply(inst, t):
-        for v in drives:
+    def apply(inst, t, variables=drives):
+        for v in variables:
             expect_ok(inst, inst.set(v.type, [v.vr], [value_at(v, t)]))
 
     def sample(inst):
@@ -249,7 +256,7 @@ def check_cross_check(ctx: Context) -> list[Problem]:
             raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
         expect_ok(inst, inst.setup_experiment(t0, stop))
         expect_ok(inst, inst.enter_initialization_mode())
-        apply(inst, t0)
+        apply(inst, t0, parameters + drives)
         expect_ok(inst, inst.exit_initialization_mode())
         rows.append([t0, *sample(inst)])
         for i in range(steps):
@@ -259,13 +266,14 @@ def check_cross_check(ctx: Context) -> list[Problem]:
             rows.append([t0 + (i + 1) * h, *sample(inst)])
         expect_ok(inst, inst.terminate())
     finally:
-        _close(inst)
+        inst.free_instance()
     result = np.array([tuple(r) for r in rows], dtype=[("time", float)] + [(n, float) for n in names])
     rel_out = validate_result(result, reference.copy(), stop_time=stop)
     if rel_out > 0:
         worst = []
+        t_ref = reference[reference.dtype.names[0]]
         for n in names:
-            *_, outliers = validate_signal(t=result["time"], y=result[n], t_ref=reference["time"].copy(),
+            *_, outliers = validate_signal(t=result["time"], y=result[n], t_ref=t_ref.copy(),
                                            y_ref=reference[n])
             if np.any(outliers):
                 worst.append(f"{n} ({100 * np.mean(outliers):.1f}% outside)")
@@ -284,7 +292,7 @@ def check_do_step_before_initialization(ctx: Context) -> list[Problem]:
             raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
         p = expect_error(inst, inst.do_step(t0, h), "fmi2DoStep before initialization (right after fmi2Instantiate)")
     finally:
-        _close(inst)
+        inst.free_instance()
     return [p] if p else []
 
 
@@ -294,7 +302,7 @@ def check_exit_initialization_twice(ctx: Context) -> list[Problem]:
         start(ctx, inst)
         p = expect_error(inst, inst.exit_initialization_mode(), "a second fmi2ExitInitializationMode")
     finally:
-        _close(inst)
+        inst.free_instance()
     return [p] if p else []
 
 
@@ -307,7 +315,7 @@ def check_terminate_twice(ctx: Context) -> list[Problem]:
         expect_ok(inst, inst.terminate())
         p = expect_error(inst, inst.terminate(), "a second fmi2Terminate")
     finally:
-        _close(inst)
+        inst.free_instance()
     return [p] if p else []
 
 
@@ -318,7 +326,7 @@ def check_nan_input(ctx: Context) -> list[Problem]:
         raise Skip("no Real input")
     t0, _, h = ctx.experiment
     problems = []
-    for v in inputs[:MAX_NAN_INPUTS]:
+    for v in inputs[:1 if ctx.once else MAX_NAN_INPUTS]:
         inst = ctx.instance(f"nan-{v.name}")
         try:
             start(ctx, inst)
@@ -336,14 +344,14 @@ def check_nan_input(ctx: Context) -> list[Problem]:
                                     f"following fmi2DoStep returned no error (one of them must return fmi2Error "
                                     f"or fmi2Fatal){after}"))
         finally:
-            _close(inst)
+            inst.free_instance()
     return problems
 
 
 def check_non_positive_step(ctx: Context) -> list[Problem]:
     t0, _, h = ctx.experiment
     problems = []
-    for bad in (0.0, -h):
+    for bad in (0.0,) if ctx.once else (0.0, -h):
         inst = ctx.instance("bad-step")
         try:
             start(ctx, inst)
@@ -352,7 +360,7 @@ def check_non_positive_step(ctx: Context) -> list[Problem]:
             if p:
                 problems.append(p)
         finally:
-            _close(inst)
+            inst.free_instance()
     return problems
 
 
@@ -384,7 +392,7 @@ def check_state_round_trip(ctx: Context) -> list[Problem]:
                                     f"fmi2GetFMUstate (bit for bit): {diff}"))
         expect_ok(inst, inst.free_state(state))
     finally:
-        _close(inst)
+        inst.free_instance()
     return problems
 
 
@@ -407,7 +415,7 @@ def check_state_serialization(ctx: Context) -> list[Problem]:
             raise Failed(inst.last, "the serialized FMU state is empty (fmi2SerializedFMUstateSize gave 0)")
         expect_ok(inst, inst.free_state(state))
         first = run_steps(ctx, inst, WARM_UP, COMPARE, h, drive)
-        for target in (inst, other):
+        for target in (inst,) if ctx.once else (inst, other):
             if target is other:
                 start(ctx, other)
             status, restored = target.deserialize(data)
@@ -422,8 +430,8 @@ def check_state_serialization(ctx: Context) -> list[Problem]:
                                         f"from the run after serialising (bit for bit): {diff}"))
             expect_ok(target, target.free_state(restored))
     finally:
-        _close(other)
-        _close(inst)
+        other.free_instance()
+        inst.free_instance()
     return problems
 
 
@@ -449,7 +457,7 @@ def check_reset(ctx: Context) -> list[Problem]:
                                         f"{' (after fmi2Terminate)' if terminate else ' (in step mode)'} differs "
                                         f"from the first run: {diff}"))
     finally:
-        _close(inst)
+        inst.free_instance()
     return problems
 
 
@@ -470,8 +478,8 @@ def check_two_instances(ctx: Context) -> list[Problem]:
             if i >= LAG:
                 together["b"] += run_steps(ctx, b, i - LAG, 1, h, drives["b"])
     finally:
-        _close(b)
-        _close(a)
+        b.free_instance()
+        a.free_instance()
     problems = []
     for name in ("a", "b"):
         alone = ctx.instance(f"{name}-alone")
@@ -479,7 +487,7 @@ def check_two_instances(ctx: Context) -> list[Problem]:
             start(ctx, alone)
             solo = run_steps(ctx, alone, 0, SHORT_RUN, h, drives[name])
         finally:
-            _close(alone)
+            alone.free_instance()
         diff = first_difference(ctx, solo, together[name], 0, h)
         if diff:
             problems.append(Problem("", f"instance '{name}' stepped in turn with instance "
@@ -508,7 +516,7 @@ def check_variable_steps(ctx: Context) -> list[Problem]:
             t, i = t + dt, i + 1
         expect_ok(inst, inst.terminate())
     finally:
-        _close(inst)
+        inst.free_instance()
     return []
 
 

@@ -84,7 +84,8 @@ class Instance:
     def logged(self) -> str:
         """What the FMU logged as a warning or worse during the last call, for a problem text."""
         serious = [m for s, m in self.messages[self._mark:] if s >= WARNING]
-        return ("; the FMU logged: " + " | ".join(serious[-3:])) if serious else ""
+        text = " | ".join(" ".join(m.split()) for m in serious[-3:])  # one line, whatever the FMU wrote
+        return f"; the FMU logged: {text}" if serious else ""
 
     def _begin(self, name: str, **args) -> None:
         shown = ", ".join(f"{k}={_fmt(v)}" for k, v in args.items())

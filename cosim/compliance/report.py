@@ -71,7 +71,7 @@ def to_text(report: Report) -> str:
         if r.note:
             head += f" ({r.note})"
         lines.append(head)
-        lines += [f"        {p.location}: {p.message}" for p in r.problems]
+        lines += [" ".join(f"        {p.location}: {p.message}".split("\n")) for p in r.problems]
     lines.append(report.summary())
     return "\n".join(lines) + "\n"
 

@@ -38,7 +38,10 @@ def _extract(fmu: Path, dest: Path) -> list[Problem]:
             if name.startswith(("/", "\\")) or ".." in Path(name).parts:
                 problems.append(Problem("fmu.archive", name, "the path leaves the FMU's folder; not extracted"))
                 continue
-            z.extract(member, dest)
+            try:
+                z.extract(member, dest)
+            except (zipfile.BadZipFile, OSError, EOFError) as e:
+                problems.append(Problem("fmu.archive", name, f"cannot be extracted: {e}"))
     return problems
 
 
@@ -155,8 +158,7 @@ def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_T
     with tempfile.TemporaryDirectory(prefix="cosim_validate_") as tmp:
         work = Path(tmp)
         root = work / "fmu"
-        archive = CheckResult("fmu.archive", _extract(fmu, root))
-        report.results.append(archive)
+        report.results.append(CheckResult("fmu.archive", _extract(fmu, root)))
         report.results += static_checks(fmu, root, info)
 
         options = {"max_steps": max_steps, **_cross_check_options(fmu, info, input_csv, reference_csv)}

@@ -74,13 +74,16 @@ def make_figures(spec, rows: list[dict], out: Path) -> list[Path]:
     metrics = list(dict.fromkeys(metrics))
     paths = []
     keys = list(spec.varied_keys)
-    for key in keys:
-        paths.append(_versus(spec, ok, failed, key, keys, metrics, out))
-    pair = spec.figures.heatmap or _default_heatmap(spec)
+    swept = [a.key for a in (*spec.grid, *spec.random)]  # a case's keys are shown through its label
+    for key in swept:
+        paths.append(_versus(spec, ok, failed, key, swept, metrics, out))
+    if any(isinstance(v, str) for a in spec.grid for v in a.values):
+        paths.append(_variants(spec, ok, metrics, out / "variants.png"))
+    pair = spec.figures.heatmap if spec.figures.heatmap is not None else _default_heatmap(spec)
     if pair:
         paths.append(_heatmap(spec, ok, pair, metrics, out / "heatmap.png"))
-    pair = spec.figures.pareto or (("controller.W", "controller.mu")
-                                   if {"controller.W", "controller.mu"} <= set(keys) else ())
+    pair = spec.figures.pareto if spec.figures.pareto is not None else \
+        (("controller.W", "controller.mu") if {"controller.W", "controller.mu"} <= set(keys) else ())
     if pair and spec.figures.error in spec.metrics and spec.figures.chattering in spec.metrics:
         paths.append(_pareto(spec, ok, pair, out / "pareto.png"))
     return [p for p in paths if p is not None]
@@ -98,6 +101,10 @@ def _versus(spec, rows, failed, key, keys, metrics, out: Path) -> Path | None:
     xs = [_value(r.get(key, "")) for r in rows]
     numeric = all(isinstance(x, float) for x in xs)
     others = [k for k in keys if k != key] + (["case"] if spec.cases else [])
+    if len(others) > 1:
+        # many other keys: one line per combination of the categorical ones (and the case),
+        # the median over the numeric ones (repeats, seeds, ...)
+        others = [k for k in others if k == "case" or any(_num(r.get(k)) is None for r in rows)]
     groups = defaultdict(list)
     for r, x in zip(rows, xs):
         groups[tuple(r.get(k, "") for k in others)].append((x, r))
@@ -232,9 +239,9 @@ def _pareto(spec, rows, pair, path: Path) -> Path | None:
     fig.colorbar(sc, ax=ax, label=pair[0])
     front = pareto_front(pts)
     ax.plot(e[front], c[front], "-", color="gray", lw=1, zorder=0, label="Pareto front")
-    for i in front:
-        ax.annotate(f"{pair[0].split('.')[-1]}={a[i]:g}\n{pair[1].split('.')[-1]}={b[i]:g}", (e[i], c[i]),
-                    fontsize=6, xytext=(4, 4), textcoords="offset points")
+    for j, i in enumerate(front):
+        ax.annotate(f"{pair[0].split('.')[-1]}={a[i]:.3g}, {pair[1].split('.')[-1]}={b[i]:.3g}", (e[i], c[i]),
+                    fontsize=6, xytext=(6, -8 if j % 2 else 4), textcoords="offset points")
     if e.min() > 0 and e.max() / e.min() > 30:
         ax.set_xscale("log")
     if c.min() > 0 and c.max() / c.min() > 30:
@@ -243,4 +250,38 @@ def _pareto(spec, rows, pair, path: Path) -> Path | None:
            title=f"{spec.name}: {pair[0]}-{pair[1]} trade-off (marker size: {pair[1]})")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _variants(spec, rows, metrics, path: Path) -> Path | None:
+    """Each combination of the categorical grid values (e.g. law x estimator) side by side, one colour per case."""
+    plt = _plt()
+    cat = [a.key for a in spec.grid if any(isinstance(v, str) for v in a.values)]
+    combos = sorted({tuple(r.get(k, "") for k in cat) for r in rows})
+    cases = [c.label for c in spec.cases] or [""]
+    height = 0.8 / len(cases)
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 1.2 + 0.32 * len(combos) * len(cases) ** 0.5),
+                             squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        allv = []
+        for ci, case in enumerate(cases):
+            vals = []
+            for combo in combos:
+                vs = [_num(r.get(metric)) for r in rows
+                      if tuple(r.get(k, "") for k in cat) == combo and (not case or r.get("case") == case)]
+                vs = [v for v in vs if v is not None]
+                vals.append(float(np.median(vs)) if vs else np.nan)
+            allv += [v for v in vals if np.isfinite(v)]
+            ax.barh(np.arange(len(combos)) + (ci - (len(cases) - 1) / 2) * height, vals, height=height,
+                    label=case or None)
+        ax.set_yticks(range(len(combos)), [" / ".join(c) for c in combos], fontsize=8)
+        ax.invert_yaxis()
+        if allv and min(allv) > 0 and max(allv) / min(allv) > 30:
+            ax.set_xscale("log")
+        ax.set(xlabel=_label(metric))
+        ax.grid(alpha=0.3, axis="x", which="both")
+        if len(cases) > 1:
+            ax.legend(fontsize=7, loc="best")
+    fig.suptitle(f"{spec.name}: {' x '.join(cat)}" + (" (median over the other keys)" if len(spec.grid) > len(cat)
+                                                      or spec.random else ""), fontsize=10)
     return _save(fig, path)

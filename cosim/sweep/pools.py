@@ -96,14 +96,19 @@ def _init_worker(parent_pid: int):
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
+    import multiprocessing as mp
+
+    parent = mp.parent_process()  # its sentinel is a pipe that ends when the parent exits (also as a zombie)
+
     def watch():
-        while True:
+        if parent is not None:
+            parent.join()
+            os._exit(1)
+        while True:  # pragma: no cover - no sentinel: poll the pid
             time.sleep(0.5)
             try:
                 os.kill(parent_pid, 0)
-            except ProcessLookupError:
-                os._exit(1)
-            except PermissionError:  # pragma: no cover - pid reused by another user's process
+            except OSError:
                 os._exit(1)
 
     threading.Thread(target=watch, name="cosim-parent-watch", daemon=True).start()

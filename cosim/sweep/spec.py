@@ -110,8 +110,8 @@ class FigureSpec:
     metrics on the tracking and chattering axes.
     """
 
-    heatmap: tuple = ()
-    pareto: tuple = ()
+    heatmap: tuple | None = None   # None: the default; (): none
+    pareto: tuple | None = None
     error: str = "max_abs_error_after_transient"
     chattering: str = "u_total_variation_late"
 
@@ -158,7 +158,7 @@ class SweepSpec:
             "monte_carlo": {"samples": self.samples, "seed": self.seed,
                             "param": [{k: v for k, v in vars(d).items() if v is not None} for d in self.random]},
             "metrics": list(self.metrics),
-            "figures": {"heatmap": list(self.figures.heatmap), "pareto": list(self.figures.pareto),
+            "figures": {"heatmap": self.figures.heatmap, "pareto": self.figures.pareto,
                         "error": self.figures.error, "chattering": self.figures.chattering},
         }
 
@@ -277,13 +277,13 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -
     keys = [a.key for a in grid] + [d.key for d in random]
     for k in sorted({k for k in keys if keys.count(k) > 1}):
         problems.append(f"{k}: varied by more than one [[grid]] / [[monte_carlo.param]] entry; vary each key once")
-    if not (cases or grid or random):
+    if not (raw_cases or raw_grid or mc):
         problems.append(f"sweep spec {source}: varies nothing; add a [[grid]], [monte_carlo] or [[case]]")
 
     figures = _figures(_table(data, "figures", problems), metrics, problems)
     varied = [k for c in cases for k, _ in c.set] + keys
     for fig in ("heatmap", "pareto"):
-        for k in getattr(figures, fig):
+        for k in getattr(figures, fig) or ():
             if k not in varied:
                 problems.append(f"figures.{fig}: {k!r} is not varied by this spec; varied: {', '.join(dict.fromkeys(varied))}")
     if problems:
@@ -451,8 +451,10 @@ def _figures(f, metrics, problems) -> FigureSpec:
     for name in ("heatmap", "pareto"):
         if name in f:
             v = f[name]
-            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(k, str) for k in v) and v[0] != v[1]):
-                problems.append(f"figures.{name} must be two different scenario keys, got {v!r}")
+            if v == []:  # no such figure
+                out[name] = ()
+            elif not (isinstance(v, list) and len(v) == 2 and all(isinstance(k, str) for k in v) and v[0] != v[1]):
+                problems.append(f"figures.{name} must be two different scenario keys (or [] for none), got {v!r}")
             else:
                 out[name] = tuple(v)
     for name in ("error", "chattering"):
