@@ -27,6 +27,7 @@ import numpy as np
 
 from plant_fmu.cable_model import CableParams
 
+from .adaptive import AdaptiveFlatness, ChainParameterEstimator
 from .estimators import BackwardDifference, KalmanObserver
 from .flatness import FlatnessModel
 from .smc import (
@@ -81,6 +82,23 @@ class ControllerConfig:
         steady-state Kalman observer.
     fast : bool
         Use the precomputed linear step (default); ``False`` composes the module objects.
+    reach_rate : float
+        ``law = "equivalent"``: ``lambda_r`` [1/s] of the exponential reaching law
+        ``d sigma/dt = -W_r sat(sigma/mu_r) - lambda_r sigma`` (0: the plain variant). It
+        shortens the reaching phase when the plant starts far from its own equilibrium, as a
+        plant that differs from ``model`` does.
+    adaptive : bool
+        ``law = "equivalent"``: rebuild the flatness maps (15)-(21) at every step from online
+        estimates of ``k/m_c`` and ``1/m_c`` (:mod:`controller.adaptive`) instead of
+        ``model``'s values; this removes the steady error of a plant whose mass or stiffness
+        differs from ``model``. Needs a backward-difference estimator.
+    adapt_tau : float
+        ``adaptive``: forgetting time constant [s] of the parameter estimator
+        (:class:`controller.adaptive.ChainParameterEstimator`).
+    adapt_prior : float
+        ``adaptive``: weight of the model's parameters, in samples of data.
+    adapt_clip : float
+        ``adaptive``: estimates stay within ``[model / clip, model * clip]``.
     """
 
     law: str = "boundary_layer"
@@ -99,6 +117,11 @@ class ControllerConfig:
     observer_q: float = 1e-4
     observer_r: float = 1e-6
     fast: bool = True
+    reach_rate: float = 0.0
+    adaptive: bool = False
+    adapt_tau: float = 2.0
+    adapt_prior: float = 10.0
+    adapt_clip: float = 4.0
 
     def problems(self) -> list[str]:
         """Every invalid setting, one message each (empty if valid)."""
@@ -124,6 +147,18 @@ class ControllerConfig:
         positive("mu_r_steps", self.mu_r_steps)
         positive("observer_q", self.observer_q)
         positive("observer_r", self.observer_r)
+        positive("adapt_tau", self.adapt_tau)
+        positive("adapt_prior", self.adapt_prior)
+        positive("reach_rate", self.reach_rate, zero_ok=True)
+        if not (isinstance(self.adapt_clip, (int, float)) and math.isfinite(self.adapt_clip) and self.adapt_clip > 1):
+            out.append(f"controller.adapt_clip must be finite and > 1, got {self.adapt_clip!r}")
+        if self.adaptive is not False and self.adaptive is not True:
+            out.append(f"controller.adaptive must be true or false, got {self.adaptive!r}")
+        elif self.adaptive and self.law != "equivalent":
+            out.append(f"controller.law must be 'equivalent' with adaptive = true, got {self.law!r}")
+        elif self.adaptive and self.estimator == "observer":
+            out.append("controller.estimator must be 'backward1' or 'backward2' with adaptive = true "
+                       "(the observer is built on the nominal model), got 'observer'")
         if self.gains_form in ("printed", "standard"):
             positive("omega", self.omega)
             positive("p", self.p)
@@ -198,7 +233,7 @@ class FlatnessController:
         elif config.law == "boundary_layer":
             self.law = BoundaryLayerLaw(config.W, config.mu, b)
         else:
-            self.law = EquivalentControlLaw(config.W_r, self.mu_r, b)
+            self.law = EquivalentControlLaw(config.W_r, self.mu_r, b, config.reach_rate)
         if config.estimator == "observer":
             self.estimator = KalmanObserver(model, h, config.observer_q, config.observer_r)
         else:
@@ -224,6 +259,10 @@ class FlatnessController:
         self._mu = float(config.mu)
         self._Wr_b = config.W_r / b
         self._mu_r = float(self.mu_r)
+        self._lam_b = float(config.reach_rate) / b
+        self._adapt = None
+        if config.adaptive:
+            self._build_adaptive(ref, c)
         if config.estimator == "observer" and config.fast:
             self._build_observer(P, Q, Pu, Qu)
         elif config.estimator != "observer":
@@ -262,6 +301,20 @@ class FlatnessController:
         self._w = np.zeros(3 * n + 2)
         self._out = np.zeros(m + 2)
 
+    def _build_adaptive(self, ref: np.ndarray, c: np.ndarray) -> None:
+        # sigma = c.F - c.F*;  b u_eq = [F*^(2N) + sum_i c_(i-1) F*^(i)] - delta(F) - sum_i c_(i-1) F^(i)
+        n, cfg = self.n, self.config
+        self._adapt = ChainParameterEstimator(self.model, self.h, cfg.adapt_tau, cfg.adapt_prior, cfg.adapt_clip)
+        self._aflat = AdaptiveFlatness(n, self.model.g)
+        wdot = np.concatenate([[0.0], c[:-1]])
+        self._r_sigma = _rows_dot(ref[:, : 2 * n], c, 0.0)
+        self._r_u = _rows_dot(ref, np.concatenate([wdot, [1.0]]), 0.0)
+        self._c_list = tuple(float(x) for x in c)
+        self._wdot_list = tuple(float(x) for x in wdot)
+        self._Wr = float(cfg.W_r)
+        self._lam_r = float(cfg.reach_rate)
+        self._vel_order = 1 if cfg.estimator == "backward1" else 2
+
     def reset(self, y0: np.ndarray, u0: float = 0.0) -> None:
         """Start a run: the cable is at rest at ``y0`` at ``t0``; ``u0`` is the input held before ``t0``.
 
@@ -275,6 +328,9 @@ class FlatnessController:
         self.u_prev = float(u0)
         self._stage = 0
         self._hist = [None, None]
+        if self._adapt is not None:
+            self._adapt.reset(y0, self.u_prev)
+            self._yh = []
         if self.config.estimator == "observer" and self.config.fast:
             w = self._w
             w[: self.n] = y0
@@ -293,6 +349,8 @@ class FlatnessController:
         y : ndarray, shape (N,)
             Measured positions ``y_1..y_N`` at ``t_n``.
         """
+        if self._adapt is not None:
+            return self._step_adaptive(n, y)
         if not self.config.fast:
             return self._step_general(n, y)
         if self.config.estimator == "observer":
@@ -339,9 +397,56 @@ class FlatnessController:
         else:
             s = sigma / self._mu_r
             u = u_eq - self._Wr_b * (1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
+            if self._lam_b:
+                u -= self._lam_b * sigma
         self.u_prev = u
         if self._w is not None:
             self._w[2 * self.n] = u
+        return u, sigma
+
+    def _step_adaptive(self, n: int, y) -> tuple[float, float]:
+        """``adaptive = true``: the equivalent-control law on maps at the estimated ``(w, theta)``.
+
+        Setting ``d sigma/dt = -W_r sat(sigma/mu_r) - lambda_r sigma`` (exponential reaching
+        law, ``lambda_r = reach_rate``) in eq. (26) with (21) gives
+
+        .. math::
+
+            u = \\frac{1}{\\hat b}\\Big(F^{*(2N)} - \\hat\\delta
+                - \\sum_{i=1}^{2N-1} \\kappa_i \\hat e^{(2N-i)}
+                - W_r \\operatorname{sat}(\\hat\\sigma / \\mu_r) - \\lambda_r \\hat\\sigma\\Big),
+
+        with ``F^(i)``, ``delta`` and ``b = w^(N-1) theta`` from
+        :class:`controller.adaptive.AdaptiveFlatness` at the estimate
+        ``(w, theta) = (k/m_c, 1/m_c)`` of :class:`controller.adaptive.ChainParameterEstimator`.
+        """
+        yl = y.tolist()
+        if len(yl) != self.n:
+            raise ValueError(f"y: expected {self.n} positions, got {len(yl)}")
+        # velocities by backward differences (zero at the first sample: rest)
+        yh, ih = self._yh, 1.0 / self.h
+        if not yh:
+            v = [0.0] * self.n
+        elif self._vel_order == 1 or len(yh) < 2:
+            v = [(a - b) * ih for a, b in zip(yl, yh[-1])]
+        else:
+            v = [(1.5 * a - 2.0 * b + 0.5 * c) * ih for a, b, c in zip(yl, yh[-1], yh[-2])]
+        yh.append(yl)
+        if len(yh) > 2:
+            del yh[0]
+        w, theta = self._adapt.update(yl, self.u_prev)
+        af = self._aflat
+        F = af.derivatives(w, yl, v)
+        sigma = -self._r_sigma[n]
+        for a, b in zip(self._c_list, F):
+            sigma += a * b
+        num = self._r_u[n] - af.delta(w, F[0::2])
+        for a, b in zip(self._wdot_list, F):
+            num -= a * b
+        b_hat = af.b(w, theta)
+        s = sigma / self._mu_r
+        u = (num - self._Wr * (1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)) - self._lam_r * sigma) / b_hat
+        self.u_prev = u
         return u, sigma
 
     def _step_general(self, n: int, y) -> tuple[float, float]:
@@ -382,6 +487,15 @@ class FlatnessController:
         if c.law == "equivalent":
             out["W_r"] = c.W_r
             out["mu_r"] = self.mu_r
+            if c.reach_rate:
+                out["reach_rate"] = c.reach_rate
+        if self._adapt is not None:
+            out["adaptive"] = True
+            out["adapt_tau"] = c.adapt_tau
+            out["adapt_prior"] = c.adapt_prior
+            out["adapt_clip"] = c.adapt_clip
+            out["k_over_m_c_estimate"] = self._adapt.w
+            out["m_c_estimate"] = 1.0 / self._adapt.theta
         if c.estimator == "observer":
             out["observer_q"] = c.observer_q
             out["observer_r"] = c.observer_r

@@ -201,17 +201,18 @@ class BoundaryLayerLaw:
 class EquivalentControlLaw:
     """Chattering-reduced law: model-based equivalent control plus a small saturated switching term.
 
-    Setting ``d sigma / dt = -W_r sat(sigma / mu_r)`` in eq. (26) with (21) gives
+    Setting ``d sigma / dt = -W_r sat(sigma / mu_r) - lambda_r sigma`` in eq. (26) with (21) gives
 
     .. math::
 
         u = \\frac{1}{b}\\Big(F^{*(2N)} - \\sum_{j} a_j F^{(2j)} - d
             - \\sum_{i=1}^{2N-1} \\kappa_i e^{(2N-i)}\\Big)
-            - \\frac{1}{b} W_r \\operatorname{sat}(\\sigma / \\mu_r),
+            - \\frac{1}{b} W_r \\operatorname{sat}(\\sigma / \\mu_r) - \\frac{\\lambda_r}{b} \\sigma,
 
     where the first bracket is ``u_eq``; on the reference (``e = 0``) it is the flat
     feedforward, eq. (10). ``mu_r`` should be at least ``W_r h`` so that ``sigma`` does not
-    cross the layer in one sampling step.
+    cross the layer in one sampling step. ``lambda_r = 0`` (the default) is the plain
+    constant-rate reaching law; ``lambda_r > 0`` adds the proportional (exponential) term.
 
     Parameters
     ----------
@@ -219,16 +220,20 @@ class EquivalentControlLaw:
         Switching gain (> 0) and layer width (> 0).
     b : float
         Input gain of eq. (21).
+    reach_rate : float
+        ``lambda_r`` (>= 0), 1/s.
     """
 
     W_r: float
     mu_r: float
     b: float
+    reach_rate: float = 0.0
 
     def __post_init__(self):
         _check_positive("W_r", self.W_r)
         _check_positive("mu_r", self.mu_r)
         _check_positive("b", self.b)
+        _check_positive("reach_rate", self.reach_rate, allow_zero=True)
 
     def switching(self, sigma: float) -> float:
         """``-(1/b) W_r sat(sigma / mu_r)``."""
@@ -236,7 +241,10 @@ class EquivalentControlLaw:
         return -self.W_r / self.b * (1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
 
     def __call__(self, sigma: float, u_eq: float) -> float:
-        return u_eq + self.switching(sigma)
+        u = u_eq + self.switching(sigma)
+        if self.reach_rate:
+            u -= self.reach_rate / self.b * sigma
+        return u
 
 
 def equivalent_control(flat, surface: SlidingSurface, F, F_ref) -> float:

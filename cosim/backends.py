@@ -68,23 +68,22 @@ class FmpyBackend:
             self._in_u = self.fmu.real_port(["u"])
             self._in_all = self.fmu.real_port(["u"] + [f"d{i + 1}" for i in range(n)])
             self._out = self.fmu.real_port([f"y{i + 1}" for i in range(n)] + [f"v{i + 1}" for i in range(n)])
+            self._step_u = self.fmu.stepper(self._in_u, self._out)
+            self._step_all = self.fmu.stepper(self._in_all, self._out)
+            self._u = self._in_u.values
             return self.fmu.get_port(self._out).copy()
         except BaseException:
             self.close()
             raise
 
     def step(self, n, t, h, u, d):
-        fmu = self.fmu
         if d is None:
-            self._in_u.values[0] = u
-            fmu.set_port(self._in_u)
-        else:
-            ud = self._in_all.values
-            ud[0] = u
-            ud[1:] = d
-            fmu.set_port(self._in_all)
-        fmu.do_step(t, h)
-        return fmu.get_port(self._out)
+            self._u[0] = u
+            return self._step_u(t, h)
+        ud = self._in_all.values
+        ud[0] = u
+        ud[1:] = d
+        return self._step_all(t, h)
 
     def close(self):
         if self.fmu is not None:

@@ -64,14 +64,17 @@ class FmuInstance:
             raise CosimError(f"FMU {self.path}: fmi2Instantiate failed ({self.last_message or e})") from None
         self._state = "instantiated"
         self.component = self.slave.component
-        dll = self.slave.dll
+        # the hot calls through PyDLL: ctypes keeps the GIL, so the FMU's Python (pythonfmu,
+        # or the launcher's direct step) does not have to take it back on every call.
+        # fmi2SetReal/fmi2GetReal get prebuilt ctypes arguments and no argtypes, which is
+        # the cheapest call ctypes makes.
+        dll = ctypes.PyDLL(self.slave.dll._name)
+        self._comp = ctypes.c_void_p(self.component)
         self._set_real = dll.fmi2SetReal
         self._get_real = dll.fmi2GetReal
         self._do_step = dll.fmi2DoStep
         self._do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
-        self._do_step.restype = ctypes.c_int
-        for f in (self._set_real, self._get_real):
-            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+        for f in (self._set_real, self._get_real, self._do_step):
             f.restype = ctypes.c_int
 
     # -- logging and status ------------------------------------------------------------
@@ -120,19 +123,45 @@ class FmuInstance:
 
     def set_port(self, port: "RealPort") -> None:
         """fmi2SetReal of ``port.values``."""
-        status = self._set_real(self.component, port.refs_p, port.size, port.values_p)
+        status = self._set_real(self._comp, port.refs_p, port.size, port.values_p)
         if status:
             self._check(status, "fmi2SetReal")
 
     def get_port(self, port: "RealPort") -> np.ndarray:
         """fmi2GetReal into ``port.values`` (returned; reused by the next call)."""
-        status = self._get_real(self.component, port.refs_p, port.size, port.values_p)
+        status = self._get_real(self._comp, port.refs_p, port.size, port.values_p)
         if status:
             self._check(status, "fmi2GetReal")
         return port.values
 
+    def stepper(self, inputs: "RealPort", outputs: "RealPort"):
+        """``step(t, h) -> outputs.values``: set ``inputs.values``, do one step, get the outputs.
+
+        The three calls of a fixed-step master with every lookup bound once; a status
+        other than fmi2OK goes to :meth:`_check` like any other call.
+        """
+        set_real, do_step, get_real, comp = self._set_real, self._do_step, self._get_real, self._comp
+        in_refs, n_in, in_vals = inputs.refs_p, inputs.size, inputs.values_p
+        out_refs, n_out, out_vals = outputs.refs_p, outputs.size, outputs.values_p
+        values = outputs.values
+        check = self._check
+
+        def step(t, h):
+            status = set_real(comp, in_refs, n_in, in_vals)
+            if status:
+                check(status, "fmi2SetReal")
+            status = do_step(comp, t, h, 1)
+            if status:
+                check(status, f"fmi2DoStep(t={t!r}, h={h!r})")
+            status = get_real(comp, out_refs, n_out, out_vals)
+            if status:
+                check(status, "fmi2GetReal")
+            return values
+
+        return step
+
     def do_step(self, t: float, h: float) -> None:
-        status = self._do_step(self.component, t, h, 1)
+        status = self._do_step(self._comp, t, h, 1)
         if status:
             self._check(status, f"fmi2DoStep(t={t!r}, h={h!r})")
 
@@ -163,12 +192,13 @@ class FmuInstance:
 class RealPort:
     """Value references and a value buffer, with their addresses taken once.
 
-    Taking ``ndarray.ctypes.data`` costs about a microsecond, more than the FMI call.
+    Taking ``ndarray.ctypes.data`` costs about a microsecond, more than the FMI call;
+    the addresses and the size are kept as ready ctypes arguments.
     """
 
     def __init__(self, refs):
         self.refs = np.array(refs, dtype=np.uint32)
         self.values = np.zeros(len(self.refs))
-        self.size = len(self.refs)
-        self.refs_p = self.refs.ctypes.data
-        self.values_p = self.values.ctypes.data
+        self.size = ctypes.c_size_t(len(self.refs))
+        self.refs_p = ctypes.c_void_p(self.refs.ctypes.data)
+        self.values_p = ctypes.c_void_p(self.values.ctypes.data)

@@ -59,11 +59,13 @@ class CableFmu(Fmi2Slave):
         for i in range(n):
             self.par[f"y{i + 1}_start"] = float(y_eq[i])
             self.par[f"v{i + 1}_start"] = 0.0
-        # u and the state live in one array that the FMU's launcher may share (see _share)
-        self._io = np.zeros(1 + 2 * n)
-        self._x = self._io[1:]
-        self._accepting = np.zeros(1, dtype=np.intc)
-        self._ones = np.ones(2 * n)
+        # the state and u live in the model's two buffers z = [x, u, d, 1], which the
+        # FMU's launcher may read and write (see _share); _flags = [accepting inputs, current]
+        self._m = m = 2 * n
+        self._bufs = np.zeros((2, 3 * n + 2))
+        self._bufs[:, -1] = 1.0
+        self._flags = np.zeros(2, dtype=np.intc)
+        self._ones = np.ones(m)
         self.u = 0.0
         self.d = [0.0] * n
         self._disturbed = False
@@ -103,19 +105,19 @@ class CableFmu(Fmi2Slave):
     # -- u, the state and the mode live in shared memory -------------------------------
     @property
     def u(self):
-        return float(self._io[0])
+        return float(self._bufs[0, self._m])
 
     @u.setter
     def u(self, value):
-        self._io[0] = value
+        self._bufs[:, self._m] = value  # both buffers: whichever is current holds it
 
     @property
     def x(self):
-        return self._x
+        return self._bufs[self._flags[1], :self._m]
 
     @x.setter
     def x(self, values):
-        self._x[:] = values
+        self._bufs[self._flags[1], :self._m] = values
 
     @property
     def mode(self):
@@ -124,15 +126,17 @@ class CableFmu(Fmi2Slave):
     @mode.setter
     def mode(self, value):
         self._mode = value
-        self._accepting[0] = value not in (TERMINATED, ERROR)
+        self._flags[0] = value not in (TERMINATED, ERROR)
 
     def _share(self):
-        """Let the FMU's launcher answer fmi2SetReal(u) and fmi2GetReal(y, v) from ``_io``.
+        """Let the FMU's launcher answer the plain case of the stepping calls itself.
 
-        pythonfmu costs about a microsecond per call before this code runs; the launcher
-        (plant_fmu/launcher) serves the plain case of those calls from the shared array and
-        passes everything else (non-finite values, other variables, refused modes) here.
-        Without the launcher (plain pythonfmu binary, or at build time) nothing is shared.
+        pythonfmu costs about a microsecond per call before this code runs. The launcher
+        (plant_fmu/launcher) serves fmi2SetReal(u) and fmi2GetReal(y, v) from ``_bufs`` and
+        calls :meth:`_step` directly for fmi2DoStep; whatever that plain case does not
+        cover (non-finite values, other variables, refused modes, a refused step) goes
+        through pythonfmu to this class as before. Without the launcher (plain pythonfmu
+        binary, or at build time) nothing is shared.
         """
         path = os.path.join(self.resources or "", os.pardir, "binaries", "linux64", f"{self.modelName}.so")
         if not os.path.isfile(path):
@@ -144,11 +148,19 @@ class CableFmu(Fmi2Slave):
         except (OSError, AttributeError):
             return False
         share.restype = ctypes.c_int
-        share.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p]
-        names = ["u"] + [f"y{i + 1}" for i in range(self.n)] + [f"v{i + 1}" for i in range(self.n)]
+        share.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p,
+                          ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.py_object]
+        n, m = self.n, self._m
+        names = ["u"] + [f"y{i + 1}" for i in range(n)] + [f"v{i + 1}" for i in range(n)]
+        offsets = [m] + list(range(m))  # where each lives in a buffer z = [y, v, u, d, 1]
         by_name = {v.name: v.value_reference for v in self.vars.values()}
         vrs = (ctypes.c_uint * len(names))(*[by_name[k] for k in names])
-        return bool(share(self._io.ctypes.data, len(names), ctypes.addressof(vrs), 1, self._accepting.ctypes.data))
+        offs = (ctypes.c_int * len(names))(*offsets)
+        flags = self._flags.ctypes.data
+        # the launcher borrows the bound method: keep it alive as long as this instance
+        self._step_ref = self._step
+        return bool(share(self._bufs.ctypes.data, self._bufs.shape[1], flags + self._flags.itemsize, len(names),
+                          ctypes.addressof(vrs), ctypes.addressof(offs), 1, flags, self._step_ref))
 
     # -- variables -----------------------------------------------------------------
     def _register_state(self, name, index, causality, description):
@@ -277,19 +289,36 @@ class CableFmu(Fmi2Slave):
             self.mode = ERROR
             return self._error("invalid parameters: " + "; ".join(problems))
         self._apply_start_values()
-        self.model = CableModel(p, self.x[:self.n], self.x[self.n:])
+        self._start_model(p)
         self.mode = STEPPING
 
     def do_step(self, current_time, step_size):
-        if not (self.mode == STEPPING and 0.0 < step_size < math.inf
-                and abs(current_time - self.time) <= TIME_TOLERANCE * max(1.0, abs(self.time))):
-            return self._refuse_step(current_time, step_size)
-        x = self.model.step(self._io[0], step_size, self.d if self._disturbed else None)
+        return self._step(current_time, step_size) or self._refuse_step(current_time, step_size)
+
+    def _start_model(self, p):
+        x = self.x.copy()
+        self.model = CableModel(p, x[:self.n], x[self.n:], buffers=self._bufs)
+        self._bufs[:, self._m] = self.u  # the model reset its buffers' input entries
+        self._flags[1] = self.model.current
+
+    def _step(self, current_time, step_size):
+        """The step itself; ``False``, with no effect and no message, when it cannot be taken.
+
+        The launcher may call this directly (see :meth:`_share`); :meth:`do_step` adds the
+        message that says why a step was refused.
+        """
+        t = self.time
+        slack = current_time - t
+        scale = t if t > 1.0 else (-t if t < -1.0 else 1.0)
+        if not (self._mode == STEPPING and 0.0 < step_size < math.inf
+                and -TIME_TOLERANCE * scale <= slack <= TIME_TOLERANCE * scale):
+            return False
+        model = self.model
+        x = model.step(None, step_size, self.d if self._disturbed else None)
         if not math.isfinite(x.dot(self._ones)):  # NaN or overflow anywhere in the state
-            self.model.undo()
-            return self._error(f"fmi2DoStep: communicationStepSize = {step_size!r} with u = {self.u!r} "
-                               f"would leave a non-finite state; the step is refused")
-        self._x[:] = x
+            model.undo()
+            return False
+        self._flags[1] = model.current
         self.time = current_time + step_size
         return True
 
@@ -298,8 +327,11 @@ class CableFmu(Fmi2Slave):
             return self._error(f"fmi2DoStep is not allowed in {self.mode}")
         if not (math.isfinite(step_size) and step_size > 0):
             return self._error(f"fmi2DoStep: communicationStepSize = {step_size!r} must be finite and > 0")
-        return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} does not match "
-                           f"the end of the previous step, {self.time!r}")
+        if not abs(current_time - self.time) <= TIME_TOLERANCE * max(1.0, abs(self.time)):
+            return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} does not match "
+                               f"the end of the previous step, {self.time!r}")
+        return self._error(f"fmi2DoStep: communicationStepSize = {step_size!r} with u = {self.u!r} "
+                           f"would leave a non-finite state; the step is refused")
 
     def terminate(self):
         if self.mode not in (INITIALIZATION, STEPPING, ERROR):
@@ -309,7 +341,7 @@ class CableFmu(Fmi2Slave):
     # -- FMU state: everything that determines the future, as exact floats ------------
     def _get_fmu_state(self):
         return {"n": self.n, "mode": self.mode, "time": self.time, "u": self.u, "d": list(self.d),
-                "x": self._x.tolist(), "par": dict(self.par)}
+                "x": self.x.tolist(), "par": dict(self.par)}
 
     def _set_fmu_state(self, state):
         problem = _state_problem(state, self.n)
@@ -325,7 +357,7 @@ class CableFmu(Fmi2Slave):
         self.model = None
         if self.mode == STEPPING:
             p = CableParams(n=self.n, m_c=self.par["m_c"], k=self.par["k"], g=self.par["g"], c=self.par["c"])
-            self.model = CableModel(p, self.x[:self.n], self.x[self.n:])
+            self._start_model(p)
 
     @staticmethod
     def _fmu_state_to_bytes(state):

@@ -206,21 +206,28 @@ class CableModel:
     """State of one cable plus its exact step; what the FMU wraps and the in-process backend uses.
 
     The state lives in two preallocated buffers ``z = [x, u, d, 1]`` used in turn, so a
-    step allocates nothing: it is one ``np.dot`` into the other buffer.
+    step allocates nothing: it is one ``np.dot`` into the other buffer. ``current`` is
+    the index of the buffer that holds the state. The FMU passes ``buffers`` (shape
+    ``(2, 3n + 2)``) of its own, which its launcher reads.
     """
 
-    def __init__(self, p: CableParams, y0=None, v0=None):
+    def __init__(self, p: CableParams, y0=None, v0=None, buffers: np.ndarray | None = None):
         self.p = p
         self.stepper = ZohStepper(p)
         n = p.n
         m = 2 * n
-        self._z = (np.zeros(m + n + 2), np.zeros(m + n + 2))
+        if buffers is None:
+            buffers = np.zeros((2, m + n + 2))
+        if buffers.shape != (2, m + n + 2) or buffers.dtype != np.float64 or not buffers.flags.c_contiguous:
+            raise ValueError(f"buffers must be a C-contiguous float64 array of shape (2, {m + n + 2})")
+        self._z = (buffers[0], buffers[1])
         self._xv = (self._z[0][:m], self._z[1][:m])
         self._dv = (self._z[0][m + 1:m + 1 + n], self._z[1][m + 1:m + 1 + n])
         self._d_on = [False, False]
         for z in self._z:
+            z[m + 1:] = 0.0
             z[-1] = 1.0
-        self._cur = 0
+        self.current = 0
         self._m = m
         if y0 is None:
             y0 = equilibrium(p, 6.0)[0]
@@ -231,7 +238,7 @@ class CableModel:
     @property
     def x(self) -> np.ndarray:
         """The state ``[y_1..y_n, v_1..v_n]`` (a view: copy what you keep)."""
-        return self._xv[self._cur]
+        return self._xv[self.current]
 
     @property
     def positions(self) -> np.ndarray:
@@ -241,11 +248,15 @@ class CableModel:
     def velocities(self) -> np.ndarray:
         return self.x[self.p.n:]
 
-    def step(self, u: float, h: float, d=None) -> np.ndarray:
-        """Advance by ``h`` with ``u`` (and disturbance forces ``d``) held; returns the new state."""
-        cur = self._cur
+    def step(self, u: float | None, h: float, d=None) -> np.ndarray:
+        """Advance by ``h`` with ``u`` (and disturbance forces ``d``) held; returns the new state.
+
+        ``u = None`` holds the input already in the current buffer (the FMU writes it there).
+        """
+        cur = self.current
         z = self._z[cur]
-        z[self._m] = u
+        if u is not None:
+            z[self._m] = u
         if d is not None:
             self._dv[cur][:] = d
             self._d_on[cur] = True
@@ -254,9 +265,9 @@ class CableModel:
             self._d_on[cur] = False
         nxt = 1 - cur
         np.dot(self.stepper.phi(h), z, out=self._xv[nxt])
-        self._cur = nxt
+        self.current = nxt
         return self._xv[nxt]
 
     def undo(self) -> None:
         """Go back to the state before the last :meth:`step` (its buffer is still there)."""
-        self._cur = 1 - self._cur
+        self.current = 1 - self.current

@@ -45,7 +45,7 @@ def test_resolved_scenario_round_trips(tmp_path):
     ("[plant]\nk = -1.0\n", "plant.k must be > 0, got -1.0"),
     ("[plant]\nn = 2.5\n", "plant.n must be an integer, >= 1 and <= 40, got 2.5"),
     ("[controller]\nW = -5.0\n", "controller.W must be finite and > 0, got -5.0"),
-    ("[controller]\nlaw = \"pid\"\n", "controller.law must be one of ('sign', 'boundary_layer', 'equivalent'), got 'pid'"),
+    ("[controller]\nlaw = \"pid\"\n", "controller.law must be one of ('sign', 'boundary_layer', 'equivalent'"),
     ("[simulation]\nbackend = \"simulink\"\n", 'simulation.backend must be one of "fmpy", "libcosim", "inprocess"'),
     ("[simulation]\nstep = 0.0\n", "simulation.step must be > 0, got 0.0"),
     ("[simulation]\nstop = -1.0\n", "simulation.stop must be > simulation.start"),

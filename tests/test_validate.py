@@ -119,7 +119,8 @@ def test_missing_binary_is_reported_and_dynamic_checks_are_skipped(fmu3, tmp_pat
 
 def test_an_fmu_whose_do_step_raises_fails_the_run(fmu3, tmp_path):
     def patch(source: bytes) -> bytes:
-        return _sub(r"(    def do_step\(self, current_time, step_size\):\n)",
+        # the step itself (which the launcher also calls directly) raises
+        return _sub(r"(    def _step\(self, current_time, step_size\):\n)",
                     r'\1        raise RuntimeError("deliberate failure in do_step")\n', source.decode()).encode()
 
     broken = _copy(fmu3, tmp_path / "Raises.fmu", resources__cable_fmu_dot_py=patch)

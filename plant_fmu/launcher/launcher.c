@@ -81,12 +81,42 @@ static char root_dir[PATH_MAX]; /* the extracted FMU: binaries/ and resources/ l
 #define SHARED_MAX_VR 1024
 
 typedef struct {
-    double *values;         /* the model's array: inputs first */
+    double *values;         /* the model's two buffers, `stride` values each */
+    int stride;
+    const int *current;     /* which buffer holds the state now (0 or 1) */
     const int *accepting;   /* nonzero while the model accepts inputs */
     int n_inputs;
     int on;
-    unsigned short slot[SHARED_MAX_VR]; /* valueReference -> index + 1; 0: not shared */
+    void *step;             /* the model's step(t, h) -> bool (a borrowed Python object), or NULL */
+    unsigned short slot[SHARED_MAX_VR]; /* valueReference -> 1 + its shared index; 0: not shared */
+    int offset[64];         /* shared index -> position in a buffer */
 } Shared;
+
+/* The few Python C-API functions the direct step needs, found in the process (a Python
+ * host, or the libpython the launcher loaded with RTLD_GLOBAL). */
+static struct {
+    int (*GILState_Ensure)(void);
+    void (*GILState_Release)(int);
+    void *(*CallFunction)(void *callable, const char *format, ...);
+    void (*DecRef)(void *);
+    void (*Err_Clear)(void);
+    void *True;
+    int ready; /* 1 found, -1 not found */
+} py;
+
+static int find_python_api(void)
+{
+    if (py.ready) return py.ready > 0;
+    *(void **)&py.GILState_Ensure = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+    *(void **)&py.GILState_Release = dlsym(RTLD_DEFAULT, "PyGILState_Release");
+    *(void **)&py.CallFunction = dlsym(RTLD_DEFAULT, "PyObject_CallFunction");
+    *(void **)&py.DecRef = dlsym(RTLD_DEFAULT, "Py_DecRef");
+    *(void **)&py.Err_Clear = dlsym(RTLD_DEFAULT, "PyErr_Clear");
+    py.True = dlsym(RTLD_DEFAULT, "_Py_TrueStruct");
+    py.ready = py.GILState_Ensure && py.GILState_Release && py.CallFunction && py.DecRef && py.Err_Clear &&
+               py.True ? 1 : -1;
+    return py.ready > 0;
+}
 
 /* --- one instance -------------------------------------------------------------------- */
 
@@ -102,6 +132,8 @@ typedef struct {
     fmi2Status worst;               /* worst status the wrapper logged during the current call */
     int dead;                       /* the wrapper returned fmi2Fatal */
     Shared shared;                  /* memory the model shares, if it did */
+    int stepped_directly;           /* the last fmi2DoStep took the direct path ... */
+    fmi2Real last_successful;       /* ... and ended here (fmi2GetRealStatus) */
 } Launcher;
 
 /* The instance being created (fmi2Instantiate, fmi2Reset hold load_lock meanwhile): the
@@ -576,6 +608,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
         L->magic = 0;
         return;
     }
+    L->shared.on = 0;
     inner.FreeInstance(L->inner);
     free_launcher(L);
 }
@@ -612,6 +645,22 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
 {
     Launcher *L = c;
     if (!usable(L, "DoStep")) return fmi2Error;
+    if (L->shared.on && L->shared.step) {
+        /* the model's own step, called directly: True means done; anything else (False, an
+         * exception) goes the usual way below, where the model says why */
+        int gil = py.GILState_Ensure();
+        void *r = py.CallFunction(L->shared.step, "dd", currentCommunicationPoint, communicationStepSize);
+        int done = r == py.True;
+        if (r) py.DecRef(r);
+        else py.Err_Clear();
+        py.GILState_Release(gil);
+        if (done) {
+            L->stepped_directly = 1;
+            L->last_successful = currentCommunicationPoint + communicationStepSize;
+            return fmi2OK;
+        }
+    }
+    L->stepped_directly = 0;
     fmi2Status s = inner.DoStep(L->inner, currentCommunicationPoint, communicationStepSize,
                                 noSetFMUStatePriorToCurrentPoint);
     /* the slave's do_step returns False (pythonfmu: fmi2Discard) only when it refuses the step */
@@ -620,21 +669,30 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
 }
 
 /* Called by the model, from inside fmi2Instantiate or fmi2Reset: returns 1 if sharing is on.
- * values[k] holds the variable with valueReference vrs[k]; the first n_inputs are inputs. */
-EXPORT int cable_launcher_share(double *values, int n_values, const unsigned *vrs, int n_inputs,
-                                const int *accepting)
+ * Variable k (valueReference vrs[k]) is values[b * stride + offsets[k]] in buffer b, and
+ * *current names the buffer that holds the state; the first n_inputs are inputs, which
+ * are written to both buffers. */
+EXPORT int cable_launcher_share(double *values, int stride, const int *current, int n_values,
+                                const unsigned *vrs, const int *offsets, int n_inputs, const int *accepting,
+                                void *step)
 {
     Launcher *L = attaching;
-    if (!L || L->magic != MAGIC || !values || !vrs || !accepting || n_values <= 0 || n_inputs < 0 ||
-        n_inputs > n_values || n_values >= 0xffff)
+    if (!L || L->magic != MAGIC || !values || !current || !vrs || !offsets || !accepting || stride <= 0 ||
+        n_values <= 0 || n_values > 64 || n_inputs < 0 || n_inputs > n_values)
         return 0;
     for (int k = 0; k < n_values; k++)
-        if (vrs[k] >= SHARED_MAX_VR) return 0;
+        if (vrs[k] >= SHARED_MAX_VR || offsets[k] < 0 || offsets[k] >= stride) return 0;
     memset(L->shared.slot, 0, sizeof L->shared.slot);
-    for (int k = 0; k < n_values; k++) L->shared.slot[vrs[k]] = (unsigned short)(k + 1);
+    for (int k = 0; k < n_values; k++) {
+        L->shared.slot[vrs[k]] = (unsigned short)(k + 1);
+        L->shared.offset[k] = offsets[k];
+    }
     L->shared.values = values;
+    L->shared.stride = stride;
+    L->shared.current = current;
     L->shared.accepting = accepting;
     L->shared.n_inputs = n_inputs;
+    L->shared.step = step && find_python_api() ? step : NULL;
     L->shared.on = 1;
     return 1;
 }
@@ -656,7 +714,10 @@ EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], si
             if (k < 0 || k >= S->n_inputs || !isfinite(value[i])) break;
         }
         if (i == nvr) {
-            for (i = 0; i < nvr; i++) S->values[shared_slot(S, vr[i])] = value[i];
+            for (i = 0; i < nvr; i++) {
+                int off = S->offset[shared_slot(S, vr[i])];
+                S->values[off] = S->values[S->stride + off] = value[i];
+            }
             return fmi2OK;
         }
     }
@@ -673,11 +734,24 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], si
         for (i = 0; i < nvr; i++)
             if (shared_slot(S, vr[i]) < 0) break;
         if (i == nvr) {
-            for (i = 0; i < nvr; i++) value[i] = S->values[shared_slot(S, vr[i])];
+            const double *z = S->values + (*S->current ? S->stride : 0);
+            for (i = 0; i < nvr; i++) value[i] = z[S->offset[shared_slot(S, vr[i])]];
             return fmi2OK;
         }
     }
     return finish(L, inner.GetReal(L->inner, vr, nvr, value));
+}
+
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    Launcher *L = c;
+    if (!usable(L, "GetRealStatus")) return fmi2Error;
+    /* pythonfmu's wrapper did not see a step the launcher took directly */
+    if (L->stepped_directly && s == fmi2LastSuccessfulTime && value) {
+        *value = L->last_successful;
+        return fmi2OK;
+    }
+    return finish(L, inner.GetRealStatus(L->inner, s, value));
 }
 
 EXPORT fmi2Status fmi2Reset(fmi2Component c)
@@ -687,6 +761,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
     /* pythonfmu replaces the model object: the old array goes, the new model shares anew */
     pthread_mutex_lock(&load_lock);
     L->shared.on = 0;
+    L->stepped_directly = 0;
     attaching = L;
     fmi2Status s = inner.Reset(L->inner);
     attaching = NULL;
@@ -729,7 +804,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
 #define FORWARD_GetRealOutputDerivatives FORWARD
 #define FORWARD_CancelStep FORWARD
 #define FORWARD_GetStatus FORWARD
-#define FORWARD_GetRealStatus FORWARD
+#define FORWARD_GetRealStatus(fn, params, args)
 #define FORWARD_GetIntegerStatus FORWARD
 #define FORWARD_GetBooleanStatus FORWARD
 #define FORWARD_GetStringStatus FORWARD

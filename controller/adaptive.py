@@ -1,0 +1,216 @@
+"""Adaptive flatness maps: estimate ``k/m_c`` and ``1/m_c`` online and use them in (15)-(21).
+
+With a plant whose ``m_c`` or ``k`` differs from the controller's model, the flatness maps
+(15)-(20) built from the nominal ratio ``w = k/m_c`` give biased ``F''`` and ``F^(4)`` (at rest
+``F'' = w (y_2 - y_3) + g`` is not zero unless ``w`` is the plant's), and the laws settle
+with a steady error of tenths of a metre (issue 7). Both parameters can be identified from
+the measurements the controller already has, at every instant and without excitation,
+because gravity keeps every spring stretched. Each mass obeys
+
+.. math::
+
+    \\ddot y_i - g = w\\,(L y)_i + \\theta\\, u\\, \\delta_{i1}, \\qquad
+    w = \\frac{k}{m_c}, \\quad \\theta = \\frac{1}{m_c},
+
+(eqs. (1)-(3) with ``k y_0 = u``; ``L`` is the chain pattern of :mod:`controller.flatness`),
+linear in ``(w, theta)`` with a regressor that never vanishes: at rest
+``(L y)_N = y_{N-1} - y_N = -g/w``. :class:`ChainParameterEstimator` solves it by
+exponentially weighted least squares on sampled data. :class:`AdaptiveFlatness` then
+rebuilds the maps from the estimate at every step; they are polynomial in ``w``:
+
+.. math::
+
+    F^{(2j)} = w^j \\ell_j \\cdot y + g\\, w^{j-1} c_j, \\qquad F^{(2j+1)} = w^j \\ell_j \\cdot v,
+    \\qquad \\ell_j = e_N^\\top L^j, \\ c_j = e_N^\\top L^{j-1} \\mathbf 1 \\ (c_0 = 0),
+
+and eq. (21) has ``a_j = \\alpha_j w^{N-j}``, ``d = g\\, \\delta_0 w^{N-1}``, ``b = w^{N-1} \\theta``
+with ``alpha``, ``delta_0`` the values of ``a``, ``d / g`` at ``w = 1``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from plant_fmu.cable_model import CableParams
+
+from .flatness import FlatnessModel
+
+__all__ = ["ChainParameterEstimator", "AdaptiveFlatness"]
+
+
+class ChainParameterEstimator:
+    """Exponentially weighted least squares of ``(w, theta) = (k/m_c, 1/m_c)`` from sampled positions.
+
+    At sample ``n`` (positions ``y_n``; ``u_{n-1}`` held over ``[t_{n-1}, t_n)``) the second
+    difference around ``t_{n-1}`` is an exact weighted mean of the acceleration,
+    ``(y_n - 2 y_{n-1} + y_{n-2}) / h^2 = \\int_{-h}^{h} (h - |s|) \\ddot y(t_{n-1} + s) ds / h^2``,
+    so each mass gives one equation
+
+    .. math::
+
+        z_i = \\frac{y_{i,n} - 2 y_{i,n-1} + y_{i,n-2}}{h^2} - g
+            = w\\, \\frac{(L y)_{i,n-2} + 10 (L y)_{i,n-1} + (L y)_{i,n}}{12}
+              + \\theta\\, \\frac{u_{n-2} + u_{n-1}}{2} \\delta_{i1},
+
+    exact in the input term (the input is held) and of error ``O(h^4)`` in the position term.
+    With ``phi_i`` the regressor of equation ``i`` and ``beta = exp(-h / tau)``,
+
+    .. math::
+
+        R_n = \\beta R_{n-1} + \\sum_i \\phi_i \\phi_i^\\top, \\quad
+        s_n = \\beta s_{n-1} + \\sum_i \\phi_i z_i, \\quad
+        \\hat\\vartheta_n = (R_n + \\epsilon R_p)^{-1} (s_n + \\epsilon R_p \\vartheta_0),
+
+    started from ``R_0 = R_p``, ``s_0 = R_p vartheta_0``: the model's values
+    ``vartheta_0 = (w_0, 1/m_0)`` count as ``rho`` samples of a typical regressor,
+    ``R_p = rho diag(N (g/w_0)^2, (m_0 g)^2)``, and are forgotten like data. The floor
+    ``epsilon R_p`` (``epsilon = 1e-4``) keeps the estimate defined when the input carries no
+    information on ``theta`` (``u = 0`` throughout); it biases the estimate by about
+    ``epsilon rho h / tau``. Each estimate is clipped to ``[vartheta_0 / clip, vartheta_0 clip]``.
+
+    Parameters
+    ----------
+    model : CableParams
+        The controller's model: ``w_0 = k/m_c``, ``theta_0 = 1/m_c``, ``g`` and ``N``.
+    h : float
+        Sampling period.
+    tau : float
+        Forgetting time constant [s] (> 0).
+    prior : float
+        ``rho``, weight of the model's values in samples (> 0).
+    clip : float
+        Factor bounding the estimates around the model's values (> 1).
+    """
+
+    def __init__(self, model: CableParams, h: float, tau: float = 2.0, prior: float = 10.0, clip: float = 4.0):
+        for name, val, lo in (("h", h, 0.0), ("tau", tau, 0.0), ("prior", prior, 0.0), ("clip", clip, 1.0)):
+            if not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val > lo):
+                raise ValueError(f"estimator {name} must be finite and > {lo:g}, got {val!r}")
+        self.n = n = model.n
+        self.h = float(h)
+        self.g = float(model.g)
+        self.w0 = model.k / model.m_c
+        self.theta0 = 1.0 / model.m_c
+        self.beta = math.exp(-h / tau)
+        self.clip = float(clip)
+        self.rw = float(prior) * n * (self.g / self.w0) ** 2
+        self.ru = float(prior) * (model.m_c * self.g) ** 2
+        self.epsilon = 1e-4
+        self.reset()
+
+    def reset(self, y0=None, u0: float = 0.0) -> None:
+        """Forget the data; the estimate is the model's until two more samples have arrived."""
+        self._R = [self.rw, 0.0, self.ru]  # R11 (w, w), R12 (w, theta), R22 (theta, theta)
+        self._s = [self.rw * self.w0, self.ru * self.theta0]
+        self._y = []  # the last two position samples
+        self._Ly = []  # and their L y
+        self._u1 = float(u0)  # u_{n-2}
+        self.w = self.w0
+        self.theta = self.theta0
+
+    def _chain(self, y: list) -> list:
+        # (L y)_i without the y_0 term: -2 y_i + y_{i-1} + y_{i+1}, -y_N + y_{N-1} for the last
+        n = self.n
+        out = []
+        for i in range(n):
+            v = -2.0 * y[i] if i < n - 1 else -y[i]
+            if i > 0:
+                v += y[i - 1]
+            if i < n - 1:
+                v += y[i + 1]
+            out.append(v)
+        return out
+
+    def update(self, y, u_prev: float) -> tuple[float, float]:
+        """Add the sample ``y`` (list of ``N`` floats) with the input ``u_prev`` held before it.
+
+        Returns ``(w_hat, theta_hat)``.
+        """
+        Ly = self._chain(y)
+        yh, Lh = self._y, self._Ly
+        if len(yh) == 2:
+            b = self.beta
+            R, s = self._R, self._s
+            r11, r12, r22 = b * R[0], b * R[1], b * R[2]
+            s1, s2 = b * s[0], b * s[1]
+            y1, y2 = yh  # y_{n-2}, y_{n-1}
+            L1, L2 = Lh
+            inv_h2 = 1.0 / (self.h * self.h)
+            g = self.g
+            for i in range(self.n):
+                z = (y[i] - 2.0 * y2[i] + y1[i]) * inv_h2 - g
+                p = (L1[i] + 10.0 * L2[i] + Ly[i]) / 12.0
+                r11 += p * p
+                s1 += p * z
+                if i == 0:
+                    q = 0.5 * (self._u1 + u_prev)
+                    r12 += p * q
+                    r22 += q * q
+                    s2 += q * z
+            R[0], R[1], R[2] = r11, r12, r22
+            s[0], s[1] = s1, s2
+            # (R + eps R_p) theta = s + eps R_p theta_0, 2 x 2
+            e = self.epsilon
+            a11, a22 = r11 + e * self.rw, r22 + e * self.ru
+            c1, c2 = s1 + e * self.rw * self.w0, s2 + e * self.ru * self.theta0
+            det = a11 * a22 - r12 * r12
+            w = (a22 * c1 - r12 * c2) / det
+            th = (a11 * c2 - r12 * c1) / det
+            lo, hi = self.w0 / self.clip, self.w0 * self.clip
+            self.w = lo if w < lo else (hi if w > hi else w)
+            lo, hi = self.theta0 / self.clip, self.theta0 * self.clip
+            self.theta = lo if th < lo else (hi if th > hi else th)
+            yh[0], yh[1] = y2, y
+            Lh[0], Lh[1] = L2, Ly
+        else:
+            yh.append(y)
+            Lh.append(Ly)
+        self._u1 = float(u_prev)
+        return self.w, self.theta
+
+
+class AdaptiveFlatness:
+    """The flatness maps (15)-(21) as polynomials in ``w = k/m_c`` (see the module docstring).
+
+    Parameters
+    ----------
+    n : int
+        Number of masses.
+    g : float
+        Gravity.
+    """
+
+    def __init__(self, n: int, g: float):
+        # the maps at w = 1 and g = 1: T_j = ell_j, gamma_j = c_j, a_j = alpha_j, d = delta_0
+        unit = FlatnessModel(CableParams(n=n, m_c=1.0, k=1.0, g=1.0, c=0.0))
+        self.n = n
+        self.g = float(g)
+        self.ell = tuple(tuple(float(x) for x in row) for row in unit.T)
+        self.c = tuple(float(x) for x in unit.gamma)
+        self.alpha = tuple(float(x) for x in unit.a)
+        self.delta0 = float(unit.d)
+
+    def derivatives(self, w: float, y, v) -> list:
+        """``F, F', ..., F^(2N-1)`` from positions, velocities (lists of floats) and ``w``."""
+        out = []
+        wp = 1.0
+        gw = self.g / w  # g w^(j-1) c_j = (g / w) c_j w^j, and c_0 = 0
+        for ell, c in zip(self.ell, self.c):
+            py = pv = 0.0
+            for a, yy, vv in zip(ell, y, v):
+                py += a * yy
+                pv += a * vv
+            out.append(wp * (py + gw * c))
+            out.append(wp * pv)
+            wp *= w
+        return out
+
+    def delta(self, w: float, F_even) -> float:
+        """``sum_j a_j F^(2j) + d`` of eq. (21) at ``w``."""
+        n = self.n
+        return sum(self.alpha[j] * w ** (n - j) * F_even[j] for j in range(n)) + self.g * self.delta0 * w ** (n - 1)
+
+    def b(self, w: float, theta: float) -> float:
+        """Input gain of eq. (21), ``k^(N-1)/m_c^N = w^(N-1) theta``."""
+        return w ** (self.n - 1) * theta
