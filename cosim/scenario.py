@@ -238,6 +238,18 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.split("."), value
 
 
+def read_toml(path: Path, what: str) -> dict:
+    """The tables of a TOML file; one clear :class:`ScenarioError` if it cannot be read or parsed."""
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise ScenarioError(f"{what} {path}: cannot be read ({e.strerror or e})")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{what} {path}: not valid TOML ({e})")
+
+
 def load_scenario(path: str | Path | None = None, overrides: list[str] = (), **flags) -> Scenario:
     """Resolve a scenario: paper defaults, then the file at ``path``, then ``flags`` and ``overrides``.
 
@@ -250,15 +262,7 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = (), **f
     if path is not None:
         path = Path(path)
         source = str(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise ScenarioError(f"scenario file {path}: cannot be read ({e.strerror or e})")
-        try:
-            given = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise ScenarioError(f"scenario file {path}: not valid TOML ({e})")
-        _merge(data, given, "", problems, base_dir=path.parent)
+        _merge(data, read_toml(path, "scenario file"), "", problems, base_dir=path.parent)
     for item in overrides:
         keys, value = parse_override(item)
         node = {}

@@ -36,15 +36,9 @@ one line each naming the item, the value and what is expected.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 from ..errors import ScenarioError
 
@@ -166,16 +160,10 @@ class SweepSpec:
 # -- parsing --------------------------------------------------------------------------------
 def load_spec(path: str | Path) -> SweepSpec:
     """Parse and check the spec at ``path``; raise :class:`ScenarioError` with every problem."""
+    from ..scenario import read_toml
+
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise ScenarioError(f"sweep spec {path}: cannot be read ({e.strerror or e})")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"sweep spec {path}: not valid TOML ({e})")
-    return parse_spec(data, source=str(path), base_dir=path.parent)
+    return parse_spec(read_toml(path, "sweep spec"), source=str(path), base_dir=path.parent)
 
 
 def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -> SweepSpec:
