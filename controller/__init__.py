@@ -6,9 +6,11 @@ Modules, one idea each:
 - :mod:`controller.reference`: rest-to-rest reference schedules;
 - :mod:`controller.estimators`: velocity estimators fed with sampled positions;
 - :mod:`controller.smc`: sliding surface, its gains, and the laws;
+- :mod:`controller.adaptive`: online ``k/m_c``, ``1/m_c`` and the maps at the estimate;
 - :mod:`controller.controller`: the composite called once per sampling step.
 """
 from .controller import ESTIMATORS, GAINS_FORMS, LAWS, ControllerConfig, FlatnessController
+from .adaptive import AdaptiveFlatness, ChainParameterEstimator
 from .estimators import BackwardDifference, KalmanObserver, VelocityEstimator
 from .flatness import FlatnessModel
 from .reference import Schedule, Segment, paper_schedule, rest_to_rest_coefficients
@@ -38,6 +40,8 @@ __all__ = [
     "VelocityEstimator",
     "BackwardDifference",
     "KalmanObserver",
+    "ChainParameterEstimator",
+    "AdaptiveFlatness",
     "SlidingSurface",
     "SignLaw",
     "BoundaryLayerLaw",

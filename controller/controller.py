@@ -15,7 +15,9 @@ for the backward differences (plain Python floats, no numpy call per step), and 
 small matrix-vector product on ``[x_hat, u_prev, 1, y_n]`` for the observer. The
 composition of the module objects (:mod:`controller.flatness`, :mod:`controller.estimators`,
 :mod:`controller.smc`) is kept as the reference path (``ControllerConfig(fast=False)``) and
-the tests check that both agree.
+the tests check that both agree. With ``adaptive = true`` the maps depend on the online
+estimate of ``k/m_c`` and ``1/m_c`` (:mod:`controller.adaptive`) and are evaluated per step in
+plain floats instead.
 """
 from __future__ import annotations
 

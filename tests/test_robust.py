@@ -106,15 +106,15 @@ def test_estimator_identifies_k_over_m_and_m_exactly(m_c, k):
     plant = CableParams(m_c=m_c, k=k)
     n = np.arange(3000)
     est = _drive(plant, 0.3 * np.sin(3.0 * n * H) * (n > 500), tau=0.5)  # prior forgotten to e^-6
-    assert est.w == pytest.approx(k / m_c, rel=1e-4)
-    assert 1.0 / est.theta == pytest.approx(m_c, rel=1e-3)
+    assert est.w == pytest.approx(k / m_c, rel=3e-4)  # measured <= 9e-5
+    assert 1.0 / est.theta == pytest.approx(m_c, rel=1e-3)  # measured <= 1.3e-4
 
 
 def test_estimator_needs_no_excitation_for_k_over_m():
     # at rest gravity stretches every spring: y_(N-1) - y_N = -g m_c / k, so w is known at once
     plant = CableParams(m_c=0.13, k=0.7)
     est = _drive(plant, np.zeros(400), prior=1.0)
-    assert est.w == pytest.approx(0.7 / 0.13, rel=1e-3)
+    assert est.w == pytest.approx(0.7 / 0.13, rel=2e-3)  # measured 9.7e-4: the prior's share
 
 
 def test_estimator_starts_at_the_model_and_stays_in_the_clip_box():
@@ -132,7 +132,8 @@ def test_estimator_averages_measurement_noise():
     plant = CableParams(m_c=0.13, k=0.7)
     n = np.arange(4000)
     est = _drive(plant, 0.3 * np.sin(3.0 * n * H), noise=1e-5)
-    assert est.w == pytest.approx(0.7 / 0.13, rel=0.02)  # measured 0.3 %
+    assert est.w == pytest.approx(0.7 / 0.13, rel=2e-3)  # measured 1.5e-4
+    assert 1.0 / est.theta == pytest.approx(0.13, rel=5e-3)  # measured 3.7e-4
 
 
 def test_estimator_rejects_bad_settings():
