@@ -96,7 +96,8 @@ def test_disturbance_noise_and_mismatch_change_the_run(fmu3, tmp_path):
     assert dy[10] == pytest.approx(0.5 / 0.1 * t[10] ** 2 / 2, rel=1e-3)
 
 
-def test_fmu_is_always_freed_after_an_error(fmu3, monkeypatch):
+@pytest.mark.parametrize("failure", ["diverge", "interrupt"])
+def test_fmu_is_always_freed_after_an_error(fmu3, monkeypatch, failure):
     from cosim.backends import FmpyBackend
     from cosim.errors import CosimError
     import controller
@@ -113,10 +114,13 @@ def test_fmu_is_always_freed_after_an_error(fmu3, monkeypatch):
     class Exploding(controller.FlatnessController):
         def step(self, n, y):
             if n == 50:
+                if failure == "interrupt":
+                    raise KeyboardInterrupt  # Ctrl-C in the middle of the loop
                 return float("nan"), 0.0
             return super().step(n, y)
 
     monkeypatch.setattr(controller, "FlatnessController", Exploding)
-    with pytest.raises(CosimError, match="diverged"):
+    expected = KeyboardInterrupt if failure == "interrupt" else CosimError
+    with pytest.raises(expected):
         run_loop(load_scenario(stop=1.0), make_backend("fmpy", fmu3))
     assert closed == [True]
