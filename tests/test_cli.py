@@ -103,14 +103,3 @@ def test_default_run_uses_the_fmu_cache_and_a_new_runs_folder(tmp_path):
     stamp = cached[0].stat().st_mtime_ns
     r = cosim("run", "--stop", "0.5", "--no-figures", cwd=tmp_path, env=env)
     assert r.returncode == 0 and cached[0].stat().st_mtime_ns == stamp  # reused, not rebuilt
-
-
-def test_long_runs_show_a_progress_bar_short_ones_do_not(tmp_path):
-    # 2 x 10^6 in-process steps take about 5 s: the bar appears after 2 s, on stderr
-    long = cosim("run", "--backend", "inprocess", "--step", "5e-6", "--no-figures", "--no-companion",
-                 "--out", str(tmp_path / "long"))
-    assert long.returncode == 0, long.stderr
-    assert "step/s" in long.stderr and "%|" in long.stderr
-    short = cosim("run", "--backend", "inprocess", "--stop", "1", "--no-figures", "--no-companion",
-                  "--out", str(tmp_path / "short"))
-    assert short.returncode == 0 and "%|" not in short.stderr

@@ -124,3 +124,11 @@ def test_fmu_is_always_freed_after_an_error(fmu3, monkeypatch, failure):
     with pytest.raises(expected):
         run_loop(load_scenario(stop=1.0), make_backend("fmpy", fmu3))
     assert closed == [True]
+
+
+def test_long_runs_show_a_progress_bar_short_ones_do_not(capsys):
+    # 2 x 10^6 in-process steps take about 5 s: the bar appears after 2 s, on stderr
+    run_loop(load_scenario(step=5e-6, backend="inprocess"), make_backend("inprocess"), progress=True)
+    assert "step/s" in capsys.readouterr().err
+    run_loop(load_scenario(stop=1.0, backend="inprocess"), make_backend("inprocess"), progress=True)
+    assert "step" not in capsys.readouterr().err
