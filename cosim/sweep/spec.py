@@ -314,14 +314,23 @@ def _is_num(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _axis(g, where, problems) -> Axis | None:
-    if not isinstance(g, dict):
-        problems.append(f"{where}: expected a table with key and values, got {g!r}")
+def _keyed_table(t, where, allowed, other, example, problems) -> str | None:
+    """Check a table that names a dotted scenario ``key`` and return the key (``None`` if unusable)."""
+    if not isinstance(t, dict):
+        problems.append(f"{where}: expected a table with key and {other}, got {t!r}")
         return None
-    _only(g, where, ("key", "values", "start", "stop", "num", "scale"), problems)
-    key = g.get("key")
+    _only(t, where, allowed, problems)
+    key = t.get("key")
     if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
-        problems.append(f"{where}.key must be a dotted scenario key such as \"plant.m_c\", got {key!r}")
+        problems.append(f"{where}.key must be a dotted scenario key such as \"{example}\", got {key!r}")
+        return None
+    return key
+
+
+def _axis(g, where, problems) -> Axis | None:
+    key = _keyed_table(g, where, ("key", "values", "start", "stop", "num", "scale"), "values", "plant.m_c",
+                       problems)
+    if key is None:
         return None
     where = f"{where} ({key})"
     scale = g.get("scale", "linear")
@@ -381,13 +390,8 @@ def round_sig(v: float, digits: int = 12) -> float:
 
 
 def _distribution(d, where, problems) -> Distribution | None:
-    if not isinstance(d, dict):
-        problems.append(f"{where}: expected a table with key and dist, got {d!r}")
-        return None
-    _only(d, where, ("key", "dist", "low", "high", "mean", "std"), problems)
-    key = d.get("key")
-    if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
-        problems.append(f"{where}.key must be a dotted scenario key such as \"noise.std\", got {key!r}")
+    key = _keyed_table(d, where, ("key", "dist", "low", "high", "mean", "std"), "dist", "noise.std", problems)
+    if key is None:
         return None
     where = f"{where} ({key})"
     dist = d.get("dist")
