@@ -14,17 +14,28 @@ def cache_dir() -> Path:
     return Path(base) / "cable-cosim"
 
 
+def _intact(path: Path) -> bool:
+    """A readable zip whose entries all pass their CRC (a damaged cache entry is rebuilt)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            return z.testzip() is None and "modelDescription.xml" in z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
 def ensure_fmu(n_masses: int = 3) -> Path:
     """Path of an up-to-date ``CableFmu.fmu`` for ``n_masses``, building it if missing or stale.
 
     The file name carries a hash of the plant sources, the launcher and the pythonfmu
-    version, so an FMU older than the sources is never used. Concurrent callers (sweep
+    version, so an FMU older than the sources is never used; a damaged one is rebuilt. Concurrent callers (sweep
     workers) may both build; each renames its own complete file into place.
     """
     from plant_fmu.build import build_fmu, source_digest
 
     target = cache_dir() / f"CableFmu-n{n_masses}-{source_digest(n_masses)}.fmu"
-    if target.is_file():
+    if target.is_file() and _intact(target):
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:

@@ -103,3 +103,10 @@ def test_default_run_uses_the_fmu_cache_and_a_new_runs_folder(tmp_path):
     stamp = cached[0].stat().st_mtime_ns
     r = cosim("run", "--stop", "0.5", "--no-figures", cwd=tmp_path, env=env)
     assert r.returncode == 0 and cached[0].stat().st_mtime_ns == stamp  # reused, not rebuilt
+    # a damaged cache entry is rebuilt, not used
+    cached[0].write_bytes(cached[0].read_bytes()[:4000])
+    r = cosim("run", "--stop", "0.5", "--no-figures", cwd=tmp_path, env=env)
+    assert r.returncode == 0, r.stderr
+    import zipfile
+
+    assert zipfile.ZipFile(cached[0]).testzip() is None
