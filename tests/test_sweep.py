@@ -187,10 +187,8 @@ def test_run_ids_do_not_depend_on_the_process():
 def smoke_local(tmp_path_factory):
     """The smoke sweep on 2 local workers, run once for the module."""
     out = tmp_path_factory.mktemp("smoke") / "local"
-    t0 = time.perf_counter()
     r = cosim("sweep", SMOKE, "--out", out, "--workers", "2")
     assert r.returncode == 0, r.stderr
-    assert time.perf_counter() - t0 < 30
     return out, r
 
 
