@@ -209,10 +209,7 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -
     fixed = tuple(flatten(_table(data, "set", problems), "set", problems))
 
     cases = []
-    raw_cases = data.get("case", [])
-    if not isinstance(raw_cases, list):
-        problems.append("case: expected an array of tables ([[case]])")
-        raw_cases = []
+    raw_cases = _array(data, "case", problems)
     for i, c in enumerate(raw_cases):
         where = f"case[{i}]"
         if not isinstance(c, dict):
@@ -232,10 +229,7 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -
         problems.append(f"case.label {lab!r} is used by {labels.count(lab)} cases; labels must be unique")
 
     grid = []
-    raw_grid = data.get("grid", [])
-    if not isinstance(raw_grid, list):
-        problems.append("grid: expected an array of tables ([[grid]])")
-        raw_grid = []
+    raw_grid = _array(data, "grid", problems)
     for i, g in enumerate(raw_grid):
         axis = _axis(g, f"grid[{i}]", problems)
         if axis is not None:
@@ -301,6 +295,14 @@ def _table(data, name, problems) -> dict:
     if not isinstance(value, dict):
         problems.append(f"{name}: expected a table ([{name}]), got {value!r}")
         return {}
+    return value
+
+
+def _array(data, name, problems) -> list:
+    value = data.get(name, [])
+    if not isinstance(value, list):
+        problems.append(f"{name}: expected an array of tables ([[{name}]])")
+        return []
     return value
 
 
