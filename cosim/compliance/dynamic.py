@@ -364,6 +364,15 @@ def check_non_positive_step(ctx: Context) -> list[Problem]:
     return problems
 
 
+def _warmed_up_state(ctx: Context, inst, h: float, drive):
+    """Start ``inst``, run the warm-up steps and take its FMU state (checked to be fmi2OK)."""
+    start(ctx, inst)
+    run_steps(ctx, inst, 0, WARM_UP, h, drive)
+    status, state = inst.get_state()
+    expect_ok(inst, status)
+    return state
+
+
 def check_state_round_trip(ctx: Context) -> list[Problem]:
     """fmi2GetFMUstate, run on, fmi2SetFMUstate, run again: the two runs are identical bit for bit."""
     if not ctx.info.flags.get("canGetAndSetFMUstate"):
@@ -373,10 +382,7 @@ def check_state_round_trip(ctx: Context) -> list[Problem]:
     inst = ctx.instance("state")
     problems = []
     try:
-        start(ctx, inst)
-        run_steps(ctx, inst, 0, WARM_UP, h, drive)
-        status, state = inst.get_state()
-        expect_ok(inst, status)
+        state = _warmed_up_state(ctx, inst, h, drive)
         saved = observe(ctx, inst)
         first = run_steps(ctx, inst, WARM_UP, COMPARE, h, drive)
         expect_ok(inst, inst.set_state(state))
@@ -405,10 +411,7 @@ def check_state_serialization(ctx: Context) -> list[Problem]:
     inst, other = ctx.instance("serialize"), ctx.instance("deserialize")
     problems = []
     try:
-        start(ctx, inst)
-        run_steps(ctx, inst, 0, WARM_UP, h, drive)
-        status, state = inst.get_state()
-        expect_ok(inst, status)
+        state = _warmed_up_state(ctx, inst, h, drive)
         status, data = inst.serialize(state)
         expect_ok(inst, status)
         if not data:
