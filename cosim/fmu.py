@@ -105,12 +105,9 @@ class FmuInstance:
         self._call("fmi2SetupExperiment", self.slave.setupExperiment, None, start_time)
         self._call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
         self._state = "initializing"
-        names = list(parameters)
-        missing = [k for k in names if k not in self.vr]
-        if missing:
-            raise CosimError(f"FMU {self.path} has no variables named {', '.join(missing)}")
-        self._call("fmi2SetReal", self.slave.setReal, [self.vr[k] for k in names],
-                   [float(parameters[k]) for k in names])
+        port = self.real_port(list(parameters))
+        port.values[:] = [float(v) for v in parameters.values()]
+        self.set_port(port)
         self._call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
         self._state = "stepping"
 
