@@ -62,8 +62,7 @@ class CableFmu(Fmi2Slave):
         # the state and u live in the model's two buffers z = [x, u, d, 1], which the
         # FMU's launcher may read and write (see _share); _flags = [accepting inputs, current]
         self._m = m = 2 * n
-        self._bufs = np.zeros((2, 3 * n + 2))
-        self._bufs[:, -1] = 1.0
+        self._bufs = np.zeros((2, 3 * n + 2))  # laid out by CableModel once it exists
         self._flags = np.zeros(2, dtype=np.intc)
         self._ones = np.ones(m)
         self.u = 0.0
@@ -297,8 +296,7 @@ class CableFmu(Fmi2Slave):
 
     def _start_model(self, p):
         x = self.x.copy()
-        self.model = CableModel(p, x[:self.n], x[self.n:], buffers=self._bufs)
-        self._bufs[:, self._m] = self.u  # the model reset its buffers' input entries
+        self.model = CableModel(p, x[:self.n], x[self.n:], buffers=self._bufs)  # keeps u in place
         self._flags[1] = self.model.current
 
     def _step(self, current_time, step_size):
