@@ -1,6 +1,8 @@
 """FMU compliance suite for FMI 2.0 co-simulation FMUs (``cosim validate``).
 
-``static`` checks the modelDescription and the binary without running it; ``dynamic``
+``archive`` reads the FMU's zip as untrusted input (bounded in entries and bytes, files
+only, inside its folder); ``static`` checks the modelDescription and the binary without
+running it (no binary from outside the extracted FMU is opened or loaded); ``dynamic``
 drives the FMU through FMI calls, one check per child process (``child``, launched by
 ``suite``), so that a crash or a hang is a reported problem; ``report`` formats the
 result as text or JSON.

@@ -20,13 +20,16 @@ def run(check: str, config: dict, trace_fd: int | None) -> dict:
     from .dynamic import CHECKS, Context, Failed, Skip, binary_exports
     from .fmi2 import Library
     from .model import ModelInfo
-    from .static import platform_binary
+    from .static import binary_refusal, platform_binary
 
     info = ModelInfo.from_dict(config["info"])
     root = Path(config["root"])
+    refusal = binary_refusal(root, info)
+    if refusal is not None:
+        return {"problems": [{"check": check, "location": "dlopen", "message": f"{refusal}: not loaded"}]}
     binary = platform_binary(root, info)
     try:
-        lib = Library(binary, trace_fd)
+        lib = Library(os.path.realpath(binary), trace_fd)  # the path just checked, every link followed
     except OSError as e:
         return {"problems": [{"check": check, "location": f"dlopen({binary.relative_to(root).as_posix()})",
                               "message": f"the binary cannot be loaded: {e}"}]}

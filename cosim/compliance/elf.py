@@ -1,6 +1,8 @@
 """The dynamic symbols a shared library exports, read from its ELF file without loading it."""
 from __future__ import annotations
 
+import mmap
+import os
 import struct
 
 SHT_DYNSYM = 11
@@ -16,7 +18,15 @@ class ElfError(ValueError):
 def exported_symbols(path) -> set[str]:
     """Names of the defined, globally visible symbols in ``.dynsym`` (what ``dlsym`` can find)."""
     with open(path, "rb") as f:
-        data = f.read()
+        if os.fstat(f.fileno()).st_size < 6:
+            raise ElfError(f"{path} is not an ELF file")
+        # mapped, not read: only the pages that the headers and tables lie in are touched
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            return _exported(path, data)
+
+
+def _exported(path, data) -> set[str]:
+    """:func:`exported_symbols` of the file ``path``, whose bytes are ``data``."""
     if data[:4] != b"\x7fELF":
         raise ElfError(f"{path} is not an ELF file")
     if data[4] not in (1, 2) or data[5] not in (1, 2):
@@ -49,7 +59,9 @@ def exported_symbols(path) -> set[str]:
                 continue
             if other & 3 not in (STV_DEFAULT, STV_PROTECTED):
                 continue
-            end = data.index(b"\0", strtab_offset + name)
+            end = data.find(b"\0", strtab_offset + name)
+            if end < 0:
+                raise ElfError(f"{path}: damaged ELF file (a symbol name has no end)")
             names.add(data[strtab_offset + name:end].decode("ascii", "replace"))
     except (struct.error, IndexError, ValueError) as err:
         if isinstance(err, ElfError):

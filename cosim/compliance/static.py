@@ -7,6 +7,7 @@ Each check returns a :class:`CheckResult` listing every problem it found.
 from __future__ import annotations
 
 import math
+import os
 import re
 from pathlib import Path
 
@@ -15,6 +16,8 @@ from .model import ModelInfo
 from .report import CheckResult, Problem
 
 MD = "modelDescription.xml"
+# what a modelIdentifier may be: it names the binary, binaries/<platform>/<modelIdentifier>.so
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*", re.ASCII)
 
 # FMI 2.0 co-simulation functions every FMU exports (FMI 2.0.4, sections 2.1 and 4.2)
 CORE_FUNCTIONS = (
@@ -158,22 +161,49 @@ def check_default_experiment(info: ModelInfo) -> CheckResult:
 
 
 def check_capabilities(info: ModelInfo) -> CheckResult:
-    """The FMU is for co-simulation, FMI 2.0, and its capability flags are consistent."""
+    """The FMU is for co-simulation, FMI 2.0, its modelIdentifier is a plain identifier, and its
+    capability flags are consistent."""
     r = CheckResult("xml.co-simulation")
     if info.fmi_version != "2.0":
         r.problems.append(Problem(r.name, where(1), f'fmiVersion = "{info.fmi_version}"; this suite checks FMI 2.0'))
     if info.model_identifier is None:
         r.problems.append(Problem(r.name, MD, "there is no <CoSimulation> element: not a co-simulation FMU"))
-    elif info.flags.get("canSerializeFMUstate") and not info.flags.get("canGetAndSetFMUstate"):
+        return r
+    if not plain_identifier(info.model_identifier):
+        r.problems.append(Problem(r.name, where(info.cs_line), f"CoSimulation modelIdentifier = "
+                                  f"{info.model_identifier!r} is not a plain identifier ({IDENTIFIER.pattern}); "
+                                  f"it names the binary, so no binary is loaded"))
+    if info.flags.get("canSerializeFMUstate") and not info.flags.get("canGetAndSetFMUstate"):
         r.problems.append(Problem(r.name, where(info.cs_line), 'canSerializeFMUstate="true" needs '
                                   'canGetAndSetFMUstate="true" (a serialised state is got and set)'))
     return r
+
+
+def plain_identifier(model_identifier: str | None) -> bool:
+    """A C identifier: no path separator, no ``..``, no NUL, not empty."""
+    return model_identifier is not None and IDENTIFIER.fullmatch(model_identifier) is not None
 
 
 def platform_binary(root: Path, info: ModelInfo) -> Path:
     from fmpy import platform, sharedLibraryExtension
 
     return root / "binaries" / platform / f"{info.model_identifier}{sharedLibraryExtension}"
+
+
+def outside(root: Path, path: Path) -> Path | None:
+    """``path`` with every symbolic link followed, if that leaves the folder ``root``; else ``None``."""
+    real = Path(os.path.realpath(path))
+    return None if real.is_relative_to(os.path.realpath(root)) else real
+
+
+def binary_refusal(root: Path, info: ModelInfo) -> str | None:
+    """Why the platform binary must not be opened (a modelIdentifier that is not a plain
+    identifier, a path that resolves outside the extracted FMU ``root``), or ``None``."""
+    if not plain_identifier(info.model_identifier):
+        return "the modelIdentifier is not a plain identifier (xml.co-simulation)"
+    path = platform_binary(root, info)
+    real = outside(root, path)
+    return None if real is None else f"{path.relative_to(root).as_posix()} resolves to {real}, outside the FMU"
 
 
 def check_binary(root: Path, info: ModelInfo, exports=None) -> CheckResult:
@@ -186,8 +216,15 @@ def check_binary(root: Path, info: ModelInfo, exports=None) -> CheckResult:
     if info.model_identifier is None:
         r.skipped, r.note = True, "no CoSimulation modelIdentifier"
         return r
+    if not plain_identifier(info.model_identifier):
+        r.skipped, r.note = True, f"{binary_refusal(root, info)}: no binary is opened"
+        return r
     path = platform_binary(root, info)
     rel = path.relative_to(root).as_posix()
+    real = outside(root, path)
+    if real is not None:
+        r.problems.append(Problem(r.name, rel, f"resolves to {real}, outside the FMU; not opened"))
+        return r
     if not path.is_file():
         present = sorted(p.relative_to(root).as_posix() for p in (root / "binaries").rglob("*") if p.is_file()) \
             if (root / "binaries").is_dir() else []

@@ -17,10 +17,11 @@ import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from .archive import ArchiveError, extract, read_model_description
 from .dynamic import CHECKS
 from .model import ModelError, read_model_info
 from .report import CheckResult, Problem, Report
-from .static import check_binary, platform_binary, static_checks
+from .static import binary_refusal, check_binary, platform_binary, static_checks
 
 DEFAULT_TIMEOUT = 60.0
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder holding cosim/
@@ -28,21 +29,6 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder holding cosim/
 
 class UsageError(ValueError):
     """Not something this suite can check (missing file, not a zip, not FMI 2.0 co-simulation)."""
-
-
-def _extract(fmu: Path, dest: Path) -> list[Problem]:
-    problems = []
-    with zipfile.ZipFile(fmu) as z:
-        for member in z.infolist():
-            name = member.filename
-            if name.startswith(("/", "\\")) or ".." in Path(name).parts:
-                problems.append(Problem("fmu.archive", name, "the path leaves the FMU's folder; not extracted"))
-                continue
-            try:
-                z.extract(member, dest)
-            except (zipfile.BadZipFile, OSError, EOFError) as e:
-                problems.append(Problem("fmu.archive", name, f"cannot be extracted: {e}"))
-    return problems
 
 
 def _cross_check_options(fmu: Path, info, input_csv, reference_csv) -> dict:
@@ -136,13 +122,11 @@ def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_T
     if unknown:
         raise UsageError(f"unknown check {', '.join(unknown)}; the dynamic checks are {', '.join(CHECKS)}")
     report = Report(str(fmu))
-    with zipfile.ZipFile(fmu) as z:
-        try:
-            xml = z.read("modelDescription.xml")
-        except KeyError:
-            report.results.append(CheckResult("xml.fmpy", [Problem("xml.fmpy", fmu.name, "the FMU has no "
-                                                                   "modelDescription.xml")]))
-            return report
+    try:
+        xml = read_model_description(fmu)
+    except ArchiveError as e:
+        report.results.append(CheckResult(e.problem.check, [e.problem]))
+        return report
     try:
         info = read_model_info(xml)
     except ModelError as e:
@@ -158,19 +142,26 @@ def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_T
     with tempfile.TemporaryDirectory(prefix="cosim_validate_") as tmp:
         work = Path(tmp)
         root = work / "fmu"
-        report.results.append(CheckResult("fmu.archive", _extract(fmu, root)))
+        try:
+            report.results.append(CheckResult("fmu.archive", extract(fmu, root)))
+        except ArchiveError as e:  # the file changed since its modelDescription was read
+            report.results.append(CheckResult(e.problem.check, [e.problem]))
+            return report
         report.results += static_checks(fmu, root, info)
 
         options = {"max_steps": max_steps, **_cross_check_options(fmu, info, input_csv, reference_csv)}
         (work / "config.json").write_text(json.dumps({"root": str(root), "info": info.to_dict(), "options": options}))
+        # no binary is loaded from outside the extracted FMU: checked here, and again in the child
+        refusal = binary_refusal(root, info)
         binary = next(r for r in report.results if r.name == "binary.exports")
-        if any("cannot read its exported symbols" in p.message for p in binary.problems):
+        if refusal is None and any("cannot read its exported symbols" in p.message for p in binary.problems):
             exports = _run_child("binary.exports", work, timeout)
             if getattr(exports, "exports", None) is not None:
                 report.results[report.results.index(binary)] = check_binary(root, info, set(exports.exports))
         names = [n for n in CHECKS if only is None or n in only]
-        if not platform_binary(root, info).is_file():
-            report.results += [CheckResult(n, skipped=True, note="no binary for this platform") for n in names]
+        if refusal is not None or not platform_binary(root, info).is_file():
+            note = f"{refusal}: no binary is loaded" if refusal else "no binary for this platform"
+            report.results += [CheckResult(n, skipped=True, note=note) for n in names]
             return report
         jobs = jobs or max(2, os.cpu_count() or 1)
         with ThreadPoolExecutor(max_workers=jobs) as pool:
