@@ -30,6 +30,7 @@ class Report:
     lost: dict = field(default_factory=dict)   # run id -> why its worker was lost
     interrupted: bool = False
     figures: list = field(default_factory=list)
+    repaired: str = ""                  # what the repair of a damaged summary.csv moved, if any
 
     @property
     def missing(self) -> int:
@@ -60,8 +61,10 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
     from .pools import Task
 
     folder = p.folder
-    done = folder.open(command=command)
-    report = Report(total=len(p.runs), before=sum(1 for r in p.runs if r.run_id in done))
+    done = folder.open(command=command)  # the good rows only: damaged ones are moved out and re-run
+    report = Report(total=len(p.runs), before=len(done), repaired=folder.repaired)
+    if report.repaired:
+        print(f"cosim sweep: {report.repaired}", file=sys.stderr)
     try:
         missing = [(r, s) for r, s in zip(p.runs, p.scenarios) if r.run_id not in done]
         fmus = _fmus([s for _, s in missing])
