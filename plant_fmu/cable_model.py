@@ -1,26 +1,30 @@
-"""Lumped-mass cable: parameters, state-space matrices and the exact ZOH step.
+"""The numpy front of the plant: the same model as :mod:`plant_fmu.cable_core`, as arrays.
 
-This module is the pure numerics of the plant. It imports numpy only, because it
-is shipped inside the FMU and runs in whatever interpreter the FMI host gives it
-(see ``plant_fmu/README.md``: scipy must not be imported inside the FMU).
-
-The model is the paper's eqs. (1)-(3) generalised to ``n`` masses,
+The model is defined once, in :mod:`plant_fmu.cable_core` (plain Python, shipped in the
+FMU). Here its matrices and propagator are turned into numpy arrays for the
+controller, the in-process backend and the tests; nothing is computed twice. The one
+derived form is the numpy step of :class:`CableModel` and :meth:`ZohStepper.step`,
 
 .. math::
 
-    m_c \\ddot y_i = m_c g - k (y_i - y_{i-1}) + k (y_{i+1} - y_i)
-                    - c (\\dot y_i - \\dot y_{i+1}) - c (\\dot y_i - \\dot y_{i-1}),
+    x^+ = \\phi z, \\quad z = [x, u, d_1..d_n, 1], \\quad
+    \\phi = [A_d \\; B_d \\; D_d \\; G_d] = \\left(e^{M h}\\right)_{1..2n},
 
-with ``k y_0 = u`` the force through the first spring, no spring below the last
-mass, and viscous damping ``c`` acting between neighbouring masses only (the
-actuator end ``y_0`` carries no damper, so a held force stays a held force).
+written so that it sums in :func:`cable_core.step_into`'s order and is bit-identical
+to it (``tests/test_plant_forms.py``).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-import math
+from typing import NamedTuple
 
 import numpy as np
+
+try:
+    from . import cable_core as core
+except ImportError:  # imported flat, from an FMU's resources folder
+    import cable_core as core
+
+CableParams = core.CableParams  # re-exported: the one definition
 
 __all__ = [
     "CableParams",
@@ -28,151 +32,108 @@ __all__ = [
     "augmented_matrix",
     "expm",
     "ZohStepper",
+    "Propagator",
     "equilibrium",
     "CableModel",
 ]
 
 
-@dataclass(frozen=True)
-class CableParams:
-    """Physical parameters of the lumped cable (paper, section 4)."""
-
-    n: int = 3
-    m_c: float = 0.1
-    k: float = 1.0
-    g: float = 9.81
-    c: float = 0.0
-
-    def problems(self) -> list[str]:
-        """Every physically invalid value, one message each (empty if valid)."""
-        out = []
-        if not (isinstance(self.n, (int, np.integer)) and self.n >= 1):
-            out.append(f"n must be an integer >= 1, got {self.n!r}")
-        for name, value, ok, want in (
-            ("m_c", self.m_c, lambda v: v > 0, "> 0"),
-            ("k", self.k, lambda v: v > 0, "> 0"),
-            ("g", self.g, lambda v: True, "finite"),
-            ("c", self.c, lambda v: v >= 0, ">= 0"),
-        ):
-            if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and ok(value)):
-                out.append(f"{name} must be finite and {want}, got {value!r}")
-        return out
-
-
 def state_space(p: CableParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Continuous-time model ``x' = A x + B u + G`` with ``x = [y_1..y_n, v_1..v_n]``.
+    """Continuous-time ``x' = A x + B u + G``: :func:`cable_core.state_space` as arrays.
 
     Returns ``(A, B, G)`` with shapes ``(2n, 2n)``, ``(2n,)`` and ``(2n,)``; ``G`` is
     gravity, ``g`` on every acceleration.
     """
-    n = p.n
-    # stiffness and damping between neighbours; the first spring ends on y_0
-    lap = np.zeros((n, n))
-    for i in range(n):
-        lap[i, i] = -2.0 if i < n - 1 else -1.0
-        if i > 0:
-            lap[i, i - 1] = 1.0
-        if i < n - 1:
-            lap[i, i + 1] = 1.0
-    damp = lap.copy()
-    damp[0, 0] = -1.0 if n > 1 else 0.0  # no damper on the actuator link
-    A = np.zeros((2 * n, 2 * n))
-    A[:n, n:] = np.eye(n)
-    A[n:, :n] = (p.k / p.m_c) * lap
-    A[n:, n:] = (p.c / p.m_c) * damp
-    B = np.zeros(2 * n)
-    B[n] = 1.0 / p.m_c
-    G = np.zeros(2 * n)
-    G[n:] = p.g
-    return A, B, G
+    return tuple(np.array(a, dtype=float) for a in core.state_space(p))
 
 
 def augmented_matrix(p: CableParams) -> np.ndarray:
-    """``M`` with ``z' = M z`` for ``z = [x, u, d_1..d_n, 1]``, inputs held constant.
+    """``M`` with ``z' = M z`` for ``z = [x, u, d_1..d_n, 1]``: :func:`cable_core.augmented_matrix`."""
+    return np.array(core.augmented_matrix(p), dtype=float)
 
-    ``d_i`` is an external force on mass ``i`` (the disturbance eta of eq. (23)).
+
+def expm(M) -> np.ndarray:
+    """Matrix exponential of a square array: :func:`cable_core.expm` (Pade 13, scaling and squaring)."""
+    return np.array(core.expm(np.asarray(M, dtype=float).tolist()), dtype=float)
+
+
+def equilibrium(p: CableParams, F: float) -> tuple[np.ndarray, float]:
+    """Rest positions ``y_1..y_n`` (an array) and input ``u``: :func:`cable_core.equilibrium`."""
+    y, u = core.equilibrium(p, F)
+    return np.array(y), u
+
+
+def _ordered_product(phi_t: np.ndarray, z_col: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+    """``out = phi z`` summed in :func:`cable_core.step_into`'s order, bit for bit.
+
+    ``tmp[j, i] = phi[i, j] z[j]`` (one rounding per product), then ``add.reduce`` over
+    the outer axis ``j`` of a C-contiguous array, which numpy does as
+    ``out = tmp[0]; out += tmp[1]; ...``: sequential in ``j``, with no pairwise
+    summation and no fused multiply-add (``np.dot`` guarantees neither).
+    ``phi_t`` is ``phi.T`` C-contiguous, ``z_col`` is ``z[:, None]``, ``tmp`` has
+    ``phi_t``'s shape.
     """
-    A, B, G = state_space(p)
-    m, n = A.shape[0], p.n
-    M = np.zeros((m + n + 2, m + n + 2))
-    M[:m, :m] = A
-    M[:m, m] = B
-    M[n:m, m + 1:m + 1 + n] = np.eye(n) / p.m_c
-    M[:m, m + n + 1] = G
-    return M
+    np.multiply(phi_t, z_col, out=tmp)
+    np.add.reduce(tmp, axis=0, out=out)
 
 
-# Pade(13) coefficients, Higham (2005), "The scaling and squaring method revisited".
-_PADE13 = (
-    64764752532480000.0, 32382376266240000.0, 7771770303897600.0,
-    1187353796428800.0, 129060195264000.0, 10559470521600.0,
-    670442572800.0, 33522128640.0, 1323241920.0, 40840800.0,
-    960960.0, 16380.0, 182.0, 1.0,
-)
-_THETA13 = 5.371920351148152
+class Propagator(NamedTuple):
+    """One step size's ``phi = [Ad Bd Dd Gd]``, in the two layouts the steps read."""
 
+    phi: np.ndarray
+    """``(2n, 3n + 2)``, C-contiguous."""
+    phi_t: np.ndarray
+    """``phi.T``, C-contiguous: the numpy step's layout."""
+    finite: bool
+    """False for an absurd ``h`` whose exponential overflowed."""
 
-def expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring with a degree-13 Pade approximant.
-
-    numpy-only, accurate to a few ulps relative for the well-scaled matrices used
-    here (Higham 2005, algorithm 2.3 without the lower-degree shortcuts).
-    """
-    M = np.asarray(M, dtype=float)
-    norm = np.linalg.norm(M, 1)
-    s = max(0, int(math.ceil(math.log2(norm / _THETA13)))) if norm > 0 else 0
-    X = M / (2.0 ** s)
-    b = _PADE13
-    I = np.eye(M.shape[0])
-    X2 = X @ X
-    X4 = X2 @ X2
-    X6 = X4 @ X2
-    U = X @ (X6 @ (b[13] * X6 + b[11] * X4 + b[9] * X2)
-             + b[7] * X6 + b[5] * X4 + b[3] * X2 + b[1] * I)
-    V = (X6 @ (b[12] * X6 + b[10] * X4 + b[8] * X2)
-         + b[6] * X6 + b[4] * X4 + b[2] * X2 + b[0] * I)
-    E = np.linalg.solve(V - U, V + U)
-    for _ in range(s):
-        E = E @ E
-    return E
+    def product(self, z_col: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+        """``out = phi z`` by :func:`_ordered_product`, bit-identical to :func:`cable_core.step_into`."""
+        if self.finite:
+            _ordered_product(self.phi_t, z_col, tmp, out)
+            return
+        # inf * 0 is nan: the caller refuses the non-finite state, numpy need not warn
+        with np.errstate(over="ignore", invalid="ignore"):
+            _ordered_product(self.phi_t, z_col, tmp, out)
 
 
 class ZohStepper:
     """Exact zero-order-hold propagator ``x+ = Ad x + Bd u + Dd d + Gd``, cached per step size.
 
-    ``phi(h)`` is the fused ``[Ad Bd Dd Gd]`` (the first ``2n`` rows of ``expm(M h)``),
-    so one step is one matrix-vector product with ``z = [x, u, d, 1]``.
+    ``phi(h)`` is the fused ``[Ad Bd Dd Gd]`` of :func:`cable_core.propagator` (the first
+    ``2n`` rows of ``expm(M h)``), so one step is one matrix-vector product with
+    ``z = [x, u, d, 1]``.
 
-    The cache is bounded, so that a master with changing steps cannot grow it
-    without limit. It is keyed by the step size rounded to 12 significant digits:
-    masters that compute ``h`` as a difference of times in seconds (libcosim counts
-    nanoseconds) pass values that differ from ``1e-3`` by an ulp or two, and each such
-    value would otherwise get its own, bitwise different, propagator. The rounding
-    moves the state by less than ``1e-12`` of one step's change.
+    The cache is bounded, so that a master with changing steps cannot grow it without
+    limit. It is keyed by :func:`cable_core.step_key` (``h`` to 12 significant digits,
+    see there why) and by ``h`` itself, so a repeated ``h`` costs one lookup.
     """
 
     max_cached = 64
 
     def __init__(self, p: CableParams):
         self.p = p
-        self._M = augmented_matrix(p)
-        self._cache: dict[float, np.ndarray] = {}
+        self._cache: dict[float, Propagator] = {}
 
-    def phi(self, h: float) -> np.ndarray:
-        """``[Ad Bd Dd Gd]`` for step ``h``, shape ``(2n, 3n + 2)``, C-contiguous."""
+    def propagator(self, h: float) -> Propagator:
+        """``phi`` for step ``h`` (:func:`cable_core.propagator`), from the cache when it can."""
         hit = self._cache.get(h)
         if hit is None:
-            key = float(f"{h:.12g}")
+            key = core.step_key(h)
             hit = self._cache.get(key)
             if hit is None:
-                # an absurd h overflows: the step then sees a non-finite state and refuses it
-                with np.errstate(over="ignore", invalid="ignore"):
-                    hit = np.ascontiguousarray(expm(self._M * key)[: 2 * self.p.n])
+                n = self.p.n
+                phi = np.array(core.propagator(self.p, key), dtype=float).reshape(core.ROWS(n), core.WIDTH(n))
+                hit = Propagator(phi, np.ascontiguousarray(phi.T), bool(np.isfinite(phi).all()))
             while len(self._cache) >= self.max_cached:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = hit
             self._cache[h] = hit
         return hit
+
+    def phi(self, h: float) -> np.ndarray:
+        """``[Ad Bd Dd Gd]`` for step ``h``, shape ``(2n, 3n + 2)``, C-contiguous."""
+        return self.propagator(h).phi
 
     def matrices(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(Ad, Bd, Dd, Gd)`` for step ``h``: the blocks of ``expm(M h)``."""
@@ -181,56 +142,50 @@ class ZohStepper:
         return P[:, :m], P[:, m], P[:, m + 1:m + 1 + n], P[:, m + n + 1]
 
     def step(self, x: np.ndarray, u: float, h: float, d: np.ndarray | None = None) -> np.ndarray:
-        """State after holding ``u`` (and forces ``d`` on the masses) for ``h`` seconds from ``x``."""
+        """State after holding ``u`` (and forces ``d`` on the masses) for ``h`` seconds from ``x``.
+
+        Bit-identical to :func:`cable_core.step_into` on ``z = [x, u, d, 1]``.
+        """
         n = self.p.n
-        return self.phi(h) @ np.concatenate([x, [u], np.zeros(n) if d is None else d, [1.0]])
-
-
-def equilibrium(p: CableParams, F: float) -> tuple[np.ndarray, float]:
-    """Rest positions ``y_1..y_n`` and input ``u`` holding the last mass at ``F``.
-
-    At rest each spring carries the weight below it: ``y_{i+1} - y_i = (n - i) m_c g / k``
-    (eqs. (11)-(14) for ``n = 3``), and ``u = k F - n(n+1)/2 m_c g``.
-    """
-    n = p.n
-    w = p.m_c * p.g / p.k
-    y = np.empty(n)
-    y[-1] = F
-    for i in range(n - 2, -1, -1):  # y[i] is y_{i+1}
-        y[i] = y[i + 1] - (n - 1 - i) * w
-    u = p.k * y[0] - n * p.m_c * p.g
-    return y, float(u)
+        z = np.concatenate([x, [u], np.zeros(n) if d is None else d, [1.0]])
+        P = self.propagator(h)
+        out = np.empty(P.phi.shape[0])
+        P.product(z[:, None], np.empty_like(P.phi_t), out)
+        return out
 
 
 class CableModel:
-    """State of one cable plus its exact step; what the FMU wraps and the in-process backend uses.
+    """State of one cable plus its exact step: the in-process backend's plant.
 
     The state lives in two preallocated buffers ``z = [x, u, d, 1]`` used in turn, so a
-    step allocates nothing: it is one ``np.dot`` into the other buffer. ``current`` is
-    the index of the buffer that holds the state. The FMU passes ``buffers`` (shape
-    ``(2, 3n + 2)``) of its own, which its launcher reads.
+    step allocates nothing: it is one product into the other buffer, bit-identical to
+    :func:`cable_core.step_into`. ``current`` is the index of the buffer that holds the
+    state. A caller may pass ``buffers`` (shape ``(2, 3n + 2)``) of its own, e.g. memory
+    it shares.
     """
 
     def __init__(self, p: CableParams, y0=None, v0=None, buffers: np.ndarray | None = None):
         self.p = p
         self.stepper = ZohStepper(p)
         n = p.n
-        m = 2 * n
+        m, w = core.ROWS(n), core.WIDTH(n)
         if buffers is None:
-            buffers = np.zeros((2, m + n + 2))
-        if buffers.shape != (2, m + n + 2) or buffers.dtype != np.float64 or not buffers.flags.c_contiguous:
-            raise ValueError(f"buffers must be a C-contiguous float64 array of shape (2, {m + n + 2})")
+            buffers = np.zeros((2, w))
+        if buffers.shape != (2, w) or buffers.dtype != np.float64 or not buffers.flags.c_contiguous:
+            raise ValueError(f"buffers must be a C-contiguous float64 array of shape (2, {w})")
         self._z = (buffers[0], buffers[1])
+        self._zcol = (buffers[0][:, None], buffers[1][:, None])
         self._xv = (self._z[0][:m], self._z[1][:m])
         self._dv = (self._z[0][m + 1:m + 1 + n], self._z[1][m + 1:m + 1 + n])
         self._d_on = [False, False]
+        self._tmp = np.empty((w, m))
         for z in self._z:
             z[m + 1:] = 0.0
             z[-1] = 1.0
         self.current = 0
         self._m = m
         if y0 is None:
-            y0 = equilibrium(p, 6.0)[0]
+            y0 = core.equilibrium(p, 6.0)[0]
         x = self._xv[0]
         x[:n] = y0
         x[n:] = 0.0 if v0 is None else v0
@@ -264,7 +219,7 @@ class CableModel:
             self._dv[cur][:] = 0.0
             self._d_on[cur] = False
         nxt = 1 - cur
-        np.dot(self.stepper.phi(h), z, out=self._xv[nxt])
+        self.stepper.propagator(h).product(self._zcol[cur], self._tmp, self._xv[nxt])
         self.current = nxt
         return self._xv[nxt]
 

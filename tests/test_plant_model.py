@@ -17,6 +17,10 @@ def test_expm_matches_scipy_on_random_and_model_matrices():
     for h in (1e-4, 1e-3, 1e-2, 0.37):
         M = augmented_matrix(CableParams(c=0.3)) * h
         assert np.max(np.abs(expm(M) - scipy.linalg.expm(M))) < 1e-14
+    for h in (1e-3, 0.37):
+        M = augmented_matrix(CableParams(n=10, c=0.1)) * h
+        ref = scipy.linalg.expm(M)
+        assert np.max(np.abs(expm(M) - ref)) <= 1e-13 * np.max(np.abs(ref))
 
 
 @pytest.mark.parametrize("n", [1, 3, 5])
