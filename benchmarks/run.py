@@ -9,6 +9,8 @@ Run: ``python benchmarks/run.py [--json FILE] [--figure FILE] [--quick]``
 4. Peak memory of a 10^6-step fmpy run (in a child process).
 5. How the paper run's tracking error scales with h (table and log-log figure).
 6. The launcher's cost per fmi2 call in a bare C host.
+7. The cost per step (fmi2SetReal + fmi2DoStep + fmi2GetReal) in one C host: this FMU beside
+   the first-order C FMU of tests/third_party.
 
 Targets are printed beside the figures ("ok" / "MISSED"); nothing here fails a build.
 ``--quick`` shortens every measurement (for a smoke check, not for the README).
@@ -134,15 +136,19 @@ def breakdown(fmu, quick: bool) -> dict:
             slave.enter_initialization_mode()
             slave.exit_initialization_mode()
 
+            slave_clock = [0.0]
+
             def slave_steps():
-                for _ in range(n_calls):
-                    slave.do_step(slave.time, 1e-3)
+                t = slave_clock[0]
+                for i in range(n_calls):
+                    slave.do_step(t + i * 1e-3, 1e-3)
+                slave_clock[0] = t + n_calls * 1e-3
 
             inner_us = per_call(slave_steps)
         finally:
             sys.path.remove(res)
-            sys.modules.pop("cable_fmu", None)
-            sys.modules.pop("cable_model", None)
+            for name in ("cable_fmu", "cable_core", "cable_model"):
+                sys.modules.pop(name, None)
 
     t = time_grid(s)
     ref = reference_grid(s, t)
@@ -171,7 +177,7 @@ def breakdown(fmu, quick: bool) -> dict:
 
     log_us = per_call(logging)
     return {"fmi2SetReal(u)": set_us, "fmi2DoStep": step_us, "fmi2GetReal(y, v)": get_us,
-            "plant step inside the FMU (Python do_step)": inner_us,
+            "plant step in plain Python (do_step without the launcher)": inner_us,
             "controller step": ctrl_us, "logging (array writes)": log_us}
 
 
@@ -258,6 +264,48 @@ def launcher_overhead(fmu) -> dict | None:
         return {"error": (run.stdout + run.stderr)[-500:]}
     return {"launcher_call_ns": found["launcher"][1], "direct_call_ns": found["direct"][1],
             "launcher_step_us": found["launcher"][0], "direct_step_us": found["direct"][0]}
+
+
+# 7 -------------------------------------------------------------------------------------
+def c_host_cost(fmu) -> dict | None:
+    """us per fmi2SetReal + fmi2DoStep + fmi2GetReal in one C host: our FMU and the C FMU of
+    tests/third_party (first_order.c, compiled as tests/test_validate.py does), in one run."""
+    import re
+    import tempfile
+    import zipfile
+
+    from plant_fmu import launcher
+    from fmpy import read_model_description
+
+    cc = launcher.find_compiler()
+    if cc is None:
+        return None
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    third = ROOT / "tests" / "third_party"
+    guid2 = re.search(r'guid="([^"]+)"', (third / "modelDescription.xml").read_text()).group(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        with zipfile.ZipFile(fmu) as z:
+            z.extractall(tmp / "fmu")
+        other = tmp / "first_order"
+        (other / "binaries" / "linux64").mkdir(parents=True)
+        exe = tmp / "host"
+        subprocess.run([*cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o",
+                        str(other / "binaries" / "linux64" / "FirstOrder.so"), str(third / "first_order.c"), "-lm"],
+                       check=True, capture_output=True)
+        subprocess.run([*cc, "-O2", "-o", str(exe), str(ROOT / "tests" / "c_host" / "host.c"), "-ldl", "-lm"],
+                       check=True, capture_output=True)
+        run = subprocess.run([str(exe), str(tmp / "fmu"), md.coSimulation.modelIdentifier, md.guid, str(vr["u"]),
+                              ",".join(str(vr[f"y{i}"]) for i in (1, 2, 3)), "compare",
+                              str(other), "FirstOrder", guid2, "0", "1"],
+                             env={"PATH": "/usr/local/bin:/usr/bin:/bin"}, capture_output=True, text=True,
+                             timeout=300)
+    m = re.search(r"^compare ours_step_us (\S+) theirs_step_us (\S+)$", run.stdout, re.M)
+    if not m:
+        return {"error": (run.stdout + run.stderr)[-500:]}
+    ours, theirs = float(m[1]), float(m[2])
+    return {"ours_step_us": ours, "first_order_step_us": theirs, "ratio": ours / theirs}
 
 
 # 5 -------------------------------------------------------------------------------------
@@ -366,6 +414,13 @@ def main(argv=None) -> int:
               f"straight into pythonfmu (overhead {lo['launcher_call_ns'] - lo['direct_call_ns']:.1f} ns; "
               f"target < 100: {_mark(lo['launcher_call_ns'] - lo['direct_call_ns'] < 100)})")
         print(f"   closed-loop step in the C host: {lo['launcher_step_us']:.1f} us (direct {lo['direct_step_us']:.1f} us)")
+    res["c_host"] = ch = c_host_cost(fmu)
+    if ch and "error" not in ch:
+        print("\n7. fmi2SetReal + fmi2DoStep + fmi2GetReal in one C host, this FMU beside the C FMU of tests/third_party")
+        print(f"   ours {ch['ours_step_us'] * 1e3:.0f} ns/step, first-order C FMU {ch['first_order_step_us'] * 1e3:.0f} "
+              f"ns/step: {ch['ratio']:.1f}x (target <= 5: {_mark(ch['ratio'] <= 5)})")
+    elif ch:
+        print(f"\n7. C host comparison failed: {ch['error']}")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
         print(f"\nwrote {args.json}")

@@ -163,11 +163,11 @@ class FmuInstance:
             self._check(status, f"fmi2DoStep(t={t!r}, h={h!r})")
 
     def close(self) -> None:
-        """Terminate (if initialized) and free the instance; never raises twice."""
+        """Terminate (in step mode only, as FMI 2.0 allows) and free the instance; never raises twice."""
         if self._state == "closed":
             return
         try:
-            if self._state in ("initializing", "stepping"):
+            if self._state == "stepping":
                 try:
                     self.slave.terminate()
                 except Exception as e:  # keep freeing: the instance must not leak

@@ -14,6 +14,12 @@ def fmu3(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def fmu3_light(tmp_path_factory):
+    """The 3-mass FMU of `cosim build --light`: no Python runtime inside, the build's Python recorded."""
+    return build_fmu(tmp_path_factory.mktemp("fmu3_light"), 3, cross_check=False, light=True)
+
+
+@pytest.fixture(scope="session")
 def fmu5(tmp_path_factory):
     return build_fmu(tmp_path_factory.mktemp("fmu5"), 5, cross_check=False)
 

@@ -12,6 +12,7 @@ import math
 import os
 import re
 import shutil
+import site
 import subprocess
 import sys
 import zipfile
@@ -23,11 +24,11 @@ import pytest
 from plant_fmu import launcher
 from plant_fmu.build import MODEL_NAME, build_fmu
 
-HERE = Path(__file__).parent
-HOST_SOURCE = HERE / "c_host" / "host.c"
-N_MASSES, STEPS, H, U = 3, 2000, 1e-3, 0.5
-# only PATH: no LD_PRELOAD, PYTHONHOME, PYTHONPATH, VIRTUAL_ENV, and no venv on the PATH
-BARE_ENV = {"PATH": "/usr/local/bin:/usr/bin:/bin"}
+from fmu_hosts import (H, N_MASSES, STEPS, U, Messages, extract, fmpy_trajectory, guid_of,  # noqa: F401
+                       log_lines, run_host, statuses, trajectory)
+from fmu_hosts import fmpy_slave as _fmpy_slave
+from fmu_hosts import fmu, fmu_dir, fmpy_reference, host, md, vr  # noqa: F401 (fixtures)
+
 FMI2_FUNCTIONS = (
     "GetTypesPlatform GetVersion SetDebugLogging Instantiate FreeInstance SetupExperiment "
     "EnterInitializationMode ExitInitializationMode Terminate Reset GetReal GetInteger GetBoolean "
@@ -72,39 +73,13 @@ class Probe(Fmi2Slave):
 
 # -- fixtures ---------------------------------------------------------------------------------
 
-def _extract(fmu: Path, dest: Path) -> Path:
-    with zipfile.ZipFile(fmu) as z:
-        z.extractall(dest)
-    return dest
+_guid = guid_of
 
 
 @pytest.fixture(scope="session")
-def fmu(fmu3) -> Path:
-    return fmu3
-
-
-@pytest.fixture(scope="session")
-def fmu_dir(fmu, tmp_path_factory) -> Path:
-    return _extract(fmu, tmp_path_factory.mktemp("launcher_fmu_x"))
-
-
-@pytest.fixture(scope="session")
-def md(fmu):
-    from fmpy import read_model_description
-    return read_model_description(str(fmu))
-
-
-@pytest.fixture(scope="session")
-def vr(md) -> dict:
-    return {v.name: v.valueReference for v in md.modelVariables}
-
-
-@pytest.fixture(scope="session")
-def host(tmp_path_factory) -> Path:
-    exe = tmp_path_factory.mktemp("c_host") / "host"
-    cmd = [*launcher.find_compiler(), "-O2", "-Wall", "-o", str(exe), str(HOST_SOURCE), "-ldl", "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return exe
+def light_dir(fmu3_light, tmp_path_factory) -> Path:
+    """The ``--light`` build, extracted: its record names the build's Python by absolute paths."""
+    return extract(fmu3_light, tmp_path_factory.mktemp("launcher_light_x"))
 
 
 @pytest.fixture(scope="session")
@@ -128,31 +103,7 @@ def probe_dir(tmp_path_factory) -> Path:
     with zipfile.ZipFile(fmu, "w") as z:
         for name, data in entries.items():
             z.writestr(name, data)
-    return _extract(fmu, tmp / "x")
-
-
-def run_host(host: Path, fmu_dir: Path, guid: str, vr_u: int, vr_y: list[int], scenario: str,
-             *extra: str) -> subprocess.CompletedProcess:
-    args = [str(host), str(fmu_dir), _model_id(fmu_dir), guid, str(vr_u),
-            ",".join(map(str, vr_y)), scenario, *extra]
-    return subprocess.run(args, env=BARE_ENV, capture_output=True, text=True, timeout=300)
-
-
-def _model_id(fmu_dir: Path) -> str:
-    return re.search(r'modelIdentifier="([^"]+)"', (fmu_dir / "modelDescription.xml").read_text()).group(1)
-
-
-def _statuses(stdout: str) -> dict:
-    """``what status`` lines of the host's output."""
-    return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+) (-?\d+)$", stdout, re.M)}
-
-
-def _log_lines(stdout: str) -> list[str]:
-    return [line for line in stdout.splitlines() if line.startswith("LOG ")]
-
-
-def _guid(fmu_dir: Path) -> str:
-    return re.search(r'guid="([^"]+)"', (fmu_dir / "modelDescription.xml").read_text()).group(1)
+    return extract(fmu, tmp / "x")
 
 
 def _record(fmu_dir: Path) -> dict:
@@ -164,69 +115,19 @@ def _record(fmu_dir: Path) -> dict:
     return out
 
 
-# -- fmpy helpers -------------------------------------------------------------------------------
-
-class Messages:
-    """fmpy callbacks that keep the FMU's log messages as (status, text)."""
-
-    def __init__(self):
-        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free
-        from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
-
-        self.log = []
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-
-    def _logger(self, env, name, status, category, message):
-        self.log.append((status, message.decode()))
-
-
-def _fmpy_slave(md, fmu_dir: Path, messages: Messages | None = None):
-    from fmpy.fmi2 import FMU2Slave
-
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(fmu_dir),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
-    slave.instantiate(callbacks=messages.callbacks if messages else None)
-    return slave
-
-
-def fmpy_trajectory(md, vr, fmu_dir: Path, steps: int) -> np.ndarray:
-    """Rows ``t, y1..yN`` after each step of the held input ``u = U``."""
-    slave = _fmpy_slave(md, fmu_dir)
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
-    slave.setReal([vr["u"]], [U])
-    vr_y = [vr[f"y{i + 1}"] for i in range(N_MASSES)]
-    rows = []
-    for i in range(steps):
-        slave.doStep(currentCommunicationPoint=i * H, communicationStepSize=H)
-        rows.append([(i + 1) * H, *slave.getReal(vr_y)])
-    slave.terminate()
-    slave.freeInstance()
-    return np.array(rows)
-
-
-@pytest.fixture(scope="session")
-def fmpy_reference(md, vr, fmu_dir) -> np.ndarray:
-    return fmpy_trajectory(md, vr, fmu_dir, STEPS)
-
-
 # -- what install() puts into the FMU -------------------------------------------------------------
 
-def test_fmu_holds_launcher_wrapper_and_record(fmu_dir, md):
-    binaries = fmu_dir / "binaries" / "linux64"
+def test_fmu_holds_launcher_wrapper_and_record(light_dir):
+    binaries = light_dir / "binaries" / "linux64"
     assert (binaries / f"{MODEL_NAME}.so").stat().st_size < (binaries / launcher.INNER_LIBRARY).stat().st_size
-    rec = _record(fmu_dir)
+    rec = _record(light_dir)
     assert rec["model_identifier"] == [MODEL_NAME]
-    assert rec["guid"] == [md.guid]
+    assert rec["guid"] == [_guid(light_dir)]
     assert rec["python_version"][0].startswith(f"{sys.version_info.major}.{sys.version_info.minor}.")
     assert Path(rec["libpython"][0]).is_file()
     assert rec["home"] == [sys.base_prefix]
     assert (Path(rec["stdlib"][0]) / "encodings" / "__init__.py").is_file()
-    assert str(Path(np.__file__).resolve().parent.parent) in rec["path"]
+    assert {str(Path(p).resolve()) for p in site.getsitepackages() if Path(p).is_dir()} <= set(rec["path"])
 
 
 def test_launcher_exports_every_fmi2_function(fmu_dir):
@@ -271,10 +172,9 @@ def test_c_host_matches_fmpy(host, fmu_dir, md, vr, fmpy_reference):
     run = run_host(host, fmu_dir, md.guid, vr["u"], [vr[f"y{i + 1}"] for i in range(N_MASSES)], "run",
                    str(STEPS))
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
-    rows = np.array([[float(x) for x in line.split()] for line in run.stdout.splitlines()
-                     if line[:1].isdigit()])
+    rows = trajectory(run.stdout)
     assert rows.shape == (STEPS, 1 + N_MASSES)
-    assert _statuses(run.stdout) == {"setupExperiment": 0, "enterInitializationMode": 0,
+    assert statuses(run.stdout) == {"setupExperiment": 0, "enterInitializationMode": 0,
                                      "exitInitializationMode": 0, "python_env_left": 0, "setReal": 0,
                                      "terminate": 0}
     assert np.max(np.abs(rows - fmpy_reference)) <= 1e-12
@@ -285,7 +185,7 @@ def test_c_host_matches_fmpy(host, fmu_dir, md, vr, fmpy_reference):
 def test_c_host_error_statuses(host, fmu_dir, md, vr):
     run = run_host(host, fmu_dir, md.guid, vr["u"], [vr["y1"]], "errors")
     assert run.returncode == 0, run.stdout + run.stderr
-    s = _statuses(run.stdout)
+    s = statuses(run.stdout)
     assert s["setReal_nan"] == 3
     assert s["doStep_before_init"] == 3
     assert s["doStep_bad_point"] == 3
@@ -293,7 +193,7 @@ def test_c_host_error_statuses(host, fmu_dir, md, vr):
     assert s["doStep_ok"] == 0 and s["terminate"] == 0
     assert s["second_instance"] == 1
     assert "freed" in run.stdout
-    log = _log_lines(run.stdout)
+    log = log_lines(run.stdout)
     assert len(log) == 3, log  # one message per refused call, none for the NULL instance
     assert log[0].startswith("LOG 3 ") and re.search(r"\bu = nan\b", log[0])
     assert "fmi2DoStep" in log[1]
@@ -304,9 +204,9 @@ def test_c_host_logging_fatal_and_dead_instance(host, probe_dir):
     vr_mode, vr_y = 0, 1
     md_text = (probe_dir / "modelDescription.xml").read_text()
     assert re.search(r'name="mode"[^>]*valueReference="0"', md_text)
-    run = run_host(host, probe_dir, _guid(probe_dir), vr_mode, [vr_y], "probe")
+    run = run_host(host, probe_dir, guid_of(probe_dir), vr_mode, [vr_y], "probe")
     assert run.returncode == 0, run.stdout + run.stderr
-    s = _statuses(run.stdout)
+    s = statuses(run.stdout)
     assert s["step_info_logging_off"] == 0
     assert s["step_warning"] == 1
     assert s["setDebugLogging_all"] == 0 and s["step_info_logging_on"] == 0
@@ -340,24 +240,24 @@ def test_c_host_logging_fatal_and_dead_instance(host, probe_dir):
     ("libpython", "/nonexistent/lib/libpython3.so.1.0", "/nonexistent/lib/libpython3.so.1.0"),
     ("stdlib", "/nonexistent/lib/python3", "/nonexistent/lib/python3/encodings/__init__.py"),
 ])
-def test_missing_python_gives_one_clear_message(host, fmu_dir, md, vr, tmp_path, key, value, named):
-    copy = shutil.copytree(fmu_dir, tmp_path / "fmu")
+def test_missing_python_gives_one_clear_message(host, light_dir, vr, tmp_path, key, value, named):
+    copy = shutil.copytree(light_dir, tmp_path / "fmu")
     record = copy / "resources" / launcher.RECORD_FILE
     record.write_text(re.sub(rf"^{key}=.*$", f"{key}={value}", record.read_text(), flags=re.M))
-    run = run_host(host, copy, md.guid, vr["u"], [vr["y1"]], "missing")
+    run = run_host(host, copy, _guid(copy), vr["u"], [vr["y1"]], "missing")
     assert run.returncode == 0, run.stdout + run.stderr
     assert "instantiate NULL" in run.stdout
-    log = _log_lines(run.stdout)
+    log = log_lines(run.stdout)
     assert len(log) == 1, log
     assert log[0].startswith("LOG 3 ")
-    for part in (named, str(record), "cosim build", "Python " + _record(fmu_dir)["python_version"][0]):
+    for part in (named, str(record), "cosim build", "Python " + _record(light_dir)["python_version"][0]):
         assert part in log[0]
 
 
 def test_wrong_guid_is_refused(host, fmu_dir, md, vr):
     run = run_host(host, fmu_dir, "not-the-guid", vr["u"], [vr["y1"]], "missing")
     assert run.returncode == 0 and "instantiate NULL" in run.stdout
-    assert "not-the-guid" in _log_lines(run.stdout)[0]
+    assert "not-the-guid" in log_lines(run.stdout)[0]
 
 
 # -- Python hosts: the running interpreter --------------------------------------------------------

@@ -127,12 +127,11 @@ def test_state_round_trip_and_serialization_are_bit_exact(harness):
     h.s.freeFMUstate(state)
 
 
-def test_corrupt_serialized_state_is_refused(harness):
+def test_corrupt_serialized_state_is_refused_at_deserialization(harness):
     h = harness()
     h.start()
-    state = h.s.deSerializeFMUstate(b"\x00not json")
-    assert h.call("setFMUstate", state) == FMI_ERROR
-    assert any("serialized state" in m for m in h.errors())
+    assert h.call("deSerializeFMUstate", b"\x00not json") == FMI_ERROR
+    assert any("fmi2DeSerializeFMUstate" in m and "serialized state is not readable" in m for m in h.errors())
     # the instance goes on as before
     assert h.call("doStep", 0.0, 1e-3) == 0
 
@@ -261,7 +260,7 @@ def test_cross_check_files_match_the_fmu(fmu3):
     res = simulate_fmu(str(fmu3), stop_time=10.0, step_size=1e-3, output_interval=1e-3, input=inputs,
                        output=["y1", "y2", "y3"])
     assert validate_result(res, ref) == 0
-    assert np.max(np.abs(res["y3"] - ref["y3"])) < 1e-9
+    assert np.max(np.abs(res["y3"] - ref["y3"])) < 6e-7  # _ref.csv holds 7 significant digits
 
 
 def test_inputs_are_refused_after_terminate_and_read_back_before(harness):
@@ -273,7 +272,7 @@ def test_inputs_are_refused_after_terminate_and_read_back_before(harness):
     assert h.call("doStep", 0.0, 1e-3) == 0
     assert h.call("terminate") == 0
     assert h.set(u=0.5) == FMI_ERROR
-    assert any("u = 0.5 rejected: inputs cannot be set in terminated" in m for m in h.errors())
+    assert any("fmi2SetReal is not allowed in terminated" in m for m in h.errors())
     assert h.get("u") == [0.25]
 
 

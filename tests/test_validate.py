@@ -119,8 +119,8 @@ def test_missing_binary_is_reported_and_dynamic_checks_are_skipped(fmu3, tmp_pat
 
 def test_an_fmu_whose_do_step_raises_fails_the_run(fmu3, tmp_path):
     def patch(source: bytes) -> bytes:
-        # the step itself (which the launcher also calls directly) raises
-        return _sub(r"(    def _step\(self, current_time, step_size\):\n)",
+        # the model's step raises (the first step is the model's: it computes the propagator)
+        return _sub(r"(    def do_step\(self, current_time, step_size\):\n        \"\"\".*?\"\"\"\n)",
                     r'\1        raise RuntimeError("deliberate failure in do_step")\n', source.decode()).encode()
 
     broken = _copy(fmu3, tmp_path / "Raises.fmu", resources__cable_fmu_dot_py=patch)
@@ -137,9 +137,10 @@ def test_an_fmu_whose_do_step_raises_fails_the_run(fmu3, tmp_path):
 def test_an_fmu_that_accepts_nan_fails_the_nan_check(fmu3, tmp_path):
     def patch(source: bytes) -> bytes:
         # drop the input check, and the step's own guard against a non-finite state
-        text = _sub(r"        if not math\.isfinite\(value\):\n            return self\._error\(f\"\{name\} = "
-                    r"\{value!r\} rejected: an input force must be finite\"\)\n", "", source.decode())
-        return _sub(r"if not math\.isfinite\(x\.dot\(self\._ones\)\):", "if False:", text).encode()
+        text = _sub(r"            if not math\.isfinite\(value\):\n                return f\"\{name\} = "
+                    r"\{value!r\} rejected: an input force must be finite\"\n", "", source.decode())
+        return _sub(r"if not (step_into\(phi, s\.z\(cur\), s\.z\(1 - cur\), self\._desc\.rows, self\._desc\.width\)):",
+                    r"if not [\1]:", text).encode()
 
     broken = _copy(fmu3, tmp_path / "AcceptsNan.fmu", resources__cable_fmu_dot_py=patch)
     report = validate(broken, only=["input.nan"])

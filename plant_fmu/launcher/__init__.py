@@ -1,16 +1,18 @@
 """The FMU's launcher binary, which lets non-Python FMI hosts run the pythonfmu FMU.
 
 pythonfmu's wrapper binary does not link libpython, so it loads only into a process
-that already holds a Python interpreter. :func:`install` compiles ``launcher.c`` into
+that already holds a Python interpreter. :func:`install` compiles the launcher's C sources
+(``runtime.c``, ``proxy.c``, ``fastpath.c``; see ``README.md``) into
 the FMU's ``binaries/linux64/<modelIdentifier>.so``, ships pythonfmu's wrapper beside
 it as ``binaries/linux64/libpythonfmu-export.so``, and records in
-``resources/python_runtime.txt`` which Python the FMU needs (see ``README.md``).
-Without a C compiler the FMU keeps pythonfmu's plain binary.
+``resources/python_runtime.txt`` which Python the FMU needs (see ``README.md``): by
+default the one the FMU carries (:mod:`plant_fmu.runtime_bundle`), with ``light`` the
+installed one it was built with. Without a C compiler the FMU keeps pythonfmu's plain
+binary.
 """
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import logging
 import os
 import platform
@@ -24,31 +26,35 @@ import tempfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-__all__ = ["install", "digest", "runtime_record", "find_compiler", "compile_launcher",
-           "INNER_LIBRARY", "RECORD_FILE"]
+__all__ = ["install", "digest", "runtime_record", "bundled_record", "is_self_contained", "host_requirements",
+           "find_compiler",
+           "compile_launcher", "python_include_flags", "INNER_LIBRARY", "RECORD_FILE"]
 
 log = logging.getLogger(__name__)
 
 HERE = Path(__file__).parent
-SOURCES = ("launcher.c", "fmi2.h")
+SOURCES = ("runtime.c", "proxy.c", "fastpath.c", "launcher.h", "fmi2.h")
 INNER_LIBRARY = "libpythonfmu-export.so"  # pythonfmu's wrapper, under its own name
 RECORD_FILE = "python_runtime.txt"
 PLATFORM_DIR = "binaries/linux64"
-# modules the model imports from the build environment (pythonfmu is shipped in resources/)
-MODULES = ("numpy",)
 
 
 class LauncherError(RuntimeError):
     """The launcher could not be compiled."""
 
 
-def digest() -> bytes:
+def digest(light: bool = False) -> bytes:
     """Hash of what :func:`install` puts into the FMU: sources, recorded Python, compiler found."""
-    h = hashlib.sha256()
+    from .. import runtime_bundle
+
+    h = hashlib.sha256(b"light" if light else b"self-contained")
     for name in SOURCES + ("__init__.py",):
         h.update((HERE / name).read_bytes())
+    if not light:
+        h.update(Path(runtime_bundle.__file__).read_bytes())
     h.update(runtime_record("", "").encode())
     h.update(b"cc" if find_compiler() else b"no cc")
+    h.update(" ".join(python_include_flags()).encode())
     return h.digest()
 
 
@@ -70,50 +76,44 @@ def find_compiler() -> list[str] | None:
 
 
 def compile_launcher(cc: list[str], out: Path) -> None:
-    """Compile ``launcher.c`` into the shared library ``out``; raise :class:`LauncherError`."""
-    cmd = [*cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-pthread", "-Wall",
-           "-I", str(HERE), "-o", str(out), str(HERE / "launcher.c"), "-ldl"]
+    """Compile the launcher's C sources into the shared library ``out``; raise :class:`LauncherError`.
+
+    ``-ffp-contract=off``: the fast path's step must round exactly as ``cable_core.step_into``
+    (no fused multiply-add).
+    """
+    sources = [str(HERE / name) for name in SOURCES if name.endswith(".c")]
+    cmd = [*cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-pthread", "-Wall",
+           "-I", str(HERE), *python_include_flags(), "-o", str(out), *sources, "-ldl"]
     try:
         run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     except (OSError, subprocess.TimeoutExpired) as e:
         raise LauncherError(f"{shlex.join(cmd)} failed: {e}") from None
     if run.returncode != 0:
         first = (run.stderr.strip().splitlines() or ["no output"])[0]
-        raise LauncherError(f"{shlex.join(cc)} failed on launcher.c (exit {run.returncode}): {first}")
+        raise LauncherError(f"{shlex.join(cc)} failed on the launcher (exit {run.returncode}): {first}")
+
+
+def python_include_flags() -> list[str]:
+    """``-I`` for the build Python's headers, which give runtime.c the layout of ``PyConfig``
+    (it calls no Python function directly); empty if the headers are not installed."""
+    include = sysconfig.get_paths()["include"]
+    return ["-I", include] if (Path(include) / "Python.h").is_file() else []
 
 
 def _libpython() -> str:
-    """The shared libpython of the running interpreter, resolved; '' if there is none.
+    """The build Python's shared libpython, resolved; '' if there is none."""
+    from ..runtime_bundle import shared_libpython
 
-    The versioned name (``libpython3.11.so.1.0``) comes first: runtime-only installs keep
-    only that one. Distributions whose ``python3`` is linked statically (Debian, Ubuntu)
-    may still ship the same build as a shared library in the multiarch folder.
-    """
-    var = sysconfig.get_config_var
-    stem = f"libpython{var('LDVERSION') or sysconfig.get_python_version()}"
-    names = [n for n in (var("INSTSONAME"), var("LDLIBRARY")) if n and ".so" in n]
-    names += [f"{stem}.so.1.0", f"{stem}.so"]
-    libdir = Path(var("LIBDIR") or sys.base_prefix + "/lib")
-    folders = [libdir]
-    if var("MULTIARCH"):
-        folders += [libdir / var("MULTIARCH"), Path("/usr/lib") / var("MULTIARCH")]
-    for folder in folders:
-        for name in names:
-            if (folder / name).is_file():
-                return str((folder / name).resolve())
-    return ""
+    return shared_libpython()
 
 
 def _module_path() -> list[str]:
-    """Folders to put on the interpreter's path: the modules' own, then site-packages."""
-    entries = []
-    for module in MODULES:
-        spec = importlib.util.find_spec(module)
-        if spec and spec.submodule_search_locations:
-            entries.append(str(Path(list(spec.submodule_search_locations)[0]).parent))
-    entries += site.getsitepackages()
+    """Folders to put on the interpreter's path: the build environment's site-packages.
+
+    The model itself needs only the standard library (pythonfmu is shipped in resources/).
+    """
     seen, out = set(), []
-    for e in entries:
+    for e in site.getsitepackages():
         e = str(Path(e).resolve())
         if e not in seen and Path(e).is_dir():
             seen.add(e)
@@ -124,7 +124,7 @@ def _module_path() -> list[str]:
 def runtime_record(model_identifier: str, guid: str) -> str:
     """``resources/python_runtime.txt``: the Python that the launcher starts in a host without one.
 
-    One ``key=value`` per line (``path`` repeats), read by ``launcher.c``.
+    One ``key=value`` per line (``path`` repeats), read by ``runtime.c``.
     """
     lines = [
         "# The Python this FMU was built with. A host process without Python of its own gets it",
@@ -142,22 +142,76 @@ def runtime_record(model_identifier: str, guid: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def bundled_record(model_identifier: str, guid: str, runtime, requires: str) -> str:
+    """``resources/python_runtime.txt`` of a self-contained FMU: the Python it carries.
+
+    ``runtime`` is the :class:`~plant_fmu.runtime_bundle.Runtime` that was added; its
+    paths are relative to the FMU's folder, wherever the host extracts it.
+    """
+    lines = [
+        "# The Python this FMU carries. A host process without Python of its own gets it started",
+        f"# by binaries/linux64/{model_identifier}.so; paths are relative to the FMU's folder.",
+        "runtime=bundled",
+        f"model_identifier={model_identifier}",
+        f"guid={guid}",
+        f"python_version={platform.python_version()}",
+        f"libpython={runtime.libpython}",
+        f"home={runtime.home}",
+        f"stdlib={runtime.stdlib}",
+        f"path={runtime.dynload}",
+        f"requires={requires}",
+        f"built_with={sys.executable}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def is_self_contained(entries: dict) -> bool:
+    """Whether the FMU about to be written (``entries``) carries its Python runtime."""
+    return _record_of(entries).get("runtime") == "bundled"
+
+
+def _record_of(entries: dict) -> dict[str, str]:
+    """The keys of ``resources/python_runtime.txt`` in ``entries`` (the last of a repeated key)."""
+    text = entries.get(f"resources/{RECORD_FILE}", b"").decode()
+    return dict(line.split("=", 1) for line in text.splitlines() if "=" in line and not line.startswith("#"))
+
+
+def host_requirements(entries: dict) -> str:
+    """What a machine needs to run the FMU about to be written (plain text, for its documentation)."""
+    record = _record_of(entries)
+    windows = "Windows 64-bit: pythonfmu's own binary, which needs an installed Python that imports the model."
+    if record.get("runtime") == "bundled":
+        return f"Linux x86-64 with {record.get('requires', '')}; no Python needed. {windows}"
+    if f"{PLATFORM_DIR}/{INNER_LIBRARY}" in entries:
+        return (f"Linux x86-64, in a Python host, or with the Python the FMU was built with "
+                f"({record.get('python_version', '?')}, {record.get('libpython', '?')}) installed at the "
+                f"paths in resources/{RECORD_FILE}. {windows}")
+    return f"A Python host (fmpy, libcosimpy) on Linux x86-64. {windows}"
+
+
 def _guid(entries: dict) -> str:
     md = entries.get("modelDescription.xml")
     return ET.fromstring(md).get("guid", "") if md else ""
 
 
-def install(entries: dict, model_identifier: str) -> str | None:
+def install(entries: dict, model_identifier: str, light: bool = False) -> str | None:
     """Put the launcher into the FMU about to be written (``entries``: zip path -> bytes).
 
-    Records the Python in ``resources/python_runtime.txt``, moves pythonfmu's Linux
-    binary to ``binaries/linux64/libpythonfmu-export.so`` and puts the compiled launcher
-    in its place. When that cannot be done (no C compiler, not Linux x86-64, compile
-    error), the FMU keeps pythonfmu's binary; the reason is logged as one warning line
-    and returned. Returns ``None`` when the launcher was installed.
+    Moves pythonfmu's Linux binary to ``binaries/linux64/libpythonfmu-export.so`` and
+    puts the compiled launcher in its place. By default the FMU then carries the Python
+    runtime its model needs (:func:`plant_fmu.runtime_bundle.add_runtime`); with
+    ``light`` it relies on the installed Python it was built with. Either way
+    ``resources/python_runtime.txt`` records which Python a host without one gets.
+
+    When that cannot be done, the FMU falls back, and the reason is logged as one
+    warning line and returned: without the bundle (e.g. no shared libpython, a model
+    that needs numpy) to the light launcher; without a launcher (no C compiler, not
+    Linux x86-64, compile error) to pythonfmu's binary. Returns ``None`` when the FMU got
+    what was asked for.
     """
     binary = f"{PLATFORM_DIR}/{model_identifier}.so"
-    entries[f"resources/{RECORD_FILE}"] = runtime_record(model_identifier, _guid(entries)).encode()
+    guid = _guid(entries)
+    entries[f"resources/{RECORD_FILE}"] = runtime_record(model_identifier, guid).encode()
     if not _libpython():
         log.warning("%s has no shared libpython: the FMU will load only in Python hosts (fmpy, libcosimpy)",
                     sys.executable)
@@ -179,7 +233,34 @@ def install(entries: dict, model_identifier: str) -> str | None:
         launcher = out.read_bytes()
     entries[f"{PLATFORM_DIR}/{INNER_LIBRARY}"] = entries[binary]
     entries[binary] = launcher
+    return None if light else _bundle(entries, model_identifier, guid)
+
+
+def _bundle(entries: dict, model_identifier: str, guid: str) -> str | None:
+    """Add the Python runtime and its record; on failure keep the light launcher, with one warning."""
+    from .. import runtime_bundle
+
+    if not python_include_flags():
+        return _light_fallback(f"Python's headers (Python.h) are not in {sysconfig.get_paths()['include']}")
+    try:
+        runtime = runtime_bundle.add_runtime(entries)
+    except runtime_bundle.BundleError as e:
+        return _light_fallback(str(e))
+    with tempfile.TemporaryDirectory(prefix="fmu_floor_") as tmp:
+        for name, data in entries.items():
+            if name.startswith(PLATFORM_DIR + "/"):
+                (Path(tmp) / name).parent.mkdir(parents=True, exist_ok=True)
+                (Path(tmp) / name).write_bytes(data)
+        requires = runtime_bundle.describe_floor(runtime_bundle.host_floor(tmp)["all"])
+    entries[f"resources/{RECORD_FILE}"] = bundled_record(model_identifier, guid, runtime, requires).encode()
     return None
+
+
+def _light_fallback(reason: str) -> str:
+    message = (f"{reason}: the FMU does not carry Python; in hosts without Python of their own it needs "
+               f"the installed Python it was built with (as with --light)")
+    log.warning(message)
+    return message
 
 
 def _fallback(reason: str) -> str:

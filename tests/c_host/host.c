@@ -1,10 +1,10 @@
-/* A minimal FMI 2.0 co-simulation host, for tests/test_launcher.py.
+/* A minimal FMI 2.0 co-simulation host, for tests/test_launcher.py and tests/test_fmu_standard.py.
  *
- *   host FMU_DIR MODEL_ID GUID VR_U VR_Y1,VR_Y2,... SCENARIO [STEPS]
+ *   host [--uri FORM] FMU_DIR MODEL_ID GUID VR_U VR_Y1,VR_Y2,... SCENARIO [ARGS...]
  *
  * dlopens FMU_DIR/binaries/linux64/MODEL_ID.so (an extracted FMU) and runs SCENARIO:
- *   run      instantiate, setup, initialise, hold u = 0.5 over STEPS steps of 1e-3 s
- *            (printing "t y1 y2 ..." after each step with %.17g), terminate, free
+ *   run      instantiate, setup, initialise, hold u = 0.5 over STEPS (ARGS[0], default 2000)
+ *            steps of 1e-3 s (printing "t y1 y2 ..." after each step with %.17g), terminate, free
  *   errors   the statuses of refused calls: u = NaN, doStep before initialisation,
  *            a wrong communication point, a NULL instance; then one good step and a
  *            second instance
@@ -12,7 +12,15 @@
  *            1 log an OK message, 2 log a warning, 3 raise): logging on/off and categories,
  *            then fmi2Fatal and calls on the dead instance
  *   missing  only instantiate (for an FMU whose Python is missing)
+ *   nulls    every getter and setter with a NULL array and nvr = 1 (and NULLs with nvr = 0), the
+ *            status inquiries and the state functions with NULL pointers; then one good step
+ *   states   get, size, serialise (the bytes go to ARGS[0]), free (is the pointer NULL after?),
+ *            then fmi2DeSerializeFMUstate of each file ARGS[1..] and, if accepted, fmi2SetFMUstate
  *   bench    ns per call through the launcher and straight into pythonfmu's wrapper
+ *   compare  us per step (fmi2SetReal + fmi2DoStep + fmi2GetReal) of this FMU and, in the same
+ *            run, of a second FMU: ARGS = DIR2 MODEL_ID2 GUID2 VR_U2 VR_Y2 (best of rounds)
+ * --uri FORM gives fmuResourceLocation as "three" file:///path (default), "one" file:/path or
+ * "localhost" file://localhost/path, the path %-escaped (RFC 3986: all but unreserved and '/').
  * Log messages are printed as "LOG <status> <category>: <message>", call results as
  * "<what> <status>". The exit code is 0 unless the host itself failed.
  * Self-contained on purpose: it shares no code with the launcher it tests.
@@ -28,9 +36,10 @@
 #include <time.h>
 
 typedef void *fmi2Component;
+typedef void *fmi2FMUstate;
 typedef unsigned int fmi2ValueReference;
 typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
-typedef enum { fmi2LastSuccessfulTime = 2 } fmi2StatusKind;
+typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
 typedef struct {
     void (*logger)(void *, const char *, fmi2Status, const char *, const char *, ...);
     void *(*allocateMemory)(size_t, size_t);
@@ -49,9 +58,25 @@ typedef struct {
     fmi2Status (*Terminate)(fmi2Component);
     fmi2Status (*SetReal)(fmi2Component, const fmi2ValueReference *, size_t, const double *);
     fmi2Status (*GetReal)(fmi2Component, const fmi2ValueReference *, size_t, double *);
+    fmi2Status (*SetInteger)(fmi2Component, const fmi2ValueReference *, size_t, const int *);
+    fmi2Status (*GetInteger)(fmi2Component, const fmi2ValueReference *, size_t, int *);
+    fmi2Status (*SetBoolean)(fmi2Component, const fmi2ValueReference *, size_t, const int *);
+    fmi2Status (*GetBoolean)(fmi2Component, const fmi2ValueReference *, size_t, int *);
+    fmi2Status (*SetString)(fmi2Component, const fmi2ValueReference *, size_t, const char *const *);
+    fmi2Status (*GetString)(fmi2Component, const fmi2ValueReference *, size_t, const char **);
     fmi2Status (*DoStep)(fmi2Component, double, double, int);
+    fmi2Status (*GetStatus)(fmi2Component, fmi2StatusKind, fmi2Status *);
     fmi2Status (*GetRealStatus)(fmi2Component, fmi2StatusKind, double *);
+    fmi2Status (*GetIntegerStatus)(fmi2Component, fmi2StatusKind, int *);
+    fmi2Status (*GetBooleanStatus)(fmi2Component, fmi2StatusKind, int *);
+    fmi2Status (*GetStringStatus)(fmi2Component, fmi2StatusKind, const char **);
     fmi2Status (*SetDebugLogging)(fmi2Component, int, size_t, const char *const *);
+    fmi2Status (*GetFMUstate)(fmi2Component, fmi2FMUstate *);
+    fmi2Status (*SetFMUstate)(fmi2Component, fmi2FMUstate);
+    fmi2Status (*FreeFMUstate)(fmi2Component, fmi2FMUstate *);
+    fmi2Status (*SerializedFMUstateSize)(fmi2Component, fmi2FMUstate, size_t *);
+    fmi2Status (*SerializeFMUstate)(fmi2Component, fmi2FMUstate, char *, size_t);
+    fmi2Status (*DeSerializeFMUstate)(fmi2Component, const char *, size_t, fmi2FMUstate *);
 } Api;
 
 static void logger(void *env, const char *name, fmi2Status status, const char *category, const char *message, ...)
@@ -72,8 +97,10 @@ static int load_api(void *h, Api *api)
 {
 #define GET(fn) if (!(*(void **)&api->fn = dlsym(h, "fmi2" #fn))) { printf("missing fmi2" #fn "\n"); return 0; }
     GET(Instantiate) GET(FreeInstance) GET(SetupExperiment) GET(EnterInitializationMode)
-    GET(ExitInitializationMode) GET(Terminate) GET(SetReal) GET(GetReal) GET(DoStep) GET(GetRealStatus)
-    GET(SetDebugLogging)
+    GET(ExitInitializationMode) GET(Terminate) GET(SetReal) GET(GetReal) GET(SetInteger) GET(GetInteger)
+    GET(SetBoolean) GET(GetBoolean) GET(SetString) GET(GetString) GET(DoStep) GET(GetStatus) GET(GetRealStatus)
+    GET(GetIntegerStatus) GET(GetBooleanStatus) GET(GetStringStatus) GET(SetDebugLogging) GET(GetFMUstate)
+    GET(SetFMUstate) GET(FreeFMUstate) GET(SerializedFMUstateSize) GET(SerializeFMUstate) GET(DeSerializeFMUstate)
     return 1;
 }
 
@@ -82,6 +109,24 @@ static double now(void)
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+/* fmuResourceLocation of FMU_DIR/resources in the form asked for, %-escaped */
+static void resource_uri(const char *dir, const char *form, char *out, size_t n)
+{
+    char path[4096], escaped[3 * 4096];
+    snprintf(path, sizeof path, "%s/resources", dir);
+    size_t k = 0;
+    for (const unsigned char *p = (const unsigned char *)path; *p && k + 4 < sizeof escaped; p++) {
+        if ((*p >= 'a' && *p <= 'z') || (*p >= 'A' && *p <= 'Z') || (*p >= '0' && *p <= '9') || strchr("-._~/", *p))
+            escaped[k++] = (char)*p;
+        else
+            k += (size_t)sprintf(escaped + k, "%%%02X", *p);
+    }
+    escaped[k] = '\0';
+    const char *prefix = strcmp(form, "one") == 0 ? "file:" : strcmp(form, "localhost") == 0 ? "file://localhost"
+                                                                                             : "file://";
+    snprintf(out, n, "%s%s", prefix, escaped);
 }
 
 static fmi2Component start(const Api *api, const char *guid, const char *uri)
@@ -99,7 +144,7 @@ static void bench(const Api *api, fmi2Component c, fmi2ValueReference vr_u, cons
                   size_t ny, double *t, double *step_us, double *call_ns)
 {
     double y[64], u = 0.5, h = 1e-3, value;
-    int steps = 2000, calls = 2000000;
+    int steps = 20000, calls = 2000000;
     double t0 = now();
     for (int i = 0; i < steps; i++) {
         api->SetReal(c, &vr_u, 1, &u);
@@ -108,38 +153,176 @@ static void bench(const Api *api, fmi2Component c, fmi2ValueReference vr_u, cons
         *t += h;
     }
     double t1 = now();
-    for (int i = 0; i < calls; i++) api->GetRealStatus(c, fmi2LastSuccessfulTime, &value);
+    for (int i = 0; call_ns && i < calls; i++) api->GetRealStatus(c, fmi2LastSuccessfulTime, &value);
     double t2 = now();
     *step_us = 1e6 * (t1 - t0) / steps;
-    *call_ns = 1e9 * (t2 - t1) / calls;
+    if (call_ns) *call_ns = 1e9 * (t2 - t1) / calls;
+}
+
+static size_t parse_vrs(const char *text, fmi2ValueReference *out, size_t max)
+{
+    size_t n = 0;
+    for (char *p = (char *)text; *p && n < max; p++) {
+        out[n++] = (fmi2ValueReference)strtoul(p, &p, 10);
+        if (!*p) break;
+    }
+    return n;
+}
+
+/* every getter and setter with a NULL array, the inquiries and state functions with NULL pointers */
+static void nulls(const Api *api, fmi2Component c, fmi2ValueReference vr_u)
+{
+    double r = 0.5;
+    int i = 0;
+    const char *s = "";
+    fmi2ValueReference vr = vr_u;
+#define BOTH(what, call_vr, call_value)                         \
+    printf(what "_null_vr %d\n", call_vr);                      \
+    printf(what "_null_value %d\n", call_value);
+    BOTH("getReal", api->GetReal(c, NULL, 1, &r), api->GetReal(c, &vr, 1, NULL))
+    BOTH("setReal", api->SetReal(c, NULL, 1, &r), api->SetReal(c, &vr, 1, NULL))
+    BOTH("getInteger", api->GetInteger(c, NULL, 1, &i), api->GetInteger(c, &vr, 1, NULL))
+    BOTH("setInteger", api->SetInteger(c, NULL, 1, &i), api->SetInteger(c, &vr, 1, NULL))
+    BOTH("getBoolean", api->GetBoolean(c, NULL, 1, &i), api->GetBoolean(c, &vr, 1, NULL))
+    BOTH("setBoolean", api->SetBoolean(c, NULL, 1, &i), api->SetBoolean(c, &vr, 1, NULL))
+    BOTH("getString", api->GetString(c, NULL, 1, &s), api->GetString(c, &vr, 1, NULL))
+    BOTH("setString", api->SetString(c, NULL, 1, &s), api->SetString(c, &vr, 1, NULL))
+    printf("getReal_empty %d\n", api->GetReal(c, NULL, 0, NULL));
+    printf("setReal_empty %d\n", api->SetReal(c, NULL, 0, NULL));
+    printf("getStatus_null %d\n", api->GetStatus(c, fmi2DoStepStatus, NULL));
+    printf("getRealStatus_null %d\n", api->GetRealStatus(c, fmi2LastSuccessfulTime, NULL));
+    printf("getIntegerStatus_null %d\n", api->GetIntegerStatus(c, fmi2DoStepStatus, NULL));
+    printf("getBooleanStatus_null %d\n", api->GetBooleanStatus(c, fmi2Terminated, NULL));
+    printf("getStringStatus_null %d\n", api->GetStringStatus(c, fmi2PendingStatus, NULL));
+    fmi2FMUstate state = NULL, bogus = (fmi2FMUstate)&r;
+    size_t size = 0;
+    char bytes[16];
+    printf("getFMUstate_null %d\n", api->GetFMUstate(c, NULL));
+    printf("getFMUstate_ok %d\n", api->GetFMUstate(c, &state));
+    printf("serializedFMUstateSize_null %d\n", api->SerializedFMUstateSize(c, state, NULL));
+    printf("serializedFMUstateSize_null_state %d\n", api->SerializedFMUstateSize(c, NULL, &size));
+    printf("serializeFMUstate_null %d\n", api->SerializeFMUstate(c, state, NULL, 100000));
+    printf("serializeFMUstate_short %d\n", api->SerializeFMUstate(c, state, bytes, sizeof bytes));
+    printf("deSerializeFMUstate_null_bytes %d\n", api->DeSerializeFMUstate(c, NULL, 10, &state));
+    printf("deSerializeFMUstate_null_state %d\n", api->DeSerializeFMUstate(c, "{}", 2, NULL));
+    printf("setFMUstate_null %d\n", api->SetFMUstate(c, NULL));
+    printf("setFMUstate_bogus %d\n", api->SetFMUstate(c, bogus));
+    printf("freeFMUstate_bogus %d\n", api->FreeFMUstate(c, &bogus));
+    printf("freeFMUstate_null %d\n", api->FreeFMUstate(c, NULL));
+    printf("freeFMUstate_ok %d\n", api->FreeFMUstate(c, &state));
+    printf("doStep_after %d\n", api->DoStep(c, 0.0, 1e-3, 1));
+}
+
+static char *read_file(const char *path, size_t *size)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f) return NULL;
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    char *data = malloc(n > 0 ? (size_t)n : 1);
+    *size = data ? fread(data, 1, (size_t)n, f) : 0;
+    fclose(f);
+    return data;
+}
+
+/* state calls: a round trip through bytes, then each file of bytes offered to the FMU */
+static int states(const Api *api, fmi2Component c, fmi2ValueReference vr_u, int argc, char **argv)
+{
+    double u = 0.5;
+    api->SetReal(c, &vr_u, 1, &u);
+    printf("doStep %d\n", api->DoStep(c, 0.0, 1e-3, 1));
+    fmi2FMUstate state = NULL;
+    size_t size = 0;
+    printf("getFMUstate %d\n", api->GetFMUstate(c, &state));
+    printf("serializedFMUstateSize %d\n", api->SerializedFMUstateSize(c, state, &size));
+    char *bytes = malloc(size ? size : 1);
+    printf("serializeFMUstate %d\n", api->SerializeFMUstate(c, state, bytes, size));
+    if (argc > 0) {
+        FILE *f = fopen(argv[0], "wb");
+        if (!f || fwrite(bytes, 1, size, f) != size) return printf("cannot write %s\n", argv[0]), 1;
+        fclose(f);
+    }
+    free(bytes);
+    printf("freeFMUstate %d\n", api->FreeFMUstate(c, &state));
+    printf("free_sets_null %d\n", state == NULL);
+    for (int k = 1; k < argc; k++) {
+        size_t n = 0;
+        char *data = read_file(argv[k], &n);
+        if (!data) return printf("cannot read %s\n", argv[k]), 1;
+        fmi2FMUstate got = NULL;
+        fmi2Status s = api->DeSerializeFMUstate(c, data, n, &got);
+        printf("deserialize_%d %d\n", k, s);
+        if (s <= fmi2Warning) {
+            printf("set_%d %d\n", k, api->SetFMUstate(c, got));
+            printf("free_%d %d\n", k, api->FreeFMUstate(c, &got));
+        }
+        free(data);
+    }
+    printf("doStep_after %d\n", api->DoStep(c, 1e-3, 1e-3, 1));
+    return 0;
+}
+
+static void *open_fmu(const char *dir, const char *model, Api *api)
+{
+    char path[4096];
+    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, model);
+    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!h) {
+        printf("dlopen failed: %s\n", dlerror());
+        return NULL;
+    }
+    return load_api(h, api) ? h : NULL;
+}
+
+/* us per step of this FMU and of a second one, alternating rounds in one process */
+static int compare(const Api *api, fmi2Component c, fmi2ValueReference vr_u, const fmi2ValueReference *vr_y,
+                   size_t ny, char **argv)
+{
+    const char *dir2 = argv[0], *model2 = argv[1], *guid2 = argv[2];
+    fmi2ValueReference vr_u2 = (fmi2ValueReference)strtoul(argv[3], NULL, 10), vr_y2[64];
+    size_t ny2 = parse_vrs(argv[4], vr_y2, 64);
+    Api other;
+    char uri2[3 * 4096 + 32];
+    resource_uri(dir2, "three", uri2, sizeof uri2);
+    if (!open_fmu(dir2, model2, &other)) return 1;
+    fmi2Component c2 = start(&other, guid2, uri2);
+    if (!c2) return printf("instantiate (second FMU) NULL\n"), 1;
+    double t1 = 0, t2 = 0, best1 = 1e30, best2 = 1e30, s;
+    for (int round = 0; round < 8; round++) {
+        bench(api, c, vr_u, vr_y, ny, &t1, &s, NULL);
+        if (round && s < best1) best1 = s;
+        bench(&other, c2, vr_u2, vr_y2, ny2, &t2, &s, NULL);
+        if (round && s < best2) best2 = s;
+    }
+    printf("compare ours_step_us %.4f theirs_step_us %.4f\n", best1, best2);
+    other.FreeInstance(c2);
+    return 0;
 }
 
 int main(int argc, char **argv)
 {
+    const char *form = "three";
+    if (argc > 2 && strcmp(argv[1], "--uri") == 0) {
+        form = argv[2];
+        argv += 2;
+        argc -= 2;
+    }
     if (argc < 7) {
-        fprintf(stderr, "usage: %s FMU_DIR MODEL_ID GUID VR_U VR_Y1,VR_Y2,... SCENARIO [STEPS]\n", argv[0]);
+        fprintf(stderr, "usage: %s [--uri FORM] FMU_DIR MODEL_ID GUID VR_U VR_Y1,VR_Y2,... SCENARIO [ARGS...]\n",
+                argv[0]);
         return 2;
     }
     const char *dir = argv[1], *model = argv[2], *guid = argv[3], *scenario = argv[6];
     fmi2ValueReference vr_u = (fmi2ValueReference)strtoul(argv[4], NULL, 10), vr_y[64];
-    size_t ny = 0;
-    for (char *p = argv[5]; *p && ny < 64; p++) {
-        vr_y[ny++] = (fmi2ValueReference)strtoul(p, &p, 10);
-        if (!*p) break;
-    }
+    size_t ny = parse_vrs(argv[5], vr_y, 64);
     int steps = argc > 7 ? atoi(argv[7]) : 2000;
-    char path[4096], uri[4096];
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, model);
-    snprintf(uri, sizeof uri, "file://%s/resources", dir);
+    char path[4096], uri[3 * 4096 + 32];
+    resource_uri(dir, form, uri, sizeof uri);
     setvbuf(stdout, NULL, _IOLBF, 0);
 
-    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!h) {
-        printf("dlopen failed: %s\n", dlerror());
-        return 1;
-    }
     Api api;
-    if (!load_api(h, &api)) return 1;
+    if (!open_fmu(dir, model, &api)) return 1;
 
     if (strcmp(scenario, "missing") == 0) {
         fmi2Component c = api.Instantiate("plant", 1, guid, uri, &callbacks, 0, 0);
@@ -205,6 +388,13 @@ int main(int argc, char **argv)
         PROBE("doStep_raises", 3);
         printf("doStep_dead %d\n", api.DoStep(c, t, hstep, 1));
         printf("getReal_dead %d\n", api.GetReal(c, vr_y, 1, &y));
+    } else if (strcmp(scenario, "nulls") == 0) {
+        nulls(&api, c, vr_u);
+    } else if (strcmp(scenario, "states") == 0) {
+        if (states(&api, c, vr_u, argc - 7, argv + 7)) return 1;
+    } else if (strcmp(scenario, "compare") == 0) {
+        if (argc < 12) return printf("compare needs DIR2 MODEL_ID2 GUID2 VR_U2 VR_Y2\n"), 2;
+        if (compare(&api, c, vr_u, vr_y, ny, argv + 7)) return 1;
     } else if (strcmp(scenario, "bench") == 0) {
         /* the same calls straight into pythonfmu's wrapper, which the launcher loaded */
         snprintf(path, sizeof path, "%s/binaries/linux64/libpythonfmu-export.so", dir);

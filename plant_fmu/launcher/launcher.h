@@ -1,0 +1,182 @@
+/* The launcher's three parts and what they share (see README.md):
+ *
+ *   runtime.c   starting Python: the record resources/python_runtime.txt, the FMU's
+ *               folder, libpython and the environment, the wrapper pinned until exit;
+ *   proxy.c     the generic pythonfmu proxy: every exported fmi2 function, forwarded to
+ *               pythonfmu's wrapper with stricter status handling;
+ *   fastpath.c  the cable-specific fast path: the model's descriptor, fmi2SetReal /
+ *               fmi2DoStep / fmi2GetReal answered in C from it, the guard against
+ *               interrupts, the model's own state (de)serialisation.
+ *
+ * Everything here is hidden (-fvisibility=hidden): only the fmi2 functions are exported.
+ */
+#ifndef PLANT_FMU_LAUNCHER_H
+#define PLANT_FMU_LAUNCHER_H
+
+#include <limits.h>
+#include <stdint.h>
+
+#include "fmi2.h"
+
+#define EXPORT __attribute__((visibility("default")))
+
+/* Bind to the versions of the dl functions that glibc has had since 2.2.5, not the
+ * GLIBC_2.34 ones, so that the launcher loads on systems older than glibc 2.34. */
+__asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
+__asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
+__asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
+__asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
+
+#define INNER_LIBRARY "libpythonfmu-export.so"
+#define RECORD_FILE "python_runtime.txt"
+
+/* --- runtime.c ------------------------------------------------------------------------ */
+
+/* What the build recorded: resources/python_runtime.txt */
+typedef struct {
+    char *text;           /* the file, with every line's '\n' replaced by '\0' */
+    const char *model;    /* model_identifier= */
+    const char *guid;     /* guid= */
+    const char *version;  /* python_version= */
+    const char *libpython;
+    const char *home;
+    const char *stdlib;
+    char *pythonpath;     /* the path= lines, joined with ':' */
+    char file[PATH_MAX + 64]; /* where the record was read from */
+    int bundled;          /* runtime=bundled: the FMU carries its Python (paths relative to the FMU) */
+    const char *requires; /* requires=: the host's glibc and libstdc++ the bundled binaries need */
+} Record;
+
+/* The host's environment while the launcher starts Python; restored after instantiation. */
+typedef struct {
+    int set;
+    char *home, *path; /* the host's values, or NULL */
+} SavedEnv;
+
+/* The record as read by the last launcher_load (fields NULL if there is none). */
+extern Record record;
+/* The extracted FMU's folder (binaries/ and resources/ live here), "" if not found. */
+extern char root_dir[PATH_MAX];
+
+/* Make Python available in the process and load pythonfmu's wrapper; the caller holds
+ * the load lock. Sets `env` if it changed the environment (undo with restore_env).
+ * Returns the wrapper's dlopen handle (the same one on every call; it is pinned until
+ * the process exits), or NULL after logging one message to `host`. */
+void *launcher_load(const fmi2CallbackFunctions *host, const char *name, const char *resource_uri,
+                    SavedEnv *env);
+void restore_env(SavedEnv *saved);
+
+/* --- fastpath.c ----------------------------------------------------------------------- */
+
+/* The model's descriptor: one bytearray the model allocates and the launcher pins, laid out
+ * as cable_fmu.Descriptor writes it (little-endian, every array 8-byte aligned). The
+ * header's size and version fields are checked before anything else is read. */
+#define DESC_MAGIC 0x314C4243u /* "CBL1" */
+#define DESC_VERSION 1u
+#define DESC_STEPPING 1u          /* flags: fmi2DoStep may be taken */
+#define DESC_INPUTS 2u            /* flags: inputs may be set */
+#define DESC_INPUT_BIT 0x80000000u /* vr table: the variable is an input (set in both buffers) */
+
+typedef struct {
+    uint32_t magic, size, version, n, n_vr, max_keys;
+    uint32_t off_state, off_keys, off_phi, off_vr; /* byte offsets of the four parts */
+    uint32_t interrupted; /* written by the guard: 1 interrupted before, 2 after the commit */
+    uint32_t pad;
+} DescHeader;
+
+typedef struct {          /* the state block: the model replaces it in one commit */
+    uint32_t commits, mode, flags, current;
+    double time, tolerance;
+    double z[];           /* the two buffers z = [y, v, u, d, 1], then the parameters */
+} DescState;
+
+typedef struct {          /* the raw step sizes phi is valid for */
+    uint32_t n_keys, pad;
+    double keys[];
+} DescKeys;
+
+typedef struct {
+    uint32_t vr, where;   /* position in a buffer z, | DESC_INPUT_BIT for an input */
+} DescVr;
+
+#define SHARED_MAX_VR 1024
+#define SLOT_INPUT 0x8000u
+
+/* What the launcher keeps of a shared descriptor. */
+typedef struct {
+    unsigned char *base;     /* the pinned descriptor; NULL: the model shares nothing */
+    DescHeader *head;
+    DescState *state;
+    const DescKeys *keys;
+    const double *phi;       /* rows x width, row-major */
+    int rows, width;
+    uint32_t max_keys;
+    void *view;              /* the Py_buffer that pins it */
+    void *load_state, *dump_state; /* the model's callables (references held) */
+    unsigned short slot[SHARED_MAX_VR]; /* vr -> 1 + position in z, | SLOT_INPUT; 0: not shared */
+} Shared;
+
+/* --- proxy.c -------------------------------------------------------------------------- */
+
+#define MAGIC 0x464d5550u /* "FMUP": marks a live launcher instance */
+
+/* One instance. */
+typedef struct {
+    unsigned magic;
+    fmi2Component inner;
+    fmi2CallbackFunctions host;     /* the host's callbacks, copied */
+    fmi2CallbackFunctions to_inner; /* the host's, with our logger and environment */
+    char *name;
+    fmi2Boolean logging_on;         /* as the host set it: fmi2Instantiate, fmi2SetDebugLogging */
+    size_t n_categories;
+    char **categories;              /* empty: every category */
+    fmi2Status worst;               /* worst status the wrapper logged during the current call */
+    int dead;                       /* the wrapper returned fmi2Fatal */
+    int fatal_interrupt;            /* ... because a KeyboardInterrupt reached pythonfmu */
+    const char *call;               /* the FMI call in progress, for messages ("DoStep") */
+    Shared shared;                  /* memory the model shares, if it did */
+    int stepped_directly;           /* the last fmi2DoStep took the direct path ... */
+    fmi2Real last_successful;       /* ... and ended here (fmi2GetRealStatus) */
+} Launcher;
+
+/* The instance being created (fmi2Instantiate, fmi2Reset hold the load lock meanwhile):
+ * the model's constructor shares its memory from inside that call. */
+extern Launcher *attaching;
+
+/* The fast path: each returns 1 when it answered the call (fmi2OK), 0 when the call must
+ * go to the wrapper. */
+int fast_set_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]);
+int fast_get_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]);
+int fast_do_step(Launcher *L, fmi2Real t, fmi2Real h);
+
+/* Around the wrapper's fmi2Instantiate / fmi2Reset: put the share function where the model's
+ * constructor finds it (sys._cable_launcher), and take it away again. */
+void fast_offer(Launcher *L);
+void fast_withdraw(void);
+/* Unpin the descriptor and drop the model's callables (fmi2FreeInstance, fmi2Reset). */
+void fast_release(Launcher *L);
+/* 0, or how the last call into the model was interrupted (1 before, 2 after its commit);
+ * clears the note. */
+int fast_interrupted(Launcher *L);
+/* The model's own serialisation of a state object (1: done; 0: no model callable; -1: failed,
+ * logged). fast_dump_state gives malloc'd bytes. */
+int fast_dump_state(Launcher *L, void *state, char **bytes, size_t *size);
+int fast_load_state(Launcher *L, const char *bytes, size_t size, void **state);
+
+/* Python in the process (dlsym'd): 1 if it is there and initialised. */
+int python_ready(void);
+/* Raise the interrupt again for the host's Python: its SIGINT handler runs at its next
+ * chance (nothing happens where Python handles no SIGINT). */
+void python_rearm_interrupt(void);
+
+/* --- proxy.c (continued) --------------------------------------------------------------- */
+
+/* A message of the launcher's own, to the host's logger (printf format). */
+void say(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *format, ...)
+    __attribute__((format(printf, 4, 5)));
+
+/* The file path of an FMI 2.0 resource URI (file:/p, file://localhost/p, file:///p,
+ * %-escapes decoded): 1, or 0 if it is not a local file URI. */
+int uri_to_path(const char *uri, char *out, size_t n);
+
+#endif

@@ -1,0 +1,692 @@
+/* The generic pythonfmu proxy (see launcher.h, README.md): the FMU's exported fmi2
+ * functions.
+ *
+ * It loads pythonfmu's wrapper (shipped beside the launcher as libpythonfmu-export.so,
+ * after runtime.c made Python available) and forwards every fmi2 function to it, with
+ * stricter status handling than the wrapper alone:
+ *   - the wrapper is instantiated with logging on and this file's logger, so that its
+ *     messages reach the host even when the host turned debug logging off (warnings and
+ *     errors always; the rest only as fmi2SetDebugLogging asks);
+ *   - a call during which the model logged an error returns fmi2Error (the Python slave
+ *     cannot return fmi2Error itself), and a refused fmi2DoStep (pythonfmu's fmi2Discard)
+ *     returns fmi2Error;
+ *   - a NULL instance gives fmi2Error, and after an fmi2Fatal the instance is dead: later
+ *     calls give fmi2Error without reaching the wrapper, whose Python objects are gone
+ *     (freeing it then would release them twice, so it is leaked).
+ * fmi2SetReal, fmi2GetReal and fmi2DoStep first try the fast path (fastpath.c).
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <fcntl.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+#include <unistd.h>
+
+#include "launcher.h"
+
+/* --- the wrapper's functions ------------------------------------------------------- */
+
+#define DECLARE_POINTER(name, params, args) fmi2Status(*name) params;
+static struct {
+    fmi2InstantiateTYPE *Instantiate;
+    fmi2FreeInstanceTYPE *FreeInstance;
+    fmi2DoStepTYPE *DoStep;
+    FMI2_STATUS_FUNCTIONS(DECLARE_POINTER)
+} inner;
+static int inner_loaded;
+static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
+
+Launcher *attaching;
+
+/* Send one message to the host. The FMI logger takes a printf format: escape '%'. */
+static void emit(const fmi2CallbackFunctions *host, const char *name, fmi2Status status,
+                 const char *category, const char *message)
+{
+    if (!host->logger) return;
+    if (!strchr(message, '%')) {
+        host->logger(host->componentEnvironment, name, status, category, message);
+        return;
+    }
+    size_t n = strlen(message);
+    char *escaped = malloc(2 * n + 1);
+    if (!escaped) return;
+    char *out = escaped;
+    for (const char *p = message; *p; p++) {
+        if (*p == '%') *out++ = '%';
+        *out++ = *p;
+    }
+    *out = '\0';
+    host->logger(host->componentEnvironment, name, status, category, escaped);
+    free(escaped);
+}
+
+static const char *status_category(fmi2Status status)
+{
+    switch (status) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
+/* A message of the launcher's own. */
+void say(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *format, ...)
+{
+    char message[4096];
+    va_list ap;
+    va_start(ap, format);
+    vsnprintf(message, sizeof message, format, ap);
+    va_end(ap);
+    emit(host, name ? name : "", status, status_category(status), message);
+}
+
+static int category_enabled(const Launcher *L, const char *category)
+{
+    if (L->n_categories == 0) return 1;
+    for (size_t i = 0; i < L->n_categories; i++)
+        if (strcmp(L->categories[i], "logAll") == 0 || (category && strcmp(L->categories[i], category) == 0))
+            return 1;
+    return 0;
+}
+
+/* The wrapper's logger: note the worst status, pass the message on as the host asked. */
+static void relay(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
+                  fmi2String message, ...)
+{
+    Launcher *L = env;
+    int serious = status >= fmi2Warning && status <= fmi2Fatal;
+    if (serious && status > L->worst) L->worst = status;
+    if (!message) return;
+    /* pythonfmu turns an exception into fmi2Fatal: one that is an interrupt must reach the host */
+    if (status == fmi2Fatal && (strstr(message, "KeyboardInterrupt") || strstr(message, "SystemExit")))
+        L->fatal_interrupt = 1;
+    if (serious || (L->logging_on && category_enabled(L, category)))
+        emit(&L->host, name ? name : L->name, status, category ? category : status_category(status), message);
+}
+
+/* The status the host sees: a call during which the model logged a problem returns it, and
+ * an interrupted call returns fmi2Error, with the interrupt raised again for the host. */
+static fmi2Status finish(Launcher *L, fmi2Status s)
+{
+    int how = fast_interrupted(L);
+    if (how || L->fatal_interrupt) {
+        python_rearm_interrupt();
+        if (L->fatal_interrupt)
+            say(&L->host, L->name, fmi2Error, "fmi2%s: interrupted inside pythonfmu, which gave up the instance",
+                L->call);
+        else if (how == 1)
+            say(&L->host, L->name, fmi2Error, "fmi2%s: interrupted; the call had no effect", L->call);
+        else
+            say(&L->host, L->name, fmi2Warning, "fmi2%s: interrupted after it took effect; the interrupt is passed on",
+                L->call);
+        L->fatal_interrupt = 0;
+        if (how == 1 && s < fmi2Error) s = fmi2Error;
+        if (how == 2 && L->worst < fmi2Warning) L->worst = fmi2Warning;
+    }
+    if (s == fmi2Fatal) {
+        L->dead = 1;
+        return s;
+    }
+    if (s < fmi2Error && L->worst > s) s = L->worst >= fmi2Error ? fmi2Error : L->worst;
+    return s;
+}
+
+/* May this call go to the wrapper? Logs why not. */
+static inline int usable(Launcher *L, const char *function)
+{
+    if (!L || L->magic != MAGIC) return 0;
+    L->call = function;
+    if (L->dead) {
+        say(&L->host, L->name, fmi2Error,
+            "fmi2%s: this instance stopped at an earlier fmi2Fatal; free it and instantiate a new one",
+            function);
+        return 0;
+    }
+    L->worst = fmi2OK;
+    L->fatal_interrupt = 0;
+    return 1;
+}
+
+/* A NULL the call cannot do without. */
+static fmi2Status null_argument(Launcher *L, const char *argument, size_t nvr)
+{
+    if (nvr)
+        say(&L->host, L->name, fmi2Error, "fmi2%s: %s is NULL with nvr = %zu", L->call, argument, nvr);
+    else
+        say(&L->host, L->name, fmi2Error, "fmi2%s: %s must not be NULL", L->call, argument);
+    return fmi2Error;
+}
+
+/* The checks before a call that pythonfmu would make on NULL arrays, or a NULL result pointer */
+#define CHECK_ARRAYS if (nvr > 0 && (!vr || !value)) return null_argument(L, !vr ? "vr" : "value", nvr);
+#define CHECK_RESULT if (!value) return null_argument(L, "value", 0);
+
+/* Make Python available, load the wrapper and resolve its functions (once). */
+static int load(const fmi2CallbackFunctions *host, const char *name, const char *resource_uri, SavedEnv *env)
+{
+    void *h = launcher_load(host, name, resource_uri, env);
+    if (!h) return 0;
+    if (inner_loaded) return 1;
+    const char *absent = NULL;
+#define RESOLVE(fn)                                                         \
+    if (!(*(void **)&inner.fn = dlsym(h, "fmi2" #fn)) && !absent) absent = "fmi2" #fn;
+#define RESOLVE_STATUS(fn, params, args) RESOLVE(fn)
+    RESOLVE(Instantiate)
+    RESOLVE(FreeInstance)
+    RESOLVE(DoStep)
+    FMI2_STATUS_FUNCTIONS(RESOLVE_STATUS)
+    if (absent) {
+        say(host, name, fmi2Error, "%s: pythonfmu's wrapper %s/binaries/linux64/" INNER_LIBRARY
+            " has no %s. Rebuild the FMU with `cosim build`.",
+            record.model ? record.model : "this FMU", root_dir, absent);
+        return 0; /* not closed: the wrapper may already have started Python */
+    }
+    inner_loaded = 1;
+    return 1;
+}
+
+/* --- the resource location ---------------------------------------------------------- */
+
+static int hex_value(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+int uri_to_path(const char *uri, char *out, size_t n)
+{
+    if (!uri || strncasecmp(uri, "file:", 5) != 0 || n < 2) return 0;
+    const char *p = uri + 5;
+    /* file:///p and file://localhost/p (an authority), or file:/p (none); RFC 8089 */
+    if (strncmp(p, "//", 2) == 0) {
+        p += 2;
+        if (strncasecmp(p, "localhost", 9) == 0 && (p[9] == '/' || p[9] == '\0')) p += 9;
+        if (*p != '/') return 0; /* another host */
+    } else if (*p != '/') {
+        return 0;
+    }
+    size_t k = 0;
+    for (; *p && *p != '?' && *p != '#'; p++) {
+        if (k + 1 >= n) return 0;
+        int hi = p[0] == '%' ? hex_value(p[1]) : -1, lo = hi >= 0 ? hex_value(p[2]) : -1;
+        if (hi >= 0 && lo >= 0) {
+            if (hi == 0 && lo == 0) return 0; /* %00 would cut the path */
+            out[k++] = (char)(hi * 16 + lo);
+            p += 2;
+        } else {
+            out[k++] = *p;
+        }
+    }
+    out[k] = '\0';
+    while (k > 1 && out[k - 1] == '/') out[--k] = '\0';
+    return 1;
+}
+
+/* A folder reached through /proc/self/fd, for paths pythonfmu would garble; kept open for
+ * good, because pythonfmu keeps the path on sys.path. */
+static const char *stable_alias(const char *path)
+{
+    static struct { char path[PATH_MAX + 16]; char alias[32]; } known[16];
+    static int n_known;
+    for (int i = 0; i < n_known; i++)
+        if (strcmp(known[i].path, path) == 0) return known[i].alias;
+    if (n_known == (int)(sizeof known / sizeof *known)) return NULL;
+    int fd = open(path, O_PATH | O_DIRECTORY | O_CLOEXEC);
+    if (fd < 0) return NULL;
+    snprintf(known[n_known].path, sizeof known[n_known].path, "%s", path);
+    snprintf(known[n_known].alias, sizeof known[n_known].alias, "/proc/self/fd/%d", fd);
+    return known[n_known++].alias;
+}
+
+/* What pythonfmu is given as fmuResourceLocation: file://<path>, the path decoded from any
+ * form FMI 2.0 allows. pythonfmu 0.7.0 only cuts "file://" and turns "%20" into a space
+ * (file:/p and file://localhost/p made it crash the host), so the path goes unescaped,
+ * and one containing "%20" itself goes through /proc/self/fd. 0 after a message. */
+static int resource_location(const fmi2CallbackFunctions *host, const char *name, const char *uri, char *out,
+                             size_t n)
+{
+    char path[PATH_MAX + 16], probe[PATH_MAX + 48];
+    if (!uri || !*uri) {
+        if (!root_dir[0]) {
+            say(host, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation is NULL and the FMU's folder is unknown");
+            return 0;
+        }
+        snprintf(path, sizeof path, "%s/resources", root_dir);
+    } else if (!uri_to_path(uri, path, sizeof path)) {
+        say(host, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation = %s is not a file URI of this machine "
+            "(expected file:///path, file:/path or file://localhost/path)", uri);
+        return 0;
+    }
+    snprintf(probe, sizeof probe, "%s/slavemodule.txt", path);
+    if (access(probe, R_OK) != 0) {
+        say(host, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation = %s: %s is not this FMU's resources "
+            "folder (it has no slavemodule.txt)", uri ? uri : "NULL", path);
+        return 0;
+    }
+    const char *use = strstr(path, "%20") ? stable_alias(path) : path;
+    if (!use) {
+        say(host, name, fmi2Error, "fmi2Instantiate: cannot open the resources folder %s", path);
+        return 0;
+    }
+    return snprintf(out, n, "file://%s", use) < (int)n;
+}
+
+/* --- the FMI functions -------------------------------------------------------------- */
+
+EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
+
+EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
+
+static void free_launcher(Launcher *L)
+{
+    L->magic = 0;
+    for (size_t i = 0; i < L->n_categories; i++) free(L->categories[i]);
+    free(L->categories);
+    free(L->name);
+    free(L);
+}
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                                     fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                                     fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    if (!functions || !functions->logger) return NULL;
+    const char *name = instanceName ? instanceName : "";
+    if (fmuType != fmi2CoSimulation) {
+        say(functions, name, fmi2Error, "fmi2Instantiate: this FMU supports co-simulation only (fmuType = %d)",
+            (int)fmuType);
+        return NULL;
+    }
+    Launcher *L = calloc(1, sizeof *L);
+    if (!L || !(L->name = strdup(name))) {
+        free(L);
+        say(functions, name, fmi2Error, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    L->magic = MAGIC;
+    L->call = "Instantiate";
+    L->host = *functions;
+    L->to_inner = *functions;
+    L->to_inner.logger = relay;
+    L->to_inner.componentEnvironment = L;
+    L->logging_on = loggingOn;
+
+    SavedEnv env = {0, NULL, NULL};
+    char location[PATH_MAX + 16];
+    pthread_mutex_lock(&load_lock);
+    int ok = load(functions, name, fmuResourceLocation, &env);
+    if (ok && record.guid && fmuGUID && strcmp(record.guid, fmuGUID) != 0) {
+        say(functions, name, fmi2Error, "fmi2Instantiate: fmuGUID %s does not match this FMU's guid %s",
+            fmuGUID, record.guid);
+        ok = 0;
+    }
+    if (ok) ok = resource_location(functions, name, fmuResourceLocation, location, sizeof location);
+    if (ok) {
+        /* logging on, so that the wrapper hands every message to relay() */
+        attaching = L;
+        fast_offer(L);
+        L->inner = inner.Instantiate(instanceName, fmuType, fmuGUID, location, &L->to_inner, visible, fmi2True);
+        fast_withdraw();
+        attaching = NULL;
+        if (!L->inner) {
+            if (L->fatal_interrupt) python_rearm_interrupt();
+            say(functions, name, fmi2Error,
+                "fmi2Instantiate: pythonfmu could not create the model (see the message before); "
+                "modules were looked for in the FMU's resources and %s%s",
+                record.bundled ? "its bundled standard library " : env.set ? "" : "the host's sys.path",
+                record.bundled ? (record.stdlib ? record.stdlib : "") : env.set ? record.pythonpath : "");
+        }
+    }
+    restore_env(&env);
+    pthread_mutex_unlock(&load_lock);
+    if (!L->inner) {
+        fast_release(L);
+        free_launcher(L);
+        return NULL;
+    }
+    return L;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c)
+{
+    Launcher *L = c;
+    if (!L || L->magic != MAGIC) return;
+    if (L->dead) {
+        /* the wrapper already released the model's Python objects at the fatal error, and its
+         * destructor would release them again: leak the wrapper's instance instead */
+        L->magic = 0;
+        return;
+    }
+    inner.FreeInstance(L->inner);
+    fast_release(L);
+    free_launcher(L);
+}
+
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                                      const fmi2String categories[])
+{
+    Launcher *L = c;
+    if (!L || L->magic != MAGIC) return fmi2Error;
+    L->call = "SetDebugLogging";
+    if (nCategories > 0 && !categories) return null_argument(L, "categories", nCategories);
+    char **copy = nCategories ? calloc(nCategories, sizeof *copy) : NULL;
+    if (nCategories && !copy) return fmi2Error;
+    for (size_t i = 0; i < nCategories; i++) {
+        if (!(copy[i] = strdup(categories[i] ? categories[i] : ""))) {
+            while (i--) free(copy[i]);
+            free(copy);
+            return fmi2Error;
+        }
+    }
+    for (size_t i = 0; i < L->n_categories; i++) free(L->categories[i]);
+    free(L->categories);
+    L->categories = copy;
+    L->n_categories = nCategories;
+    L->logging_on = loggingOn;
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                             fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    Launcher *L = c;
+    if (!usable(L, "DoStep")) return fmi2Error;
+    if (fast_do_step(L, currentCommunicationPoint, communicationStepSize)) return fmi2OK;
+    L->stepped_directly = 0;
+    fmi2Status s = inner.DoStep(L->inner, currentCommunicationPoint, communicationStepSize,
+                                noSetFMUStatePriorToCurrentPoint);
+    /* the slave's do_step returns False (pythonfmu: fmi2Discard) only when it refuses the step */
+    if (s == fmi2Discard) s = fmi2Error;
+    return finish(L, s);
+}
+
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    Launcher *L = c;
+    if (!usable(L, "SetReal")) return fmi2Error;
+    CHECK_ARRAYS
+    if (fast_set_real(L, vr, nvr, value)) return fmi2OK;
+    return finish(L, inner.SetReal(L->inner, vr, nvr, value));
+}
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    Launcher *L = c;
+    if (!usable(L, "GetReal")) return fmi2Error;
+    CHECK_ARRAYS
+    if (fast_get_real(L, vr, nvr, value)) return fmi2OK;
+    return finish(L, inner.GetReal(L->inner, vr, nvr, value));
+}
+
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    Launcher *L = c;
+    if (!usable(L, "GetRealStatus")) return fmi2Error;
+    if (!value) return null_argument(L, "value", 0);
+    /* pythonfmu's wrapper did not see a step the launcher took directly */
+    if (L->stepped_directly && s == fmi2LastSuccessfulTime) {
+        *value = L->last_successful;
+        return fmi2OK;
+    }
+    return finish(L, inner.GetRealStatus(L->inner, s, value));
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c)
+{
+    Launcher *L = c;
+    if (!usable(L, "Reset")) return fmi2Error;
+    /* pythonfmu replaces the model object: the old descriptor goes, the new model shares anew */
+    pthread_mutex_lock(&load_lock);
+    fast_release(L);
+    L->stepped_directly = 0;
+    attaching = L;
+    fast_offer(L);
+    fmi2Status s = inner.Reset(L->inner);
+    fast_withdraw();
+    attaching = NULL;
+    pthread_mutex_unlock(&load_lock);
+    return finish(L, s);
+}
+
+/* --- FMU states ---------------------------------------------------------------------------
+ * The host gets a State of the launcher's own, which holds pythonfmu's (a Python object) and
+ * its serialised bytes once asked for. Every State made is on one list, so that any pointer
+ * a host passes is checked before it is used: a NULL, freed or foreign state is refused with
+ * a message (pythonfmu would crash on it). */
+
+typedef struct State {
+    fmi2FMUstate inner;
+    char *bytes; /* serialised, or NULL */
+    size_t size;
+    struct State *next;
+} State;
+
+static State *states;
+static pthread_mutex_t states_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static State *find_state(fmi2FMUstate state)
+{
+    pthread_mutex_lock(&states_lock);
+    State *s = states;
+    while (s && s != state) s = s->next;
+    pthread_mutex_unlock(&states_lock);
+    return s;
+}
+
+static State *new_state(fmi2FMUstate inner_state)
+{
+    State *s = calloc(1, sizeof *s);
+    if (!s) return NULL;
+    s->inner = inner_state;
+    pthread_mutex_lock(&states_lock);
+    s->next = states;
+    states = s;
+    pthread_mutex_unlock(&states_lock);
+    return s;
+}
+
+static void drop_state(State *s)
+{
+    pthread_mutex_lock(&states_lock);
+    State **p = &states;
+    while (*p && *p != s) p = &(*p)->next;
+    if (*p) *p = s->next;
+    pthread_mutex_unlock(&states_lock);
+    free(s->bytes);
+    free(s);
+}
+
+static fmi2Status not_a_state(Launcher *L, fmi2FMUstate state)
+{
+    say(&L->host, L->name, fmi2Error, "fmi2%s: FMUstate %p is not a live FMU state of this FMU (freed, or made by "
+        "another FMU)", L->call, state);
+    return fmi2Error;
+}
+
+/* Put a new pythonfmu state into *state: a new State, or the one *state already names. */
+static fmi2Status hand_out(Launcher *L, fmi2FMUstate *state, fmi2FMUstate inner_state, fmi2Status s)
+{
+    State *old = *state ? find_state(*state) : NULL;
+    if (old) {
+        inner.FreeFMUstate(L->inner, &old->inner);
+        old->inner = inner_state;
+        free(old->bytes);
+        old->bytes = NULL;
+        return s;
+    }
+    State *made = new_state(inner_state);
+    if (!made) {
+        inner.FreeFMUstate(L->inner, &inner_state);
+        say(&L->host, L->name, fmi2Error, "fmi2%s: out of memory", L->call);
+        return fmi2Error;
+    }
+    *state = made;
+    return s;
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state)
+{
+    Launcher *L = c;
+    if (!usable(L, "GetFMUstate")) return fmi2Error;
+    if (!state) return null_argument(L, "FMUstate", 0);
+    if (*state && !find_state(*state)) return not_a_state(L, *state);
+    fmi2FMUstate got = NULL;
+    fmi2Status s = finish(L, inner.GetFMUstate(L->inner, &got));
+    if (s >= fmi2Error || !got) {
+        if (got && !L->dead) inner.FreeFMUstate(L->inner, &got);
+        return s >= fmi2Error ? s : fmi2Error;
+    }
+    return hand_out(L, state, got, s);
+}
+
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state)
+{
+    Launcher *L = c;
+    if (!usable(L, "SetFMUstate")) return fmi2Error;
+    State *S = find_state(state);
+    if (!S) return not_a_state(L, state);
+    return finish(L, inner.SetFMUstate(L->inner, S->inner));
+}
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state)
+{
+    Launcher *L = c;
+    if (!usable(L, "FreeFMUstate")) return fmi2Error;
+    if (!state || !*state) return fmi2OK; /* FMI 2.0.4, 2.1.8: a NULL state is ignored */
+    State *S = find_state(*state);
+    if (!S) return not_a_state(L, *state);
+    fmi2Status s = finish(L, inner.FreeFMUstate(L->inner, &S->inner));
+    drop_state(S);
+    *state = NULL;
+    return s;
+}
+
+/* The state's serialised bytes, made once: by the model's own function when it shares one,
+ * else through pythonfmu (asked for the size first, so that it copies no more than it has). */
+static fmi2Status serialised(Launcher *L, State *S)
+{
+    if (S->bytes) return fmi2OK;
+    char *bytes = NULL;
+    size_t size = 0;
+    int own = fast_dump_state(L, S->inner, &bytes, &size);
+    if (own < 0) return fmi2Error;
+    if (!own) {
+        fmi2Status s = finish(L, inner.SerializedFMUstateSize(L->inner, S->inner, &size));
+        if (s >= fmi2Error) return s;
+        if (!(bytes = malloc(size ? size : 1))) return fmi2Error;
+        s = finish(L, inner.SerializeFMUstate(L->inner, S->inner, bytes, size));
+        if (s >= fmi2Error) {
+            free(bytes);
+            return s;
+        }
+    }
+    S->bytes = bytes;
+    S->size = size;
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size)
+{
+    Launcher *L = c;
+    if (!usable(L, "SerializedFMUstateSize")) return fmi2Error;
+    if (!size) return null_argument(L, "size", 0);
+    State *S = find_state(state);
+    if (!S) return not_a_state(L, state);
+    fmi2Status s = serialised(L, S);
+    if (s < fmi2Error) *size = S->size;
+    return s;
+}
+
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[], size_t size)
+{
+    Launcher *L = c;
+    if (!usable(L, "SerializeFMUstate")) return fmi2Error;
+    State *S = find_state(state);
+    if (!S) return not_a_state(L, state);
+    fmi2Status s = serialised(L, S);
+    if (s >= fmi2Error) return s;
+    if (size < S->size) {
+        say(&L->host, L->name, fmi2Error, "fmi2SerializeFMUstate: size = %zu is less than the state's %zu bytes "
+            "(ask fmi2SerializedFMUstateSize)", size, S->size);
+        return fmi2Error;
+    }
+    if (!serializedState && S->size) return null_argument(L, "serializedState", 0);
+    memcpy(serializedState, S->bytes, S->size);
+    return s;
+}
+
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                          fmi2FMUstate *state)
+{
+    Launcher *L = c;
+    if (!usable(L, "DeSerializeFMUstate")) return fmi2Error;
+    if (!state) return null_argument(L, "FMUstate", 0);
+    if (!serializedState && size) return null_argument(L, "serializedState", 0);
+    if (*state && !find_state(*state)) return not_a_state(L, *state);
+    /* the model checks the bytes first: bytes that are not one of its states are refused here */
+    fmi2FMUstate got = NULL;
+    int own = fast_load_state(L, serializedState ? serializedState : "", size, &got);
+    if (own < 0) return fmi2Error;
+    fmi2Status s = fmi2OK;
+    if (!own) {
+        s = finish(L, inner.DeSerializeFMUstate(L->inner, serializedState, size, &got));
+        if (s >= fmi2Error || !got) return s >= fmi2Error ? s : fmi2Error;
+    }
+    return hand_out(L, state, got, s);
+}
+
+/* The other functions, forwarded: those with arrays check them first, as pythonfmu reads
+ * them without looking, and so do the status inquiries their result pointer. */
+#define FORWARD_CHECKED(fn, params, args, check) \
+    EXPORT fmi2Status fmi2##fn params             \
+    {                                             \
+        Launcher *L = c;                          \
+        if (!usable(L, #fn)) return fmi2Error;    \
+        check                                     \
+        {                                         \
+            fmi2Component c = L->inner;           \
+            return finish(L, inner.fn args);      \
+        }                                         \
+    }
+#define FORWARD(fn, params, args) FORWARD_CHECKED(fn, params, args, )
+#define FORWARD_ARRAYS(fn, params, args) FORWARD_CHECKED(fn, params, args, CHECK_ARRAYS)
+#define FORWARD_RESULT(fn, params, args) FORWARD_CHECKED(fn, params, args, CHECK_RESULT)
+#define OWN(fn, params, args)
+#define FORWARD_UNLESS_OWN(fn, params, args) FORWARD_##fn(fn, params, args)
+#define FORWARD_SetupExperiment FORWARD
+#define FORWARD_EnterInitializationMode FORWARD
+#define FORWARD_ExitInitializationMode FORWARD
+#define FORWARD_Terminate FORWARD
+#define FORWARD_Reset OWN
+#define FORWARD_GetReal OWN
+#define FORWARD_GetInteger FORWARD_ARRAYS
+#define FORWARD_GetBoolean FORWARD_ARRAYS
+#define FORWARD_GetString FORWARD_ARRAYS
+#define FORWARD_SetReal OWN
+#define FORWARD_SetInteger FORWARD_ARRAYS
+#define FORWARD_SetBoolean FORWARD_ARRAYS
+#define FORWARD_SetString FORWARD_ARRAYS
+#define FORWARD_GetFMUstate OWN
+#define FORWARD_SetFMUstate OWN
+#define FORWARD_FreeFMUstate OWN
+#define FORWARD_SerializedFMUstateSize OWN
+#define FORWARD_SerializeFMUstate OWN
+#define FORWARD_DeSerializeFMUstate OWN
+#define FORWARD_GetDirectionalDerivative FORWARD
+#define FORWARD_SetRealInputDerivatives FORWARD
+#define FORWARD_GetRealOutputDerivatives FORWARD
+#define FORWARD_CancelStep FORWARD
+#define FORWARD_GetStatus FORWARD_RESULT
+#define FORWARD_GetRealStatus OWN
+#define FORWARD_GetIntegerStatus FORWARD_RESULT
+#define FORWARD_GetBooleanStatus FORWARD_RESULT
+#define FORWARD_GetStringStatus FORWARD_RESULT
+FMI2_STATUS_FUNCTIONS(FORWARD_UNLESS_OWN)

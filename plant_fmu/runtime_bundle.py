@@ -1,0 +1,506 @@
+"""What the self-contained FMU carries: the Python runtime its model needs (issue 11).
+
+A host without Python of its own (a C program, fmusim, the FMU Compliance Checker)
+gets the interpreter from the FMU itself. :func:`add_runtime` puts into the FMU
+
+- the build's shared libpython, stripped: ``binaries/linux64/libpython3.11.so.1.0``;
+- the standard-library modules the model imports, compiled, in one stored zip:
+  ``binaries/linux64/python3.11/stdlib.zip``;
+- the extension modules among them whose libraries are glibc's own:
+  ``binaries/linux64/python3.11/lib-dynload/``.
+
+Which modules the model imports is measured, not guessed: :func:`import_closure` runs
+the FMU's own ``resources/`` in a child ``python -I -S`` that instantiates the slave and
+drives it through every kind of call, then reads ``sys.modules``. Every encoding is
+added (a host may run in any locale). :func:`check_bundle` then drives the slave again
+with nothing but ``resources/`` and the bundle on ``sys.path``.
+
+:func:`host_floor` reads, from the ELF files themselves, the highest ``GLIBC_`` and
+``GLIBCXX_`` symbol versions that each shipped binary needs: the oldest Linux the FMU
+runs on.
+"""
+from __future__ import annotations
+
+import functools
+import importlib.machinery
+import py_compile
+import re
+import shutil
+import struct
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["BundleError", "Runtime", "add_runtime", "import_closure", "check_bundle", "shared_libpython",
+           "runtime_layout", "needed_libraries", "needed_versions", "host_floor", "describe_floor",
+           "unshippable_extensions", "PLATFORM_DIR"]
+
+PLATFORM_DIR = "binaries/linux64"
+# libraries of glibc itself: an extension module that needs only these runs wherever libpython runs
+GLIBC_LIBRARIES = frozenset({"libc.so.6", "libm.so.6", "libpthread.so.0", "libdl.so.2", "librt.so.1",
+                             "libutil.so.1", "ld-linux-x86-64.so.2"})
+# a zip entry's time: a fixed one, so that the same sources give the same bytes
+ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+# the child's own bookkeeping, not the model's
+CHILD_MODULES = frozenset({"__main__"})
+# left out on purpose: an FMU must not start programs inside its host's process. (pythonfmu's
+# Fmi2Slave calls uuid.uuid1(), whose getnode() would run `ip link`; without subprocess it
+# takes a random node, as RFC 4122 allows.)
+NOT_SHIPPED = {"subprocess": "an FMU does not start programs in its host's process"}
+
+
+class BundleError(RuntimeError):
+    """The runtime cannot be bundled: the model needs more than the standard library, or a tool is missing."""
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """What :func:`add_runtime` put into the FMU (zip paths) and what it left out, with why."""
+
+    libpython: str
+    home: str
+    stdlib: str
+    dynload: str
+    modules: tuple[str, ...]
+    extensions: tuple[str, ...]
+    left_out: tuple[tuple[str, str], ...]
+
+
+def shared_libpython() -> str:
+    """The shared libpython of the running interpreter, resolved; '' if there is none.
+
+    The versioned name (``libpython3.11.so.1.0``) comes first: runtime-only installs keep
+    only that one. Distributions whose ``python3`` is linked statically (Debian, Ubuntu)
+    may still ship the same build as a shared library in the multiarch folder.
+    """
+    var = sysconfig.get_config_var
+    stem = f"libpython{var('LDVERSION') or sysconfig.get_python_version()}"
+    names = [n for n in (var("INSTSONAME"), var("LDLIBRARY")) if n and ".so" in n]
+    names += [f"{stem}.so.1.0", f"{stem}.so"]
+    libdir = Path(var("LIBDIR") or sys.base_prefix + "/lib")
+    folders = [libdir]
+    if var("MULTIARCH"):
+        folders += [libdir / var("MULTIARCH"), Path("/usr/lib") / var("MULTIARCH")]
+    for folder in folders:
+        for name in names:
+            if (folder / name).is_file():
+                return str((folder / name).resolve())
+    return ""
+
+
+def runtime_layout(libpython_name: str) -> dict[str, str]:
+    """Zip paths of the bundled runtime: ``libpython``, ``home``, ``stdlib`` (the zip), ``dynload``."""
+    home = f"{PLATFORM_DIR}/python{sys.version_info.major}.{sys.version_info.minor}"
+    return {"libpython": f"{PLATFORM_DIR}/{libpython_name}", "home": home,
+            "stdlib": f"{home}/stdlib.zip", "dynload": f"{home}/lib-dynload"}
+
+
+# -- the import closure ------------------------------------------------------------------------
+
+# Run as `python -I -S -c DRIVER resources out blocked [path ...]`: instantiate the FMU's slave
+# as pythonfmu's wrapper does and make every kind of call, then write "name<TAB>file" per
+# module. `blocked` (comma-separated) are extension modules the FMU will not carry: they fail
+# to import here too, so the model takes the same fallbacks as inside the FMU. With paths,
+# sys.path is only resources and those paths (check_bundle). The driver imports nothing itself
+# beyond what interpreter start-up already holds.
+DRIVER = r'''
+import sys
+resources, out, blocked, paths = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+for name in filter(None, blocked.split(",")):
+    sys.modules[name] = None
+if paths:
+    sys.path[:] = paths
+    sys.path_importer_cache.clear()
+sys.path.insert(0, resources)
+with open(resources + "/slavemodule.txt") as f:
+    module_name = f.readline().strip()
+module = __import__(module_name)
+with open(resources + "/" + module_name + ".py") as f:
+    class_name = next(line[6:].split("(")[0].strip() for line in f
+                      if line.startswith("class ") and "Fmi2Slave" in line)
+cls = getattr(module, class_name)
+slave = cls(instance_name="closure", resources=resources, logger=0, visible=False)
+slave._get_log_queue()
+by_type = {}
+for vr, var in slave.vars.items():
+    by_type.setdefault(type(var).__name__, []).append((vr, var))
+reals = by_type.get("Real", [])
+inputs = [vr for vr, var in reals if getattr(var.causality, "name", "") == "input"]
+def call(f, *args):
+    try:
+        return f(*args)
+    except Exception:
+        return None
+# out of order first (the model logs why), then the normal sequence
+call(slave.do_step, 0.0, 1e-3)
+call(slave.setup_experiment, 0.0)
+call(slave.enter_initialization_mode)
+call(slave.exit_initialization_mode)
+getters = {"Real": slave.get_real, "Integer": slave.get_integer, "Boolean": slave.get_boolean,
+           "String": slave.get_string}
+for kind, variables in by_type.items():
+    call(getters[kind], [vr for vr, _ in variables])
+call(slave.set_real, inputs, [0.25] * len(inputs))
+call(slave.set_real, inputs[:1], [float("nan")])
+t = 0.0
+for h in (1e-3, 1e-3, 2e-3):
+    call(slave.do_step, t, h)
+    t += h
+call(slave.do_step, t + 1.0, 1e-3)
+call(slave.do_step, t, -1.0)
+state = call(slave._get_fmu_state)
+data = call(cls._fmu_state_to_bytes, state)
+call(slave._set_fmu_state, call(cls._fmu_state_from_bytes, data))
+call(cls._fmu_state_from_bytes, b"not a state")
+call(slave.do_step, t, 1e-3)
+call(slave.terminate)
+call(slave._get_log_queue)
+with open(out, "w") as f:
+    for name, m in sorted(sys.modules.items()):
+        if m is not None:
+            f.write(name + "\t" + str(getattr(m, "__file__", None) or "") + "\n")
+'''
+
+
+def _run_driver(resources: Path, paths: list[str] | None = None) -> dict[str, str]:
+    """Module name -> file ('' for built-in ones) after the driver ran in a child interpreter."""
+    blocked = ",".join(sorted({**unshippable_extensions(), **NOT_SHIPPED}))
+    with tempfile.TemporaryDirectory(prefix="fmu_closure_") as tmp:
+        out = Path(tmp) / "modules.txt"
+        cmd = [sys.executable, "-I", "-S", "-c", DRIVER, str(resources), str(out), blocked, *(paths or [])]
+        try:
+            run = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            raise BundleError(f"running the FMU's model in a child Python failed: {e}") from None
+        if run.returncode != 0 or not out.is_file():
+            last = (run.stderr.strip().splitlines() or ["no output"])[-1]
+            where = "with only the bundled runtime" if paths else "with only the standard library"
+            raise BundleError(f"the FMU's model does not run {where} (python -I -S): {last}")
+        modules = {}
+        for line in out.read_text().splitlines():
+            name, _, file = line.partition("\t")
+            modules[name] = file
+    return modules
+
+
+@functools.lru_cache(maxsize=1)
+def unshippable_extensions() -> dict[str, str]:
+    """Extension modules of the build's standard library that need more than glibc: name -> why."""
+    _, dynload = _stdlib_dirs()
+    libpython = shared_libpython()
+    allowed = GLIBC_LIBRARIES | ({_soname(libpython)} if libpython else set())
+    out = {}
+    for path in sorted(dynload.glob("*.so")):
+        try:
+            foreign = sorted(set(needed_libraries(path)) - allowed)
+        except ValueError:
+            foreign = ["an unreadable ELF file"]
+        if foreign:
+            out[path.name.split(".")[0]] = f"needs {', '.join(foreign)}"
+    return out
+
+
+def import_closure(resources: Path) -> dict[str, str]:
+    """Module name -> file of every module the FMU's model (in ``resources``) needs.
+
+    The slave runs in a child ``python -I -S`` (no site-packages, no user site, no
+    environment), so a model that needs a package outside the standard library fails
+    here with its ``ImportError``.
+    """
+    return {name: file for name, file in _run_driver(Path(resources)).items() if name not in CHILD_MODULES}
+
+
+def check_bundle(resources: Path, stdlib_zip: Path, dynload: Path) -> None:
+    """Drive the slave again with only ``resources``, the stdlib zip and the extension folder on ``sys.path``.
+
+    Raises :class:`BundleError` naming the first module that cannot be imported.
+    """
+    _run_driver(Path(resources), [str(stdlib_zip), str(dynload)])
+
+
+# -- what goes into the zip --------------------------------------------------------------------
+
+def _stdlib_dirs() -> tuple[Path, Path]:
+    paths = sysconfig.get_paths()
+    return Path(paths["stdlib"]).resolve(), Path(paths["platstdlib"]).resolve() / "lib-dynload"
+
+
+def _classify(modules: dict[str, str], resources: Path) -> tuple[dict[str, Path], dict[str, Path]]:
+    """Split the closure into pure-Python stdlib modules and extension modules (name -> file).
+
+    Built-in modules need nothing; the model's own files are in ``resources``. Anything
+    else outside the standard library is an error: the FMU ships only the standard library.
+    """
+    stdlib, dynload = _stdlib_dirs()
+    resources = resources.resolve()
+    pure, ext = {}, {}
+    outside = []
+    for name, file in sorted(modules.items()):
+        if not file:
+            continue
+        path = Path(file).resolve()
+        if path.is_relative_to(resources):
+            continue
+        if path.name.split(".")[0] not in (name.rpartition(".")[2], "__init__") or name.startswith("_frozen_importlib"):
+            continue  # a module known under another name too (_frozen_importlib_external)
+        if path.is_relative_to(dynload) or (path.suffix == ".so" and path.is_relative_to(stdlib)):
+            ext[name] = path
+        elif path.is_relative_to(stdlib) and "site-packages" not in path.parts and path.suffix == ".py":
+            pure[name] = path
+        else:
+            outside.append(f"{name} ({path})")
+    if outside:
+        raise BundleError("the FMU's model imports modules from outside the standard library, which a "
+                          f"self-contained FMU cannot carry: {', '.join(outside)}")
+    return pure, ext
+
+
+def _all_encodings() -> dict[str, Path]:
+    """Every module of the ``encodings`` package (a host process may run in any locale)."""
+    stdlib, _ = _stdlib_dirs()
+    folder = stdlib / "encodings"
+    return {f"encodings.{p.stem}" if p.stem != "__init__" else "encodings": p for p in sorted(folder.glob("*.py"))}
+
+
+def _encoding_extensions() -> dict[str, Path]:
+    """The CJK codecs' extension modules, which some of those encodings import."""
+    _, dynload = _stdlib_dirs()
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    names = ["_multibytecodec"] + [f"_codecs_{k}" for k in ("cn", "hk", "iso2022", "jp", "kr", "tw")]
+    return {n: dynload / f"{n}{suffix}" for n in names if (dynload / f"{n}{suffix}").is_file()}
+
+
+def _pyc(name: str, source: Path, tmp: Path) -> tuple[str, bytes]:
+    """The zip path and contents of ``source`` compiled: an unchecked hash-based .pyc (PEP 552).
+
+    Its bytes depend on the source only, not on a time stamp, so the same standard
+    library gives the same FMU. Docstrings and asserts are kept (optimisation level 0).
+    """
+    rel = name.replace(".", "/") + ("/__init__" if source.name == "__init__.py" else "") + ".py"
+    out = tmp / "pyc" / (rel + "c")
+    py_compile.compile(str(source), cfile=str(out), dfile=rel, doraise=True, optimize=0,
+                       invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH)
+    return rel + "c", out.read_bytes()
+
+
+def _stored_zip(files: dict[str, bytes]) -> bytes:
+    """A zip of ``files``, stored (the zipimport of a Python without zlib reads it; the FMU compresses it)."""
+    with tempfile.SpooledTemporaryFile() as buf:
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
+            for name in sorted(files):
+                z.writestr(zipfile.ZipInfo(name, ZIP_TIME), files[name])
+        buf.seek(0)
+        return buf.read()
+
+
+def _strip(path: Path, out: Path) -> None:
+    """Copy the shared library ``path`` to ``out`` without its symbol table and debug sections."""
+    tool = shutil.which("strip")
+    if tool is None:
+        raise BundleError("`strip` (GNU binutils) is not on the PATH: without it libpython does not fit "
+                          "into the 10 MB an FMU may have")
+    run = subprocess.run([tool, "--strip-unneeded", "-o", str(out), str(path)], capture_output=True, text=True)
+    if run.returncode != 0:
+        raise BundleError(f"strip failed on {path}: {run.stderr.strip()}")
+
+
+# pythonfmu's package in the FMU imports its builder (argparse, zipfile, shutil, ...) on import,
+# which the model never uses at run time: the FMU's copy imports it on first use instead
+PYTHONFMU_INIT = "resources/pythonfmu/__init__.py"
+EAGER_BUILDER = b"from .builder import FmuBuilder\n"
+LAZY_BUILDER = b"""\
+def __getattr__(name):
+    # cable-cosim: the builder is needed when building an FMU only, not inside one
+    if name == "FmuBuilder":
+        from .builder import FmuBuilder
+        return FmuBuilder
+    raise AttributeError(f"module 'pythonfmu' has no attribute {name!r}")
+"""
+
+
+def add_runtime(entries: dict[str, bytes]) -> Runtime:
+    """Put the Python runtime that the FMU's model needs into ``entries`` (zip path -> bytes).
+
+    Raises :class:`BundleError` (and changes nothing) when the build's Python has no
+    shared libpython, when the model needs modules outside the standard library, or
+    when the bundle does not run the model.
+    """
+    libpython = shared_libpython()
+    if not libpython:
+        raise BundleError(f"{sys.executable} has no shared libpython (build Python with --enable-shared)")
+    soname = _soname(Path(libpython)) or Path(libpython).name
+    layout = runtime_layout(soname)
+    added: dict[str, bytes] = {}
+    if EAGER_BUILDER in entries.get(PYTHONFMU_INIT, b""):
+        added[PYTHONFMU_INIT] = entries[PYTHONFMU_INIT].replace(EAGER_BUILDER, b"") + LAZY_BUILDER
+    with tempfile.TemporaryDirectory(prefix="fmu_runtime_") as tmp:
+        tmp = Path(tmp)
+        resources = tmp / "resources"
+        for name, data in {**entries, **added}.items():
+            if name.startswith("resources/"):
+                (tmp / name).parent.mkdir(parents=True, exist_ok=True)
+                (tmp / name).write_bytes(data)
+        pure, ext = _classify(import_closure(resources), resources)
+        pure.update(_all_encodings())
+        ext.update(_encoding_extensions())
+        # the stdlib, compiled
+        added[layout["stdlib"]] = _stored_zip(dict(_pyc(name, path, tmp) for name, path in pure.items()))
+        # extension modules that need glibc only (and libpython itself), stripped
+        allowed = GLIBC_LIBRARIES | {soname}
+        shipped, left_out = [], []
+        for name, path in sorted(ext.items()):
+            foreign = sorted(set(needed_libraries(path)) - allowed)
+            if foreign:
+                left_out.append((name, f"needs {', '.join(foreign)}"))
+                continue
+            _strip(path, tmp / path.name)
+            added[f"{layout['dynload']}/{path.name}"] = (tmp / path.name).read_bytes()
+            shipped.append(name)
+        _strip(Path(libpython), tmp / soname)
+        added[layout["libpython"]] = (tmp / soname).read_bytes()
+        # the model runs with nothing else
+        (tmp / "stdlib.zip").write_bytes(added[layout["stdlib"]])
+        dynload = tmp / "lib-dynload"
+        dynload.mkdir()
+        for name, data in added.items():
+            if name.startswith(layout["dynload"] + "/"):
+                (dynload / Path(name).name).write_bytes(data)
+        check_bundle(resources, tmp / "stdlib.zip", dynload)
+    entries.update(added)
+    return Runtime(libpython=layout["libpython"], home=layout["home"], stdlib=layout["stdlib"],
+                   dynload=layout["dynload"], modules=tuple(sorted(pure)), extensions=tuple(shipped),
+                   left_out=tuple(left_out))
+
+
+# -- ELF: what a shared library needs ------------------------------------------------------------
+
+SHT_DYNAMIC, SHT_GNU_VERNEED = 6, 0x6FFFFFFE
+DT_NEEDED, DT_SONAME = 1, 14
+
+
+def _elf_sections(data: bytes, path) -> list[tuple]:
+    """Section headers ``(name, type, flags, addr, offset, size, link, info, addralign, entsize)``."""
+    if data[:4] != b"\x7fELF" or data[4] != 2 or data[5] != 1:
+        raise ValueError(f"{path} is not a 64-bit little-endian ELF file")
+    shoff, = struct.unpack_from("<Q", data, 0x28)
+    shentsize, shnum = struct.unpack_from("<HH", data, 0x3A)
+    return [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
+
+
+def _string(data: bytes, offset: int) -> str:
+    return data[offset:data.index(b"\0", offset)].decode("ascii", "replace")
+
+
+def _dynamic(path) -> list[tuple[int, str]]:
+    """``(tag, string)`` of the DT_NEEDED and DT_SONAME entries of ``.dynamic``."""
+    data = Path(path).read_bytes()
+    sections = _elf_sections(data, path)
+    out = []
+    for s in sections:
+        if s[1] != SHT_DYNAMIC:
+            continue
+        strtab = sections[s[6]][4]
+        for pos in range(s[4], s[4] + s[5], 16):
+            tag, value = struct.unpack_from("<qQ", data, pos)
+            if tag in (DT_NEEDED, DT_SONAME):
+                out.append((tag, _string(data, strtab + value)))
+    return out
+
+
+def needed_libraries(path) -> list[str]:
+    """The shared libraries an ELF file names as NEEDED (what ``objdump -p`` lists)."""
+    return [name for tag, name in _dynamic(path) if tag == DT_NEEDED]
+
+
+def _soname(path) -> str:
+    return next((name for tag, name in _dynamic(path) if tag == DT_SONAME), "")
+
+
+def needed_versions(path) -> dict[str, set[str]]:
+    """Library -> the symbol versions an ELF file needs from it (``.gnu.version_r``).
+
+    These are the versions ``objdump -T`` shows on the file's undefined symbols, e.g.
+    ``{"libc.so.6": {"GLIBC_2.2.5", "GLIBC_2.34"}}``.
+    """
+    data = Path(path).read_bytes()
+    sections = _elf_sections(data, path)
+    out: dict[str, set[str]] = {}
+    for s in sections:
+        if s[1] != SHT_GNU_VERNEED:
+            continue
+        strtab = sections[s[6]][4]
+        pos = s[4]
+        for _ in range(s[7]):  # sh_info: number of Verneed entries
+            _, count, file, aux, following = struct.unpack_from("<HHIII", data, pos)
+            versions = out.setdefault(_string(data, strtab + file), set())
+            apos = pos + aux
+            for _ in range(count):
+                _, _, _, name, anext = struct.unpack_from("<IHHII", data, apos)
+                versions.add(_string(data, strtab + name))
+                apos += anext
+            pos += following
+    return out
+
+
+def _version_key(version: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in re.findall(r"\d+", version))
+
+
+def host_floor(fmu_dir) -> dict[str, dict[str, str]]:
+    """The newest ``GLIBC`` and ``GLIBCXX`` version that each ELF file under ``binaries/linux64`` needs.
+
+    ``fmu_dir`` is an extracted FMU or an ``.fmu`` file. Returns zip path ->
+    ``{"GLIBC": "2.35", "GLIBCXX": "3.4.30"}`` (a key is absent where the file needs
+    none), plus ``"all"``, the highest over every file: what the host machine must have.
+    """
+    fmu_dir = Path(fmu_dir)
+    if fmu_dir.is_file():
+        with tempfile.TemporaryDirectory(prefix="fmu_floor_") as tmp:
+            with zipfile.ZipFile(fmu_dir) as z:
+                z.extractall(tmp)
+            return host_floor(tmp)
+    out: dict[str, dict[str, str]] = {}
+    overall: dict[str, str] = {}
+    for path in sorted((fmu_dir / PLATFORM_DIR).rglob("*.so*")):
+        if not path.is_file() or path.read_bytes()[:4] != b"\x7fELF":
+            continue
+        floor: dict[str, str] = {}
+        for versions in needed_versions(path).values():
+            for v in versions:
+                prefix, _, number = v.partition("_")
+                if prefix in ("GLIBC", "GLIBCXX") and number[:1].isdigit():
+                    if prefix not in floor or _version_key(number) > _version_key(floor[prefix]):
+                        floor[prefix] = number
+        out[path.relative_to(fmu_dir).as_posix()] = floor
+        for prefix, number in floor.items():
+            if prefix not in overall or _version_key(number) > _version_key(overall[prefix]):
+                overall[prefix] = number
+    out["all"] = overall
+    return out
+
+
+# the libstdc++ of GCC releases (GLIBCXX_ version -> GCC) and Linux releases (glibc, GLIBCXX_)
+GCC_OF_GLIBCXX = {"3.4.28": "10", "3.4.29": "11", "3.4.30": "12", "3.4.31": "13"}
+DISTRIBUTIONS = (("Ubuntu 20.04", "2.31", "3.4.28"), ("Debian 11", "2.31", "3.4.28"),
+                 ("RHEL 9", "2.34", "3.4.29"), ("Ubuntu 22.04", "2.35", "3.4.30"),
+                 ("Debian 12", "2.36", "3.4.30"))
+
+
+def describe_floor(floor: dict[str, str]) -> str:
+    """The host floor in words, e.g. ``{"GLIBC": "2.35", "GLIBCXX": "3.4.30"}`` ->
+    "glibc >= 2.35 and libstdc++ from GCC >= 12 (GLIBCXX_3.4.30): Ubuntu 22.04, Debian 12 and newer"."""
+    parts = []
+    if "GLIBC" in floor:
+        parts.append(f"glibc >= {floor['GLIBC']}")
+    if "GLIBCXX" in floor:
+        gcc = GCC_OF_GLIBCXX.get(floor["GLIBCXX"])
+        parts.append(f"libstdc++ from GCC >= {gcc} (GLIBCXX_{floor['GLIBCXX']})" if gcc
+                     else f"libstdc++ with GLIBCXX_{floor['GLIBCXX']}")
+    glibc, glibcxx = _version_key(floor.get("GLIBC", "0")), _version_key(floor.get("GLIBCXX", "0"))
+    fits = [name for name, g, x in DISTRIBUTIONS if _version_key(g) >= glibc and _version_key(x) >= glibcxx]
+    text = " and ".join(parts) or "no versioned C library symbols"
+    return f"{text}: {', '.join(fits)} and newer" if fits else text
