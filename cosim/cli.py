@@ -1,8 +1,8 @@
 """``cosim``: one console script with subcommands. It parses arguments and calls the library.
 
 A bad input (unknown option, bad scenario) prints one line per problem and exits
-with status 2, writing nothing; a failed run exits with status 1. No traceback
-reaches the user.
+with status 2, writing nothing; a failed run exits with status 1; Ctrl-C or SIGTERM
+exits with status 130 or 143 (see :mod:`cosim.interrupt`). No traceback reaches the user.
 """
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from .errors import CosimError, ScenarioError
+from .interrupt import INTERRUPT
 
 log = logging.getLogger("cosim")
 
@@ -45,15 +46,26 @@ Writes to --out (default: a new folder under ./runs/, printed as the last line):
   fig2_open_loop.png     positions without control (open loop, or the companion run)
   fig3_4a_tracking.png, fig4b_error.png, fig5a_input.png, fig5b_sigma.png   (closed loop)
   results_open_loop.csv  the companion open-loop run (closed-loop runs only)
-metrics.json is written last: a folder holding it holds a complete run.
+A folder holding metrics.json holds one complete run: files are written into
+.DIR.partial-<pid> beside DIR, which is renamed to DIR when the run is complete.
+A DIR that is not empty is refused (exit 2) unless --force is given; --force first clears
+what an earlier run wrote there (results*.csv, metrics.json, scenario.toml, fig*.png,
+.partial-*) and refuses a DIR that holds anything else. DIR is checked (it must be
+creatable or a writable folder) before anything runs.
+Exit status: 0 done, 1 the run failed, 2 bad input (nothing written), 130 Ctrl-C,
+143 SIGTERM (interrupted: nothing written).
 """
 
 
 def _add_run(sub):
+    from .budget import MAX_MEMORY_HELP, default_budget, format_size, size_arg
+
     p = sub.add_parser("run", help="run the paper's loop or a scenario file", description=RUN_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the paper's closed loop)")
-    p.add_argument("--out", help="output folder (default: a new folder under ./runs/)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: a new folder under ./runs/)")
+    p.add_argument("--force", action="store_true",
+                   help="replace the earlier run in a non-empty --out (only its run files may be there)")
     p.add_argument("--step", type=float, help="communication step h [s] (default 1e-3)")
     p.add_argument("--stop", type=float, help="stop time [s] (default 10)")
     p.add_argument("--open-loop", action="store_true", default=None,
@@ -64,38 +76,60 @@ def _add_run(sub):
                    help="override one scenario value, e.g. --set controller.W=3000 (repeatable)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-companion", action="store_true", help="skip the open-loop companion run")
+    p.add_argument("--max-memory", type=size_arg, metavar="SIZE",
+                   help=MAX_MEMORY_HELP.format(default=format_size(default_budget())))
     p.set_defaults(func=cmd_run)
 
 
 def cmd_run(args) -> int:
+    from .budget import check_run
     from .scenario import load_scenario
 
     prog = "cosim run"
     try:
         scenario = load_scenario(args.scenario, args.set, step=args.step, stop=args.stop,
                                  backend=args.backend, open_loop=args.open_loop)
+        companion = None
+        if not scenario.simulation["open_loop"] and not args.no_companion:
+            companion = load_scenario(args.scenario, args.set, step=args.step, stop=args.stop,
+                                      backend=args.backend, open_loop=True)
+        # what the run will allocate, against the memory budget, before anything is allocated
+        check_run(scenario, companion, figures=not args.no_figures, budget=args.max_memory)
     except ScenarioError as e:
         return _fail(prog, e.problems)
-    companion = None
-    if not scenario.simulation["open_loop"] and not args.no_companion:
-        companion = load_scenario(args.scenario, args.set, step=args.step, stop=args.stop,
-                                  backend=args.backend, open_loop=True)
-    from .output import default_out_dir
+    from .output import RunWriter, default_out_dir
     from .runner import execute
 
     out = Path(args.out) if args.out else default_out_dir()
+    writer = None
     try:
-        metrics = execute(scenario, out, figures=not args.no_figures, companion=companion, progress=True)
-    except ScenarioError as e:
-        return _fail(prog, e.problems)
-    except CosimError as e:
-        return _fail(prog, [str(e)], status=1)
+        writer = RunWriter(out, force=args.force)  # checks --out before anything runs
+        metrics = execute(scenario, writer, figures=not args.no_figures, companion=companion, progress=True)
+        # an interrupt while the run was published or the summary printed still ends as one
+        with INTERRUPT.deferred():
+            _summary(metrics)
+            print(out)
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted; nothing was written to {out}", file=sys.stderr)
-        return 130
-    _summary(metrics)
-    print(out)
-    return 0
+        return _interrupted(prog, out, writer)
+    except ScenarioError as e:
+        return _interrupted(prog, out, writer) if INTERRUPT.pending else _fail(prog, e.problems)
+    except CosimError as e:
+        return _interrupted(prog, out, writer) if INTERRUPT.pending else _fail(prog, [str(e)], status=1)
+    return _interrupted(prog, out, writer) if INTERRUPT.pending else 0
+
+
+def _interrupted(prog: str, out: Path, writer) -> int:
+    """Say what an interrupted run left in ``out``; the exit status 130 (SIGINT) or 143 (SIGTERM)."""
+    if writer is not None and writer.published:
+        left = f"the run had finished: {out} holds it complete"
+    elif writer is not None and writer.leftovers():
+        left = f"nothing was published to {out}, but {', '.join(map(str, writer.leftovers()))} is left: delete it"
+    elif writer is not None and writer.existed:
+        left = f"nothing was written; {out} is as it was"
+    else:
+        left = f"nothing was written ({out} was not made)"
+    print(f"{prog}: interrupted ({INTERRUPT.name}); {left}", file=sys.stderr)
+    return INTERRUPT.status
 
 
 def _summary(m: dict) -> None:
@@ -123,6 +157,11 @@ Build the plant FMU (FMI 2.0 co-simulation) with pythonfmu and complete its mode
 Writes into --out (default: the current folder): CableFmu.fmu, and the FMI cross-check files
 CableFmu_in.csv, CableFmu_ref.csv, CableFmu_ref.opt and ReadMe.txt. The FMU's path is the
 last line of stdout.
+
+The FMU is self-contained: it carries the Python runtime its model needs, so it runs in any
+FMI host on Linux x86-64 (glibc >= 2.35), with no Python installed. --light leaves the
+runtime out (about 3 MB smaller): hosts without Python of their own then need the Python
+this build ran with, at the same paths.
 """
 
 
@@ -131,6 +170,8 @@ def _add_build(sub):
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--masses", type=int, default=3, help="number of lumped masses N (default 3)")
     p.add_argument("--out", default=".", help="output folder (default: the current folder)")
+    p.add_argument("--light", action="store_true",
+                   help="leave the Python runtime out: rely on the installed Python this build runs with")
     p.set_defaults(func=cmd_build)
 
 
@@ -139,7 +180,7 @@ def cmd_build(args) -> int:
         return _fail("cosim build", [f"--masses must be an integer >= 1 and <= 40, got {args.masses}"])
     from plant_fmu.build import build_fmu
 
-    path = build_fmu(args.out, args.masses)
+    path = build_fmu(args.out, args.masses, light=args.light)
     print(path.resolve())
     return 0
 
@@ -178,20 +219,27 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    try:
-        return args.func(args)
-    except KeyboardInterrupt:
-        print("cosim: interrupted", file=sys.stderr)
-        return 130
-    except (CosimError, OSError) as e:
-        print(f"cosim {args.command}: error: {e}", file=sys.stderr)
-        return 1
-    except Exception as e:  # a bug: one line for the user, the traceback with -v
-        if args.verbose:
-            raise
-        print(f"cosim {args.command}: internal error: {type(e).__name__}: {e} (rerun with -v for details)",
-              file=sys.stderr)
-        return 1
+    # Ctrl-C and SIGTERM are recorded (cosim.interrupt), so that no command reports success after one
+    with INTERRUPT.handlers():
+        try:
+            status = args.func(args)
+            if not INTERRUPT.pending or status == INTERRUPT.status:  # the command told of the interrupt
+                return status
+        except KeyboardInterrupt:
+            pass
+        except (CosimError, OSError) as e:
+            if not INTERRUPT.pending:
+                print(f"cosim {args.command}: error: {e}", file=sys.stderr)
+                return 1
+        except Exception as e:  # a bug: one line for the user, the traceback with -v
+            if not INTERRUPT.pending:
+                if args.verbose:
+                    raise
+                print(f"cosim {args.command}: internal error: {type(e).__name__}: {e} (rerun with -v for details)",
+                      file=sys.stderr)
+                return 1
+        print(f"cosim {args.command}: interrupted ({INTERRUPT.name})", file=sys.stderr)
+        return INTERRUPT.status
 
 
 if __name__ == "__main__":  # pragma: no cover

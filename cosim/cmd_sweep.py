@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 
 SWEEP_HELP = """\
@@ -25,11 +24,14 @@ A DIR that holds another spec's sweep is refused. A run that fails (diverges, ra
 is recorded with status "failed" and its error; the others go on.
 
 Exit status: 0 all runs recorded (some may have failed), 1 runs left missing (lost
-workers, rerun to finish), 2 bad input (nothing written), 130 interrupted.
+workers, rerun to finish), 2 bad input (nothing written), 130 interrupted by Ctrl-C,
+143 by SIGTERM.
 """
 
 
 def add_parser(sub) -> None:
+    from .budget import MAX_MEMORY_HELP, default_budget, format_size, size_arg
+
     p = sub.add_parser("sweep", help="robustness study: many runs, local cores or a dask cluster",
                        description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", help="sweep spec TOML file, e.g. scenarios/sweep-mismatch.toml")
@@ -40,6 +42,8 @@ def add_parser(sub) -> None:
                    help="run on a dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (see `dask scheduler`)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--max-memory", type=size_arg, metavar="SIZE",
+                   help=MAX_MEMORY_HELP.format(default=format_size(default_budget())))
     p.set_defaults(func=cmd_sweep)
 
 
@@ -49,12 +53,10 @@ def _fail(problems, status=2) -> int:
     return status
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def cmd_sweep(args) -> int:
+    from .budget import check_sweep_runs
     from .errors import CosimError, ScenarioError
+    from .interrupt import INTERRUPT
     from .sweep import DaskPool, LocalPool, SweepLocked, execute, plan
     from .sweep.store import SUMMARY
 
@@ -63,14 +65,17 @@ def cmd_sweep(args) -> int:
     if args.workers is not None and args.scheduler:
         return _fail(["--workers is for the local pool; with --scheduler the cluster's workers run the sweep"])
     try:
-        p = plan(args.spec, args.out)
+        p = plan(args.spec, args.out, budget=args.max_memory)
+        # the parent's lists and, on local workers, the largest run's arrays once per worker
+        workers = 0 if args.scheduler else (args.workers or os.cpu_count() or 1)
+        check_sweep_runs(p.runs, p.scenarios, workers, budget=args.max_memory)
     except ScenarioError as e:
         return _fail(e.problems)
     try:
         pool = DaskPool(args.scheduler) if args.scheduler else LocalPool(args.workers or os.cpu_count() or 1)
     except CosimError as e:
         return _fail([str(e)], status=1)
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    report = None  # stays None if an interrupt ends execute() outside its loop over the runs
     try:
         todo = len(p.runs)
         print(f"cosim sweep: {p.spec.name}: {todo} runs, on {pool.describe()}, into {args.out}", file=sys.stderr)
@@ -80,16 +85,18 @@ def cmd_sweep(args) -> int:
         return _fail(e.problems)
     except SweepLocked as e:
         return _fail([str(e)], status=1)
+    except KeyboardInterrupt:  # the CLI's SIGINT/SIGTERM handlers (cosim.interrupt)
+        pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
         pool.close()
     summary = os.path.join(args.out, SUMMARY)
-    print(f"{report.total} runs: {report.before} already in {summary}, {report.ok} ok and {report.failed} failed now, "
-          f"{report.missing} missing")
-    if report.interrupted:
-        print(f"cosim sweep: interrupted; {summary} holds every finished run, run the same command to finish",
-              file=sys.stderr)
-        return 130
+    if report is not None:
+        print(f"{report.total} runs: {report.before} already in {summary}, {report.ok} ok and {report.failed} failed "
+              f"now, {report.missing} missing")
+    if report is None or report.interrupted or INTERRUPT.pending:
+        print(f"cosim sweep: interrupted ({INTERRUPT.name}); {summary} holds every finished run, run the same "
+              f"command to finish", file=sys.stderr)
+        return INTERRUPT.status
     if report.lost:
         reason = next(iter(report.lost.values()))
         print(f"cosim sweep: {len(report.lost)} runs lost their worker ({reason}); run the same command to retry",

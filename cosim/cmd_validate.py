@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 VALIDATE_HELP = """\
 Check an FMI 2.0 co-simulation FMU, ours or any other, beyond fmpy's validator.
@@ -17,8 +16,10 @@ non-positive step, FMU state get/set and serialisation, reset, two instances, va
 
 Prints every problem, with where it was found (modelDescription.xml line, or FMI call and
 arguments), one line per check, and a summary line last, to stdout. With --report FILE it
-also writes the report to FILE: JSON if FILE ends in .json, text otherwise.
-Exit status: 0 compliant, 1 not compliant, 2 bad usage (missing file, not FMI 2.0 CS).
+also writes the report to FILE: JSON if FILE ends in .json, text otherwise (FILE's folder
+must exist and be writable; this is checked before any check runs).
+Exit status: 0 compliant, 1 not compliant, 2 bad usage (missing file, not FMI 2.0 CS, an
+unwritable --report), 130 Ctrl-C, 143 SIGTERM (interrupted: no report file is written).
 """
 
 
@@ -42,6 +43,8 @@ def add_parser(sub) -> None:
 
 def cmd_validate(args) -> int:
     from cosim.compliance import UsageError, render, to_text, validate
+    from cosim.interrupt import INTERRUPT
+    from cosim.output import file_problem, write_file
 
     prog = "cosim validate"
     if not args.timeout > 0:
@@ -50,9 +53,9 @@ def cmd_validate(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         print(f"{prog}: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return 2
-    if args.report and not Path(args.report).resolve().parent.is_dir():
-        print(f"{prog}: error: --report {args.report}: the folder {Path(args.report).parent} does not exist",
-              file=sys.stderr)
+    problem = file_problem(args.report) if args.report else None
+    if problem is not None:
+        print(f"{prog}: error: --report {args.report}: {problem}", file=sys.stderr)
         return 2
     try:
         report = validate(args.fmu, input_csv=args.input, reference_csv=args.reference, timeout=args.timeout,
@@ -60,7 +63,8 @@ def cmd_validate(args) -> int:
     except UsageError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
+    INTERRUPT.check()  # an interrupt is never reported as a verdict
     sys.stdout.write(to_text(report))
     if args.report:
-        Path(args.report).write_text(render(report, args.report))
+        write_file(args.report, render(report, args.report))  # whole, and not at all after an interrupt
     return 0 if report.compliant else 1

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import CosimError
+from .interrupt import INTERRUPT
 from .signals import disturbance_grid, noise_grid, reference_grid, time_grid
 
 
@@ -57,7 +58,13 @@ def open_loop_input(scenario, F_ref: np.ndarray) -> np.ndarray:
 
 
 def run_loop(scenario, backend, progress: bool = False) -> RunResult:
-    """Run one scenario on a started-here ``backend``; the backend is always closed afterwards."""
+    """Run one scenario on a started-here ``backend``; the backend is always closed afterwards.
+
+    A Ctrl-C or SIGTERM recorded by :data:`cosim.interrupt.INTERRUPT` raises
+    ``KeyboardInterrupt`` after the step it arrived in, and in place of any error it caused.
+    The first one is only recorded while the backend runs, so no exception is raised inside
+    the FMU's own Python code (where pythonfmu would swallow it).
+    """
     sim = scenario.simulation
     h, steps, n = sim["step"], scenario.steps, scenario.n
     t = time_grid(scenario)
@@ -79,30 +86,40 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     if open_loop:
         U[:] = open_loop_input(scenario, F_ref)
     bar = _progress(steps, progress)
-    try:
-        X[0] = backend.start(scenario)
-        y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
-        if ctrl is not None:
-            ctrl.reset(y_meas.copy(), float(scenario.initial["u"]))
-        begin = time.perf_counter()
-        for k in range(steps):
+    # while the backend runs, a first Ctrl-C/SIGTERM is only recorded: the loop looks after every step
+    interrupt = INTERRUPT
+    with interrupt.polled():
+        try:
+            X[0] = backend.start(scenario)
+            interrupt.check()
+            y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
             if ctrl is not None:
-                y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
-                u, S[k] = ctrl.step(k, y_meas)
-                if not math.isfinite(u):
-                    raise CosimError(f"controller output u = {u!r} at t = {t[k]!r}: the loop diverged")
-                U[k] = u
-            X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
-            if bar is not None and k % 2000 == 1999:
-                bar.update(2000)
-        loop_seconds = time.perf_counter() - begin
-        if ctrl is not None:  # the last row: what the controller would hold next
-            y_meas = X[steps, :n] if noise is None else X[steps, :n] + noise[steps]
-            U[steps], S[steps] = ctrl.step(steps, y_meas)
-    finally:
-        if bar is not None:
-            bar.close()
-        backend.close()
+                ctrl.reset(y_meas.copy(), float(scenario.initial["u"]))
+            begin = time.perf_counter()
+            for k in range(steps):
+                if ctrl is not None:
+                    y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
+                    u, S[k] = ctrl.step(k, y_meas)
+                    if not math.isfinite(u):
+                        raise CosimError(f"controller output u = {u!r} at t = {t[k]!r}: the loop diverged")
+                    U[k] = u
+                X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
+                if interrupt.signum is not None:
+                    raise KeyboardInterrupt
+                if bar is not None and k % 2000 == 1999:
+                    bar.update(2000)
+            loop_seconds = time.perf_counter() - begin
+            if ctrl is not None:  # the last row: what the controller would hold next
+                y_meas = X[steps, :n] if noise is None else X[steps, :n] + noise[steps]
+                U[steps], S[steps] = ctrl.step(steps, y_meas)
+        except CosimError:
+            interrupt.check()  # an FMI error caused by an interrupt is the interrupt
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+            backend.close()
+    interrupt.check()
     if not np.all(np.isfinite(X)):
         raise CosimError("the plant state became non-finite: the loop diverged")
     return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref, loop_seconds=loop_seconds, backend=backend.name,

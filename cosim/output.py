@@ -1,10 +1,14 @@
 """Writing a run's folder: results.csv, metrics.json, the resolved scenario and figures.
 
-Files are written into a hidden staging folder and moved into place at the end,
-``metrics.json`` last: a folder with a ``metrics.json`` always holds a complete run.
+A run folder is published whole or not at all: its files are written into a staging
+folder beside it and the staging folder is then renamed into place, so a folder with a
+``metrics.json`` always holds one complete run, and an interrupted or failed run leaves
+nothing. Where the folder is checked (before any simulation) and how it is replaced:
+:class:`RunWriter`.
 """
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import shutil
@@ -12,6 +16,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from .errors import ScenarioError
+from .interrupt import INTERRUPT
+
+# what a run writes into its folder; `cosim run --force` clears these and nothing else
+RUN_FILES = ("results*.csv", "metrics.json", "scenario.toml", "fig*.png", ".partial-*")
 
 
 def default_out_dir(root: str | Path = "runs") -> Path:
@@ -35,15 +45,129 @@ def write_csv(path: Path, result, columns_extra: bool = True) -> None:
         np.savetxt(f, data, delimiter=",", fmt="%.17g")
 
 
-class RunWriter:
-    """Stage files for one run folder and publish them together."""
+def _not_writable(folder: Path) -> str:
+    """Why the existing ``folder`` takes no new files."""
+    try:
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            return f"{folder} is on a read-only file system"
+    except OSError:
+        pass
+    return f"{folder} is not writable (no write permission)"
 
-    def __init__(self, out_dir: str | Path):
+
+def folder_problem(folder: str | Path, must_exist: bool = False) -> str | None:
+    """Why files cannot be written into ``folder`` (created with its parents unless ``must_exist``), or None."""
+    folder = Path(os.path.abspath(folder))
+    # the nearest existing path on the way up decides
+    near = folder
+    while not (near.exists() or near.is_symlink()) and near != near.parent:
+        near = near.parent
+    if near.is_symlink() and not near.exists():
+        return f"{near} is a broken symbolic link"
+    if not near.is_dir():
+        return f"{near} is a file, not a folder"
+    if near != folder and must_exist:
+        return f"the folder {folder} does not exist"
+    if not os.access(near, os.W_OK | os.X_OK):
+        return _not_writable(near)
+    return None
+
+
+def file_problem(path: str | Path) -> str | None:
+    """Why ``path`` cannot be written as a file (its folder must exist), or None."""
+    path = Path(path)
+    if path.is_dir():
+        return "is a folder, not a file"
+    problem = folder_problem(path.parent, must_exist=True)
+    if problem is None and path.exists() and not os.access(path, os.W_OK):
+        problem = f"{path} is not writable"
+    return problem
+
+
+def write_file(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all: a file beside it, renamed over it.
+
+    An interrupt that arrived before the rename leaves ``path`` as it was.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    try:
+        tmp.write_text(text)
+        with INTERRUPT.deferred():
+            INTERRUPT.check()
+            os.replace(tmp, path)
+    finally:
+        with INTERRUPT.deferred():
+            tmp.unlink(missing_ok=True)
+
+
+def _is_run_file(path: Path) -> bool:
+    name = path.name
+    if not any(fnmatch.fnmatchcase(name, pattern) for pattern in RUN_FILES):
+        return False
+    return name.startswith(".partial-") or path.is_symlink() or path.is_file()
+
+
+class RunWriter:
+    """Check a run folder now, stage its files later, and publish them together.
+
+    Made before the simulation, it checks ``out_dir``: a folder that is empty, or that
+    does not exist below a writable folder, or, with ``force``, one that holds only what
+    an earlier run wrote (:data:`RUN_FILES`). Otherwise it raises
+    :class:`~cosim.errors.ScenarioError` with one line naming the path and the reason.
+
+    :meth:`open` makes the staging folder ``.<name>.partial-<pid>`` beside ``out_dir``;
+    :meth:`publish` renames it to ``out_dir`` (an earlier run is renamed aside first and
+    deleted after). Where ``out_dir`` cannot or should not be renamed (a mount point, the
+    current folder, or a folder whose parent is not writable) the staging folder is
+    ``out_dir/.partial-<pid>``, and its files are moved in one by one, ``metrics.json``
+    last (an earlier run's ``metrics.json`` is deleted first). :meth:`discard` removes the
+    staging folder and the parents :meth:`open` made.
+    """
+
+    def __init__(self, out_dir: str | Path, force: bool = False):
         self.out = Path(out_dir)
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.stage = Path(self.out / f".partial-{os.getpid()}")
+        self.force = force
+        self.target = Path(os.path.realpath(self.out))
+        self.existed = self.target.is_dir()
+        self.stage: Path | None = None
+        self.published = False
+        self._made: list[Path] = []
+        self.check()
+        # a folder that is a mount point, the current folder (or holds it), or sits in an unwritable folder stays
+        self.beside = not self.existed or (os.access(self.target.parent, os.W_OK | os.X_OK)
+                                           and not os.path.ismount(self.target)
+                                           and not Path.cwd().resolve().is_relative_to(self.target))
+
+    def check(self) -> None:
+        """Raise :class:`~cosim.errors.ScenarioError` unless a run can be published to ``out``."""
+        where = f"--out {self.out}"
+        problem = folder_problem(self.target)
+        if problem is not None:
+            raise ScenarioError(f"{where}: {problem}")
+        names = sorted(n for n in (os.listdir(self.target) if self.target.is_dir() else [])
+                       if self.stage is None or self.target / n != self.stage)
+        if names and not self.force:
+            raise ScenarioError(f"{where}: the folder is not empty (it holds {names[0]}); give --force to replace "
+                                f"an earlier run there, or choose another folder")
+        other = [n for n in names if not _is_run_file(self.target / n)]
+        if other:
+            raise ScenarioError(f"{where}: --force clears only what a run writes ({', '.join(RUN_FILES)}), "
+                                f"but the folder also holds {other[0]}")
+
+    def open(self) -> Path:
+        """Make the staging folder (and the missing parents of ``out``); returns it."""
+        if self.beside:
+            missing = [p for p in self.target.parents if not p.exists()]
+            for p in reversed(missing):
+                p.mkdir()
+                self._made.append(p)
+            self.stage = self.target.parent / f".{self.target.name}.partial-{os.getpid()}"
+        else:
+            self.stage = self.target / f".partial-{os.getpid()}"
         shutil.rmtree(self.stage, ignore_errors=True)
         self.stage.mkdir()
+        return self.stage
 
     def path(self, name: str) -> Path:
         return self.stage / name
@@ -56,16 +180,51 @@ class RunWriter:
     def write_json(self, name: str, obj) -> Path:
         return self.write_text(name, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
-    def publish(self) -> list[Path]:
-        """Move every staged file into the run folder, ``metrics.json`` last."""
-        names = sorted(p.name for p in self.stage.iterdir())
-        names.sort(key=lambda s: s == "metrics.json")
-        out = []
+    def publish(self) -> Path:
+        """Put the staged run in place of ``out``, unless an interrupt arrived (then ``KeyboardInterrupt``)."""
+        # signals are only recorded from here on: the folder is never left half-replaced
+        with INTERRUPT.deferred():
+            INTERRUPT.check()
+            self.check()  # nothing but an earlier run may have appeared in the meantime
+            if not self.beside:
+                self._publish_inside()
+            elif self.target.is_dir() and os.listdir(self.target):
+                old = self.target.parent / f".{self.target.name}.old-{os.getpid()}"
+                os.rename(self.target, old)
+                os.rename(self.stage, self.target)
+                shutil.rmtree(old, ignore_errors=True)
+            else:  # a new folder, or over an empty one
+                os.rename(self.stage, self.target)
+            self.published = True
+            self._made.clear()
+        return self.out
+
+    def _publish_inside(self) -> None:
+        # an earlier run's metrics.json goes first, ours comes last
+        earlier = sorted((n for n in os.listdir(self.target) if n != self.stage.name),
+                         key=lambda n: n != "metrics.json")
+        for name in earlier:
+            p = self.target / name
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        names = sorted(os.listdir(self.stage), key=lambda n: n == "metrics.json")
         for name in names:
-            os.replace(self.stage / name, self.out / name)
-            out.append(self.out / name)
+            os.replace(self.stage / name, self.target / name)
         self.stage.rmdir()
-        return out
 
     def discard(self) -> None:
-        shutil.rmtree(self.stage, ignore_errors=True)
+        """Remove the staging folder and the parents :meth:`open` made; ``out`` stays as it was."""
+        with INTERRUPT.deferred():
+            if self.stage is not None and not self.published:
+                shutil.rmtree(self.stage, ignore_errors=True)
+            for p in reversed(self._made):
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
+            self._made.clear()
+
+    def leftovers(self) -> list[Path]:
+        """What a failed or interrupted run left that was not there before (the staging folder, if removing it failed)."""
+        if self.published or self.stage is None:
+            return []
+        return [p for p in (self.stage, *self._made) if p.exists()]

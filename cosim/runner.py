@@ -19,20 +19,24 @@ def run_scenario(scenario, progress: bool = False, fmu_path: str | Path | None =
     return run_loop(scenario, make_backend(name, fmu_path), progress=progress)
 
 
-def execute(scenario, out_dir: str | Path, figures: bool = True, companion=None, progress: bool = False,
-            fmu_path: str | Path | None = None) -> dict:
+def execute(scenario, out_dir, figures: bool = True, companion=None, progress: bool = False,
+            fmu_path: str | Path | None = None, force: bool = False) -> dict:
     """Run ``scenario`` (and its open-loop ``companion``, for Fig. 2) and write ``out_dir``.
 
-    Returns the metrics. Nothing is published into ``out_dir`` unless the runs finish.
+    ``out_dir`` is a folder or a :class:`~cosim.output.RunWriter`; it is checked before
+    anything runs (``force``: an earlier run there may be replaced). Returns the metrics.
+    Nothing is published unless the runs finish and no interrupt arrived
+    (:mod:`cosim.interrupt`); then ``KeyboardInterrupt`` is raised.
     """
     from .output import RunWriter, write_csv
 
+    writer = out_dir if isinstance(out_dir, RunWriter) else RunWriter(out_dir, force=force)
     result = run_scenario(scenario, progress=progress, fmu_path=fmu_path)
     extra = run_scenario(companion, fmu_path=fmu_path) if companion is not None else None
     m = metrics(result)
     m["scenario_source"] = scenario.source
-    writer = RunWriter(out_dir)
     try:
+        writer.open()
         write_csv(writer.path("results.csv"), result)
         writer.write_text("scenario.toml", _toml_header(scenario) + tomli_w.dumps(scenario.to_dict()))
         open_loop = result if result.open_loop else extra

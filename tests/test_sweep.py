@@ -251,7 +251,7 @@ def test_interrupted_sweep_resumes_with_nothing_lost_and_nothing_twice(tmp_path,
         proc.send_signal(getattr(signal, how))
         _, err = proc.communicate(timeout=60)
         if how == "SIGTERM":
-            assert proc.returncode in (0, 130), err  # 0 if it finished first
+            assert proc.returncode in (0, 143), err  # 0 if it finished first; 128 + SIGTERM
             assert "Traceback" not in err
         if how == "SIGKILL":  # a torn last line, as a crash in the middle of a write leaves
             with open(out / "summary.csv", "a") as f:
