@@ -139,9 +139,15 @@ def _rewrite(raw: Path, dest: Path, sources: str, light: bool = False) -> None:
     entries["modelDescription.xml"] = md
     launcher.install(entries, MODEL_NAME, light=light)
     if not light and not launcher.is_self_contained(entries):
-        # the runtime could not be bundled (install said why): the FMU needs an installed Python
-        entries["modelDescription.xml"] = entries["modelDescription.xml"].replace(
-            b'needsExecutionTool="false"', b'needsExecutionTool="true"')
+        # the runtime could not be bundled (install said why): the FMU needs an installed Python,
+        # and gets the GUID of that modelDescription, in its record too
+        root = ET.fromstring(entries["modelDescription.xml"])
+        root.find("CoSimulation").set("needsExecutionTool", "true")
+        old, new = root.get("guid"), content_guid(root, sources)
+        root.set("guid", new)
+        entries["modelDescription.xml"] = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+        record = f"resources/{launcher.RECORD_FILE}"
+        entries[record] = entries[record].replace(f"guid={old}\n".encode(), f"guid={new}\n".encode())
     # documentation/index.html and model.png, from the final modelDescription
     entries.update(docs_page.documentation(entries["modelDescription.xml"], launcher.host_requirements(entries)))
     with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:

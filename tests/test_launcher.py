@@ -177,7 +177,8 @@ def test_c_host_matches_fmpy(host, fmu_dir, md, vr, fmpy_reference):
     assert statuses(run.stdout) == {"setupExperiment": 0, "enterInitializationMode": 0,
                                      "exitInitializationMode": 0, "python_env_left": 0, "setReal": 0,
                                      "terminate": 0}
-    assert np.max(np.abs(rows - fmpy_reference)) <= 1e-12
+    # the same steps in both hosts (the launcher's C step, as in fmpy): the trajectory bit for bit
+    assert np.array_equal(rows, fmpy_reference)
     # the held force moves the cable: the comparison is not between two constants
     assert np.ptp(rows[:, 1]) > 1e-3
 

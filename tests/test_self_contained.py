@@ -29,7 +29,7 @@ pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or launcher.find_compiler() is None,
     reason="the self-contained FMU is built on Linux with a C compiler")
 
-MAX_FMU_BYTES = 10 * 1024 * 1024  # the FMI cross-check repository's limit
+MAX_FMU_BYTES = 10_000_000  # the FMI cross-check repository's limit, 10 MB (the stricter reading: not MiB)
 FLOOR = {"GLIBC": "2.35", "GLIBCXX": "3.4.30"}  # Ubuntu 22.04, Debian 12
 RUNTIME = "binaries/linux64/python{0}.{1}".format(*sys.version_info[:2])
 NUMPY_SLAVE = '''
@@ -206,6 +206,23 @@ def test_unbundlable_model_falls_back_to_light_with_one_warning(numpy_slave_entr
     assert [r.getMessage() for r in caplog.records if r.levelname == "WARNING"] == [message]
     assert not launcher.is_self_contained(entries)
     assert f"binaries/linux64/{launcher.INNER_LIBRARY}" in entries  # the launcher is still there
+
+
+def test_a_build_whose_bundle_fails_is_light_and_has_a_guid_of_its_own(fmu3, tmp_path, monkeypatch):
+    def refuse(entries):
+        raise runtime_bundle.BundleError("no runtime today")
+
+    monkeypatch.setattr(runtime_bundle, "add_runtime", refuse)
+    fallback = build_fmu(tmp_path, 3, cross_check=False)
+    text = _md_text(fallback)
+    guid = re.search(r'guid="([^"]+)"', text).group(1)
+    assert 'needsExecutionTool="true"' in text
+    # another modelDescription, so another GUID than the self-contained build's
+    assert guid != re.search(r'guid="([^"]+)"', _md_text(fmu3)).group(1)
+    with zipfile.ZipFile(fallback) as z:
+        record = z.read(f"resources/{launcher.RECORD_FILE}").decode()
+    # the record names the same GUID, which the launcher checks at fmi2Instantiate
+    assert f"\nguid={guid}\n" in record and "runtime=bundled" not in record
 
 
 # -- bundled files missing -----------------------------------------------------------------------

@@ -140,16 +140,18 @@ static fmi2Component start(const Api *api, const char *guid, const char *uri)
 }
 
 /* us per closed-loop step (set u, step, get y) and ns per fmi2GetRealStatus, for one instance */
-static void bench(const Api *api, fmi2Component c, fmi2ValueReference vr_u, const fmi2ValueReference *vr_y,
-                  size_t ny, double *t, double *step_us, double *call_ns)
+/* time `steps` fixed steps (and `calls` status inquiries); returns how many calls were not fmi2OK,
+ * so that a refused step is never timed as a fast one */
+static int bench(const Api *api, fmi2Component c, fmi2ValueReference vr_u, const fmi2ValueReference *vr_y,
+                 size_t ny, double *t, double *step_us, double *call_ns)
 {
     double y[64], u = 0.5, h = 1e-3, value;
-    int steps = 20000, calls = 2000000;
+    int steps = 20000, calls = 2000000, bad = 0;
     double t0 = now();
     for (int i = 0; i < steps; i++) {
-        api->SetReal(c, &vr_u, 1, &u);
-        api->DoStep(c, *t, h, 1);
-        api->GetReal(c, vr_y, ny, y);
+        bad += api->SetReal(c, &vr_u, 1, &u) != fmi2OK;
+        bad += api->DoStep(c, *t, h, 1) != fmi2OK;
+        bad += api->GetReal(c, vr_y, ny, y) != fmi2OK;
         *t += h;
     }
     double t1 = now();
@@ -157,6 +159,7 @@ static void bench(const Api *api, fmi2Component c, fmi2ValueReference vr_u, cons
     double t2 = now();
     *step_us = 1e6 * (t1 - t0) / steps;
     if (call_ns) *call_ns = 1e9 * (t2 - t1) / calls;
+    return bad;
 }
 
 static size_t parse_vrs(const char *text, fmi2ValueReference *out, size_t max)
@@ -289,12 +292,15 @@ static int compare(const Api *api, fmi2Component c, fmi2ValueReference vr_u, con
     fmi2Component c2 = start(&other, guid2, uri2);
     if (!c2) return printf("instantiate (second FMU) NULL\n"), 1;
     double t1 = 0, t2 = 0, best1 = 1e30, best2 = 1e30, s;
-    for (int round = 0; round < 8; round++) {
-        bench(api, c, vr_u, vr_y, ny, &t1, &s, NULL);
+    int bad1 = 0, bad2 = 0;
+    /* many short rounds after a warm-up one, alternating: the best of each is its unloaded cost */
+    for (int round = 0; round < 32; round++) {
+        bad1 += bench(api, c, vr_u, vr_y, ny, &t1, &s, NULL);
         if (round && s < best1) best1 = s;
-        bench(&other, c2, vr_u2, vr_y2, ny2, &t2, &s, NULL);
+        bad2 += bench(&other, c2, vr_u2, vr_y2, ny2, &t2, &s, NULL);
         if (round && s < best2) best2 = s;
     }
+    if (bad1 || bad2) return printf("compare: %d and %d calls were not fmi2OK\n", bad1, bad2), 1;
     printf("compare ours_step_us %.4f theirs_step_us %.4f\n", best1, best2);
     other.FreeInstance(c2);
     return 0;
@@ -405,14 +411,16 @@ int main(int argc, char **argv)
         if (!ci) return printf("instantiate (direct) NULL\n"), 1;
         /* alternate, after one warm-up round each; keep the best of five */
         double t_l = 0, t_d = 0, best[4] = {1e30, 1e30, 1e30, 1e30}, s, n;
+        int bad = 0;
         for (int round = 0; round < 6; round++) {
-            bench(&api, c, vr_u, vr_y, ny, &t_l, &s, &n);
+            bad += bench(&api, c, vr_u, vr_y, ny, &t_l, &s, &n);
             if (round && s < best[0]) best[0] = s;
             if (round && n < best[1]) best[1] = n;
-            bench(&direct, ci, vr_u, vr_y, ny, &t_d, &s, &n);
+            bad += bench(&direct, ci, vr_u, vr_y, ny, &t_d, &s, &n);
             if (round && s < best[2]) best[2] = s;
             if (round && n < best[3]) best[3] = n;
         }
+        if (bad) return printf("bench: %d calls were not fmi2OK\n", bad), 1;
         printf("bench launcher step_us %.3f call_ns %.2f\n", best[0], best[1]);
         printf("bench direct step_us %.3f call_ns %.2f\n", best[2], best[3]);
         direct.FreeInstance(ci);
