@@ -152,7 +152,17 @@ def _rewrite(raw: Path, dest: Path, sources: str, light: bool = False) -> None:
     entries.update(docs_page.documentation(entries["modelDescription.xml"], launcher.host_requirements(entries)))
     with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):
-            zout.writestr(name, entries[name])
+            zout.writestr(_zip_info(name), entries[name])
+
+
+def _zip_info(name: str) -> zipfile.ZipInfo:
+    """A zip entry readable by everyone who extracts the FMU (libraries executable), with a fixed
+    date, so that the same sources give the same FMU bytes."""
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    info.compress_type = zipfile.ZIP_DEFLATED
+    mode = 0o755 if name.startswith("binaries/") and name.endswith((".so", ".dll")) else 0o644
+    info.external_attr = (0o100000 | mode) << 16
+    return info
 
 
 def complete_model_description(xml: bytes, sources: str = "") -> bytes:
