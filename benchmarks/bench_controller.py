@@ -44,8 +44,6 @@ def main() -> None:
     for est in ("backward1", "backward2"):
         us = bench(ControllerConfig(law="equivalent", adaptive=True, reach_rate=10.0, estimator=est), args.steps)
         print(f"{est:10s} {'adaptive':15s} {us:6.2f} us/step (equivalent, adaptive = true)")
-    us = bench(ControllerConfig(fast=False), min(args.steps, 20_000))
-    print(f"{'backward1':10s} {'boundary_layer':15s} {us:6.2f} us/step (fast=False, module composition)")
 
 
 if __name__ == "__main__":

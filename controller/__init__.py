@@ -2,29 +2,25 @@
 
 Modules, one idea each:
 
+- :mod:`controller.checks`: the rules every setting is checked by;
+- :mod:`controller.config`: the settings, :class:`ControllerConfig`;
 - :mod:`controller.flatness`: flat-output derivatives, parametrisation, equilibria, eq. (21);
 - :mod:`controller.reference`: rest-to-rest reference schedules;
 - :mod:`controller.estimators`: velocity estimators fed with sampled positions;
-- :mod:`controller.smc`: sliding surface, its gains, and the laws;
+- :mod:`controller.smc`: sliding surface, its gains, the equivalent control and the laws;
 - :mod:`controller.adaptive`: online ``k/m_c``, ``1/m_c`` and the maps at the estimate;
+- :mod:`controller.pipeline`: the stages composed into one step;
 - :mod:`controller.controller`: the composite called once per sampling step.
 """
-from .controller import ESTIMATORS, GAINS_FORMS, LAWS, ControllerConfig, FlatnessController
 from .adaptive import AdaptiveFlatness, ChainParameterEstimator
+from .config import ESTIMATORS, GAINS_FORMS, LAWS, ControllerConfig
+from .controller import FlatnessController
 from .estimators import BackwardDifference, KalmanObserver, VelocityEstimator
 from .flatness import FlatnessModel
 from .reference import Schedule, Segment, paper_schedule, rest_to_rest_coefficients
-from .smc import (
-    BoundaryLayerLaw,
-    EquivalentControlLaw,
-    SignLaw,
-    SlidingSurface,
-    equivalent_control,
-    kappa_from_coefficients,
-    kappa_from_roots,
-    kappa_printed,
-    kappa_standard,
-)
+from .smc import BoundaryLayerLaw, EquivalentControlLaw, FlatCombination, SignLaw, SlidingSurface
+from .smc import equivalent_control, equivalent_control_combination
+from .smc import kappa_from_coefficients, kappa_from_roots, kappa_printed, kappa_standard
 
 __all__ = [
     "ControllerConfig",
@@ -42,11 +38,13 @@ __all__ = [
     "KalmanObserver",
     "ChainParameterEstimator",
     "AdaptiveFlatness",
+    "FlatCombination",
     "SlidingSurface",
     "SignLaw",
     "BoundaryLayerLaw",
     "EquivalentControlLaw",
     "equivalent_control",
+    "equivalent_control_combination",
     "kappa_printed",
     "kappa_standard",
     "kappa_from_roots",

@@ -12,7 +12,8 @@ because gravity keeps every spring stretched. Each mass obeys
     \\ddot y_i - g = w\\,(L y)_i + \\theta\\, u\\, \\delta_{i1}, \\qquad
     w = \\frac{k}{m_c}, \\quad \\theta = \\frac{1}{m_c},
 
-(eqs. (1)-(3) with ``k y_0 = u``; ``L`` is the chain pattern of :mod:`controller.flatness`),
+(eqs. (1)-(3) with ``k y_0 = u``; ``L`` is the chain pattern, the position block of the plant's
+``A`` at ``k = m_c = 1``, :attr:`controller.flatness.FlatnessModel.stiffness`),
 linear in ``(w, theta)`` with a regressor that never vanishes: at rest
 ``(L y)_N = y_{N-1} - y_N = -g/w``. :class:`ChainParameterEstimator` solves it by
 exponentially weighted least squares on sampled data. :class:`AdaptiveFlatness` then
@@ -30,13 +31,17 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from plant_fmu.cable_model import CableParams
 
+from .checks import POSITIVE, above, require
 from .flatness import FlatnessModel
 
 __all__ = ["ChainParameterEstimator", "AdaptiveFlatness"]
+
+
+def _unit_maps(n: int) -> FlatnessModel:
+    """The flatness maps at ``k = m_c = g = 1``: ``T_j = ell_j``, ``gamma_j = c_j``, ``stiffness = L``."""
+    return FlatnessModel(CableParams(n=n, m_c=1.0, k=1.0, g=1.0, c=0.0))
 
 
 class ChainParameterEstimator:
@@ -84,10 +89,12 @@ class ChainParameterEstimator:
     """
 
     def __init__(self, model: CableParams, h: float, tau: float = 2.0, prior: float = 10.0, clip: float = 4.0):
-        for name, val, lo in (("h", h, 0.0), ("tau", tau, 0.0), ("prior", prior, 0.0), ("clip", clip, 1.0)):
-            if not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val > lo):
-                raise ValueError(f"estimator {name} must be finite and > {lo:g}, got {val!r}")
+        require([("h", h, POSITIVE), ("tau", tau, POSITIVE), ("prior", prior, POSITIVE), ("clip", clip, above(1.0))],
+                prefix="estimator ")
         self.n = n = model.n
+        # (L y)_i = sum_j L_ij y_j over the nonzero L_ij of each row
+        self._chain_rows = tuple(tuple((j, float(c)) for j, c in enumerate(row) if c != 0.0)
+                                 for row in _unit_maps(n).stiffness)
         self.h = float(h)
         self.g = float(model.g)
         self.w0 = model.k / model.m_c
@@ -97,6 +104,11 @@ class ChainParameterEstimator:
         self.rw = float(prior) * n * (self.g / self.w0) ** 2
         self.ru = float(prior) * (model.m_c * self.g) ** 2
         self.epsilon = 1e-4
+        # plain-float constants of the update: 1/h^2, the floor eps R_p and eps R_p vartheta_0, the clip box
+        e = self.epsilon
+        self._inv_h2 = 1.0 / (self.h * self.h)
+        self._floor = (e * self.rw, e * self.ru, e * self.rw * self.w0, e * self.ru * self.theta0)
+        self._box = (self.w0 / self.clip, self.w0 * self.clip, self.theta0 / self.clip, self.theta0 * self.clip)
         self.reset()
 
     def reset(self, y0=None, u0: float = 0.0) -> None:
@@ -110,16 +122,13 @@ class ChainParameterEstimator:
         self.theta = self.theta0
 
     def _chain(self, y: list) -> list:
-        # (L y)_i without the y_0 term: -2 y_i + y_{i-1} + y_{i+1}, -y_N + y_{N-1} for the last
-        n = self.n
+        """``L y`` without the ``y_0`` term (the input's, in ``theta u``)."""
         out = []
-        for i in range(n):
-            v = -2.0 * y[i] if i < n - 1 else -y[i]
-            if i > 0:
-                v += y[i - 1]
-            if i < n - 1:
-                v += y[i + 1]
-            out.append(v)
+        for row in self._chain_rows:
+            acc = 0.0
+            for j, c in row:
+                acc += c * y[j]
+            out.append(acc)
         return out
 
     def update(self, y, u_prev: float) -> tuple[float, float]:
@@ -128,22 +137,21 @@ class ChainParameterEstimator:
         Returns ``(w_hat, theta_hat)``.
         """
         Ly = self._chain(y)
-        yh, Lh = self._y, self._Ly
-        if len(yh) == 2:
+        past_y, past_Ly = self._y, self._Ly
+        if len(past_y) == 2:
             b = self.beta
             R, s = self._R, self._s
             r11, r12, r22 = b * R[0], b * R[1], b * R[2]
             s1, s2 = b * s[0], b * s[1]
-            y1, y2 = yh  # y_{n-2}, y_{n-1}
-            L1, L2 = Lh
-            inv_h2 = 1.0 / (self.h * self.h)
-            g = self.g
+            y1, y2 = past_y  # y_{n-2}, y_{n-1}
+            L1, L2 = past_Ly  # and their L y
+            inv_h2, g = self._inv_h2, self.g
             for i in range(self.n):
                 z = (y[i] - 2.0 * y2[i] + y1[i]) * inv_h2 - g
                 p = (L1[i] + 10.0 * L2[i] + Ly[i]) / 12.0
                 r11 += p * p
                 s1 += p * z
-                if i == 0:
+                if i == 0:  # the input acts on mass 1 only, by its mean over [t_(n-2), t_n]
                     q = 0.5 * (self._u1 + u_prev)
                     r12 += p * q
                     r22 += q * q
@@ -151,21 +159,20 @@ class ChainParameterEstimator:
             R[0], R[1], R[2] = r11, r12, r22
             s[0], s[1] = s1, s2
             # (R + eps R_p) theta = s + eps R_p theta_0, 2 x 2
-            e = self.epsilon
-            a11, a22 = r11 + e * self.rw, r22 + e * self.ru
-            c1, c2 = s1 + e * self.rw * self.w0, s2 + e * self.ru * self.theta0
+            f11, f22, f1, f2 = self._floor
+            a11, a22 = r11 + f11, r22 + f22
+            c1, c2 = s1 + f1, s2 + f2
             det = a11 * a22 - r12 * r12
             w = (a22 * c1 - r12 * c2) / det
             th = (a11 * c2 - r12 * c1) / det
-            lo, hi = self.w0 / self.clip, self.w0 * self.clip
-            self.w = lo if w < lo else (hi if w > hi else w)
-            lo, hi = self.theta0 / self.clip, self.theta0 * self.clip
-            self.theta = lo if th < lo else (hi if th > hi else th)
-            yh[0], yh[1] = y2, y
-            Lh[0], Lh[1] = L2, Ly
+            w_lo, w_hi, th_lo, th_hi = self._box
+            self.w = w_lo if w < w_lo else (w_hi if w > w_hi else w)
+            self.theta = th_lo if th < th_lo else (th_hi if th > th_hi else th)
+            past_y[0], past_y[1] = y2, y
+            past_Ly[0], past_Ly[1] = L2, Ly
         else:
-            yh.append(y)
-            Lh.append(Ly)
+            past_y.append(y)
+            past_Ly.append(Ly)
         self._u1 = float(u_prev)
         return self.w, self.theta
 
@@ -183,10 +190,12 @@ class AdaptiveFlatness:
 
     def __init__(self, n: int, g: float):
         # the maps at w = 1 and g = 1: T_j = ell_j, gamma_j = c_j, a_j = alpha_j, d = delta_0
-        unit = FlatnessModel(CableParams(n=n, m_c=1.0, k=1.0, g=1.0, c=0.0))
+        unit = _unit_maps(n)
         self.n = n
         self.g = float(g)
         self.ell = tuple(tuple(float(x) for x in row) for row in unit.T)
+        # the nonzero entries (index, value) of each ell_j: the terms the sums need
+        self._ell_terms = tuple(tuple((i, a) for i, a in enumerate(row) if a != 0.0) for row in self.ell)
         self.c = tuple(float(x) for x in unit.gamma)
         self.alpha = tuple(float(x) for x in unit.a)
         self.delta0 = float(unit.d)
@@ -194,23 +203,28 @@ class AdaptiveFlatness:
     def derivatives(self, w: float, y, v) -> list:
         """``F, F', ..., F^(2N-1)`` from positions, velocities (lists of floats) and ``w``."""
         out = []
-        wp = 1.0
-        gw = self.g / w  # g w^(j-1) c_j = (g / w) c_j w^j, and c_0 = 0
-        for ell, c in zip(self.ell, self.c):
-            py = pv = 0.0
-            for a, yy, vv in zip(ell, y, v):
-                py += a * yy
-                pv += a * vv
-            out.append(wp * (py + gw * c))
-            out.append(wp * pv)
-            wp *= w
+        w_power = 1.0
+        g_over_w = self.g / w  # g w^(j-1) c_j = (g / w) c_j w^j, and c_0 = 0
+        for terms, c in zip(self._ell_terms, self.c):
+            py = pv = 0.0  # ell_j . y and ell_j . v
+            for i, a in terms:
+                py += a * y[i]
+                pv += a * v[i]
+            out.append(w_power * (py + g_over_w * c))
+            out.append(w_power * pv)
+            w_power *= w
         return out
 
     def delta(self, w: float, F_even) -> float:
-        """``sum_j a_j F^(2j) + d`` of eq. (21) at ``w``."""
+        """``sum_j a_j F^(2j) + d`` of eq. (21) at ``w``: ``a_j = alpha_j w^(N-j)``, ``d = g delta_0 w^(N-1)``."""
         n = self.n
-        return sum(self.alpha[j] * w ** (n - j) * F_even[j] for j in range(n)) + self.g * self.delta0 * w ** (n - 1)
+        out = self.g * self.delta0 * w ** (n - 1)
+        w_power = 1.0
+        for j in range(n - 1, -1, -1):
+            w_power *= w
+            out += self.alpha[j] * w_power * F_even[j]
+        return out
 
-    def b(self, w: float, theta: float) -> float:
-        """Input gain of eq. (21), ``k^(N-1)/m_c^N = w^(N-1) theta``."""
+    def input_gain(self, w: float, theta: float) -> float:
+        """Input gain of eq. (21), ``b = k^(N-1)/m_c^N = w^(N-1) theta``."""
         return w ** (self.n - 1) * theta

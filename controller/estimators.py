@@ -28,7 +28,9 @@ import scipy.linalg
 
 from plant_fmu.cable_model import CableParams, ZohStepper
 
-__all__ = ["VelocityEstimator", "BackwardDifference", "KalmanObserver"]
+from .checks import POSITIVE, one_of, require
+
+__all__ = ["VelocityEstimator", "BackwardDifference", "KalmanObserver", "STENCILS", "positions"]
 
 
 class VelocityEstimator:
@@ -48,19 +50,32 @@ class VelocityEstimator:
         raise NotImplementedError
 
 
-def _check_h(h: float) -> float:
-    if not (isinstance(h, (int, float, np.floating)) and np.isfinite(h) and h > 0):
-        raise ValueError(f"h must be finite and > 0, got {h!r}")
-    return float(h)
+# v_n = (1/h) sum_l s_l y_(n-l): the stencils (s_0, s_1, ...) the k-th sample after reset uses,
+# the last one from then on. The first sample has no history (rest: zero velocity).
+STENCILS = {
+    1: ((), (1.0, -1.0)),
+    2: ((), (1.0, -1.0), (1.5, -2.0, 0.5)),
+}
+
+
+def positions(y, n: int) -> list:
+    """The measured positions as a list of ``n`` floats (``ValueError`` if there are not ``n``)."""
+    y = y.tolist() if isinstance(y, np.ndarray) else [float(v) for v in y]
+    if len(y) != n:
+        raise ValueError(f"y: expected {n} positions, got {len(y)}")
+    return y
 
 
 class BackwardDifference(VelocityEstimator):
-    """Backward differences of each mass's sampled position.
+    """Backward differences of each mass's sampled position, in plain floats.
 
     .. math::
 
-        v_n = \\frac{y_n - y_{n-1}}{h} \\quad (\\text{order } 1), \\qquad
-        v_n = \\frac{3 y_n - 4 y_{n-1} + y_{n-2}}{2 h} \\quad (\\text{order } 2, \\text{ BDF2}).
+        v_n = \\frac{1}{h} \\sum_l s_l\\, y_{n-l}: \\quad
+        v_n = \\frac{y_n - y_{n-1}}{h} \\ (\\text{order } 1), \\qquad
+        v_n = \\frac{1.5\\, y_n - 2 y_{n-1} + 0.5\\, y_{n-2}}{h} \\ (\\text{order } 2, \\text{ BDF2}),
+
+    with the stencils ``s`` of :data:`STENCILS` (the only place they are written).
 
     Parameters
     ----------
@@ -72,37 +87,45 @@ class BackwardDifference(VelocityEstimator):
     """
 
     def __init__(self, n: int, h: float, order: int = 1):
-        if order not in (1, 2):
-            raise ValueError(f"order must be 1 or 2, got {order!r}")
+        require([("order", order, one_of((1, 2), "1 or 2")), ("h", h, POSITIVE)])
         self.n = int(n)
-        self.h = _check_h(h)
+        self.h = float(h)
         self.order = order
-        self._hist: list[np.ndarray] = []
+        self.stencils = STENCILS[order]
+        #: ``s_l / h`` per start-up stage: v_n = sum_l weights[l] y_(n-l)
+        self.weights = tuple(tuple(s / self.h for s in stencil) for stencil in self.stencils)
+        # the same as (w_0, w_1, the rest) for the step (None: no history yet), and how many
+        # past samples the last stencil reads
+        self._split = tuple((w[0], w[1], w[2:]) if w else None for w in self.weights)
+        self._keep = len(self.stencils[-1]) - 1
+        self._past: list[list] = []  # the last samples, newest first
 
     def reset(self, y0=None) -> None:
         """Forget the history; the next update returns zero velocity."""
-        self._hist = []
+        self._past = []
 
-    def update(self, y, u_prev: float = 0.0) -> np.ndarray:
-        """Velocity at the sample of ``y`` (``u_prev`` is ignored)."""
-        y = np.array(y, dtype=float)
-        if y.shape != (self.n,):
-            raise ValueError(f"y: expected shape ({self.n},), got {y.shape}")
-        hist = self._hist
-        if not hist:
-            v = np.zeros(self.n)
-        elif self.order == 1 or len(hist) < 2:
-            v = (y - hist[-1]) / self.h
+    def update(self, y, u_prev: float = 0.0) -> list:
+        """Velocities (a list of floats) at the sample of ``y`` (``u_prev`` is ignored)."""
+        y = positions(y, self.n)
+        past = self._past
+        split = self._split[min(len(past), self._keep)]
+        if split is None:
+            v = [0.0] * self.n
         else:
-            v = (3.0 * y - 4.0 * hist[-1] + hist[-2]) / (2.0 * self.h)
-        hist.append(y)
-        del hist[:-2]
+            # sum_l (s_l / h) y_(n-l), term by term in l
+            w0, w1, rest = split
+            v = [w0 * a + w1 * b for a, b in zip(y, past[0])]
+            if rest:
+                for wl, earlier in zip(rest, past[1:]):
+                    v = [acc + wl * b for acc, b in zip(v, earlier)]
+        past.insert(0, y)
+        del past[self._keep:]
         return v
 
     @property
-    def y_hat(self) -> np.ndarray:
-        """The last measured positions (finite differences do not filter them)."""
-        return self._hist[-1].copy()
+    def y_hat(self) -> list:
+        """The last measured positions (finite differences do not filter them; do not modify)."""
+        return self._past[0]
 
 
 class KalmanObserver(VelocityEstimator):
@@ -134,10 +157,8 @@ class KalmanObserver(VelocityEstimator):
         problems = params.problems()
         if problems:
             raise ValueError("params: " + "; ".join(problems))
-        h = _check_h(h)
-        for name, val in (("q", q), ("r", r)):
-            if not (np.isfinite(val) and val > 0):
-                raise ValueError(f"observer {name} must be finite and > 0, got {val!r}")
+        require([("h", h, POSITIVE), ("observer q", q, POSITIVE), ("observer r", r, POSITIVE)])
+        h = float(h)
         n = params.n
         self.n = n
         self.h = h

@@ -25,13 +25,17 @@ velocities, through the same matrix ``T``. One more pair of derivatives brings i
     F^{(2N)} = b\\, u + \\sum_{j=0}^{N-1} a_j F^{(2j)} + d, \\qquad b = \\frac{k^{N-1}}{m_c^N},
 
 eq. (21); for ``N = 3``, ``a = (-(k/m_c)^3, -6 (k/m_c)^2, -5 k/m_c)``, ``d = 6 (k/m_c)^2 g``.
+
+Nothing here restates the plant: :class:`FlatnessModel` derives ``T``, ``gamma``, ``a``
+and ``d`` from the matrices of :func:`plant_fmu.cable_model.state_space`, the one
+definition of the cable.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 import numpy as np
 
-from plant_fmu.cable_model import CableParams
+from plant_fmu.cable_model import CableParams, state_space
 
 __all__ = ["FlatnessModel"]
 
@@ -48,7 +52,13 @@ def _check_params(p: CableParams) -> None:
 
 @dataclass(frozen=True)
 class FlatnessModel:
-    """Flatness maps of the undamped N-mass cable, built once from ``CableParams``.
+    """Flatness maps of the undamped N-mass cable, derived once from ``state_space(params)``.
+
+    As python-control's ``LinearFlatSystem`` does, the maps come from the system's
+    matrices: with ``x' = A x + B u + G`` and ``H_0 = C`` (the row picking ``y_N``), the
+    flat output's derivatives below the relative degree are ``F^(i) = H_i x + H_(i-1) G + ...``
+    with ``H_(i+1) = H_i A``. The even rows ``H_(2j) = [T_j, 0]`` read positions, the odd
+    rows ``H_(2j+1) = [0, T_j]`` velocities.
 
     Attributes
     ----------
@@ -64,6 +74,8 @@ class FlatnessModel:
         Coefficients of ``F^(2j)`` in eq. (21).
     d : float
         Gravity constant of eq. (21).
+    stiffness : ndarray, shape (N, N)
+        The position block of ``A``, ``(k/m_c) L`` (``L`` the chain pattern of eqs. (4)-(6)).
     """
 
     params: CableParams
@@ -72,6 +84,7 @@ class FlatnessModel:
     b: float = field(init=False)
     a: np.ndarray = field(init=False, repr=False, compare=False)
     d: float = field(init=False)
+    stiffness: np.ndarray = field(init=False, repr=False, compare=False)
     _r: np.ndarray = field(init=False, repr=False, compare=False)  # e_N^T (kL/m)^N
     _gN: float = field(init=False, repr=False, compare=False)  # gravity constant of F^(2N)
     _Tinv: np.ndarray = field(init=False, repr=False, compare=False)
@@ -80,37 +93,35 @@ class FlatnessModel:
         p = self.params
         _check_params(p)
         n = p.n
-        w = p.k / p.m_c
-        # the stiffness pattern of eqs. (4)-(6): y'' = w L y + g 1 + (w y_0) e_1
-        L = np.zeros((n, n))
-        for i in range(n):
-            L[i, i] = -2.0 if i < n - 1 else -1.0
-            if i > 0:
-                L[i, i - 1] = 1.0
-            if i < n - 1:
-                L[i, i + 1] = 1.0
-        K = w * L
-        rows = [np.eye(n)[-1]]
-        for _ in range(n):
-            rows.append(rows[-1] @ K)
-        T = np.array(rows[:n])
+        A, _, G = state_space(p)
+        # H_i for i = 0..2N: F^(i) = H_i x + gravity terms (+ b u from i = 2N on)
+        H = [np.eye(2 * n)[n - 1]]
+        for _ in range(2 * n):
+            H.append(H[-1] @ A)
+        T = np.array([H[2 * j][:n] for j in range(n)])
+        r = H[2 * n][:n]
+        # gravity reaches F^(2j) through H_(2j-1) G = g T_(j-1) . 1: the same g on every mass,
+        # factored out so that a row of T summing to zero gives exactly zero
+        g = float(G[-1])
         ones = np.ones(n)
-        gamma = np.array([0.0] + [p.g * float(rows[j - 1] @ ones) for j in range(1, n + 1)])
+        gamma = np.array([0.0] + [g * float(T[j - 1] @ ones) for j in range(1, n + 1)])
         # eq. (21): F^(2N) = r . y + gamma_N + b u with y from the even derivatives
         Tinv = np.linalg.inv(T)
-        r = rows[n]
         a = r @ Tinv
         d = gamma[n] - float(a @ gamma[:n])
+        stiffness = np.array(A[n:, :n])
         set_ = object.__setattr__
         set_(self, "T", T)
         set_(self, "gamma", gamma[:n])
+        # b = H_(2N-1) B in the closed form of eq. (21), k^(N-1)/m_c^N, as the paper prints it
         set_(self, "b", float(p.k ** (n - 1) / p.m_c ** n))
         set_(self, "a", a)
         set_(self, "d", float(d))
+        set_(self, "stiffness", stiffness)
         set_(self, "_r", r)
         set_(self, "_gN", float(gamma[n]))
         set_(self, "_Tinv", Tinv)
-        for arr in (T, gamma, a, r, Tinv):
+        for arr in (T, gamma, a, r, Tinv, stiffness):
             arr.setflags(write=False)
 
     @property
@@ -225,6 +236,26 @@ class FlatnessModel:
             raise ValueError(f"F_even: expected shape ({self.n},) or (M, {self.n}), got {F_even.shape}")
         out = F_even @ self.a + self.d
         return float(out) if np.ndim(out) == 0 else out
+
+    def state_weights(self, on_F) -> tuple[np.ndarray, np.ndarray, float]:
+        """A combination of ``F, ..., F^(2N-1)`` written on positions and velocities.
+
+        .. math::
+
+            \\sum_i w_i F^{(i)} = w^{\\text{even}} T \\cdot y + w^{\\text{odd}} T \\cdot v
+                + w^{\\text{even}} \\cdot \\gamma ,
+
+        eqs. (15)-(20) substituted into the combination ``w = on_F``.
+
+        Returns
+        -------
+        on_y, on_v : ndarray, shape (N,)
+        constant : float
+        """
+        on_F = np.asarray(on_F, dtype=float)
+        if on_F.shape != (2 * self.n,):
+            raise ValueError(f"on_F: expected shape ({2 * self.n},), got {on_F.shape}")
+        return on_F[0::2] @ self.T, on_F[1::2] @ self.T, float(on_F[0::2] @ self.gamma)
 
     def highest_derivative(self, y, u: float) -> float:
         """``F^(2N)`` from positions and input, eq. (21) in state form."""

@@ -26,6 +26,8 @@ from math import comb, isfinite
 import numpy as np
 from numpy.polynomial import polynomial as P
 
+from .checks import COUNT, require
+
 __all__ = ["rest_to_rest_coefficients", "Segment", "Schedule", "paper_schedule"]
 
 
@@ -42,8 +44,7 @@ def rest_to_rest_coefficients(order: int) -> np.ndarray:
     ndarray, shape (2r + 2,)
         ``psi_r(0) = 0``, ``psi_r(1) = 1``, ``psi_r^(i)(0) = psi_r^(i)(1) = 0`` for ``1 <= i <= r``.
     """
-    if not (isinstance(order, (int, np.integer)) and order >= 0):
-        raise ValueError(f"order must be an integer >= 0, got {order!r}")
+    require([("order", order, COUNT)])
     r = int(order)
     c = np.zeros(2 * r + 2)
     for j in range(r + 1):
@@ -134,8 +135,7 @@ class Schedule:
         -------
         ndarray, shape (M, n_derivs + 1)
         """
-        if not (isinstance(n_derivs, (int, np.integer)) and n_derivs >= 0):
-            raise ValueError(f"n_derivs must be an integer >= 0, got {n_derivs!r}")
+        require([("n_derivs", n_derivs, COUNT)])
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if t.ndim != 1:
             raise ValueError(f"t: expected a 1-D array, got shape {t.shape}")

@@ -15,15 +15,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+from typing import NamedTuple
 
 import numpy as np
+
+from .checks import NON_NEGATIVE, POSITIVE, require
 
 __all__ = [
     "kappa_printed",
     "kappa_standard",
     "kappa_from_roots",
     "kappa_from_coefficients",
+    "FlatCombination",
     "SlidingSurface",
+    "equivalent_control_combination",
     "SignLaw",
     "BoundaryLayerLaw",
     "EquivalentControlLaw",
@@ -84,9 +89,7 @@ def kappa_from_roots(roots) -> tuple[float, ...]:
 
 
 def _second_order_product(omega: float, p: float, zeta: float, n_pairs: int, c1: float) -> tuple[float, ...]:
-    for name, val in (("omega", omega), ("p", p), ("zeta", zeta)):
-        if not (math.isfinite(val) and val > 0):
-            raise ValueError(f"{name} must be finite and > 0, got {val!r}")
+    require([("omega", omega, POSITIVE), ("p", p, POSITIVE), ("zeta", zeta, POSITIVE)])
     coef = np.array([1.0, p])
     for _ in range(n_pairs):
         coef = np.convolve(coef, [1.0, c1 * zeta * omega, omega ** 2])
@@ -114,25 +117,66 @@ def kappa_standard(omega: float = 5.0, p: float = 5.0, zeta: float = 1.0, n: int
     return _second_order_product(omega, p, zeta, n - 1, 2.0)
 
 
+class FlatCombination(NamedTuple):
+    """A quantity affine in the flat output's derivatives and the reference's.
+
+    .. math::
+
+        z = \\frac{1}{s}\\Big(\\sum_i w_i F^{(i)} + \\sum_i w^*_i F^{*(i)} + z_0\\Big)
+
+    with ``w = on_F`` (``F .. F^(2N-1)``), ``w* = on_ref`` (``F* ..``, as many as it has
+    entries), ``z_0 = constant`` and ``s = scale``. The surface (24) and the equivalent
+    control of eq. (26) are two of them; the controller composes them with the flatness
+    maps once (:meth:`controller.flatness.FlatnessModel.state_weights`).
+    """
+
+    on_F: np.ndarray
+    on_ref: np.ndarray
+    constant: float = 0.0
+    scale: float = 1.0
+
+    def __call__(self, F, F_ref) -> float:
+        """``z`` from ``F, F', ...`` and ``F*, F*', ...`` (at least as many as the weights)."""
+        F = np.asarray(F, dtype=float)[: len(self.on_F)]
+        F_ref = np.asarray(F_ref, dtype=float)[: len(self.on_ref)]
+        if F.shape != self.on_F.shape or F_ref.shape != self.on_ref.shape:
+            raise ValueError(f"F, F_ref: expected at least {len(self.on_F)} and {len(self.on_ref)} derivatives, "
+                             f"got {F.shape[0]} and {F_ref.shape[0]}")
+        return float(self.on_F @ F + self.on_ref @ F_ref + self.constant) / self.scale
+
+
+def _frozen(x) -> np.ndarray:
+    x = np.array(x, dtype=float)
+    x.setflags(write=False)
+    return x
+
+
 @dataclass(frozen=True)
 class SlidingSurface:
     """The sliding surface, eq. (24), of order ``m = len(kappa) = 2N - 1``.
 
     .. math::
 
-        \\sigma = e^{(m)} + \\sum_{i=1}^{m} \\kappa_i e^{(m-i)}, \\qquad e = F - F^*.
+        \\sigma = e^{(m)} + \\sum_{i=1}^{m} \\kappa_i e^{(m-i)} = c \\cdot e, \\qquad e = F - F^*,
+        \\qquad \\dot\\sigma = e^{(m+1)} + \\dot c \\cdot e,
+
+    with ``c = weights`` (``c_i`` multiplies ``e^(i)``) and ``dot c = rate_weights``, the
+    weights shifted by one derivative (``dot c_0 = 0``, ``dot c_i = c_(i-1)``).
     """
 
     kappa: tuple
     weights: np.ndarray = field(init=False, repr=False, compare=False)
+    rate_weights: np.ndarray = field(init=False, repr=False, compare=False)
+    combination: FlatCombination = field(init=False, repr=False, compare=False)
+    """``sigma = c . F - c . F*`` as a :class:`FlatCombination`."""
 
     def __post_init__(self):
         kappa = kappa_from_coefficients(self.kappa)
         object.__setattr__(self, "kappa", kappa)
-        # weights[i] multiplies e^(i), i = 0..m
-        w = np.array(kappa[::-1] + (1.0,))
-        w.setflags(write=False)
-        object.__setattr__(self, "weights", w)
+        weights = kappa[::-1] + (1.0,)
+        object.__setattr__(self, "weights", _frozen(weights))
+        object.__setattr__(self, "rate_weights", _frozen((0.0,) + weights[:-1]))
+        object.__setattr__(self, "combination", FlatCombination(self.weights, _frozen(-self.weights)))
 
     @property
     def order(self) -> int:
@@ -141,37 +185,63 @@ class SlidingSurface:
 
     def sigma(self, F, F_ref) -> float:
         """``sigma`` from ``F, ..., F^(m)`` and ``F*, ..., F*^(m)`` (arrays of length ``m + 1``)."""
-        e = np.asarray(F, dtype=float)[: self.order + 1] - np.asarray(F_ref, dtype=float)[: self.order + 1]
-        if e.shape != (self.order + 1,):
-            raise ValueError(f"F, F_ref: expected at least {self.order + 1} derivatives, got {e.shape[0]}")
-        return float(self.weights @ e)
+        return self.combination(F, F_ref)
 
     def sigma_dot_known(self, F, F_ref) -> float:
-        """The part of ``d sigma/dt`` without ``e^(m+1)``: ``sum_{i=1}^{m} kappa_i e^(m+1-i)``, cf. eq. (26)."""
-        e = np.asarray(F, dtype=float)[: self.order + 1] - np.asarray(F_ref, dtype=float)[: self.order + 1]
-        return float(self.weights[:-1] @ e[1:])
+        """The part of ``d sigma/dt`` without ``e^(m+1)``: ``dot c . e``, cf. eq. (26)."""
+        return FlatCombination(self.rate_weights, -self.rate_weights)(F, F_ref)
 
 
-def _check_positive(name: str, val: float, allow_zero: bool = False) -> float:
-    ok = math.isfinite(val) and (val >= 0 if allow_zero else val > 0)
-    if not ok:
-        raise ValueError(f"{name} must be finite and {'>= 0' if allow_zero else '> 0'}, got {val!r}")
-    return float(val)
+def equivalent_control_combination(surface: SlidingSurface, a, d: float, b: float) -> FlatCombination:
+    """``u_eq`` of :class:`EquivalentControlLaw` as a :class:`FlatCombination`.
 
+    Setting ``d sigma/dt = 0`` in eq. (26), with ``F^(2N) = b u + a . F^even + d`` (eq. (21)),
+
+    .. math::
+
+        u_{eq} = \\frac{1}{b}\\Big(F^{*(2N)} + \\dot c \\cdot F^* - \\dot c \\cdot F
+            - \\sum_j a_j F^{(2j)} - d\\Big).
+
+    On the reference (``e = 0``) it is the flat feedforward, eq. (10).
+
+    Parameters
+    ----------
+    surface : SlidingSurface
+    a, d, b : eq. (21)'s coefficients, e.g. of :class:`controller.flatness.FlatnessModel`.
+    """
+    on_F = -surface.rate_weights
+    on_F[0::2] -= a
+    return FlatCombination(_frozen(on_F), _frozen(np.append(surface.rate_weights, 1.0)), -float(d), float(b))
+
+
+def equivalent_control(flat, surface: SlidingSurface, F, F_ref) -> float:
+    """``u_eq`` of :class:`EquivalentControlLaw` from estimated ``F..F^(2N-1)`` and ``F*..F*^(2N)``.
+
+    Parameters
+    ----------
+    flat : FlatnessModel
+    surface : SlidingSurface
+    F : array_like, shape (2N,)
+    F_ref : array_like, shape (2N+1,)
+    """
+    return equivalent_control_combination(surface, flat.a, flat.d, flat.b)(F, F_ref)
+
+
+# -- the laws: u from sigma, the equivalent control u_eq and the input gain b of eq. (21) ----------
+# Each is called as law(sigma, u_eq, b); the laws (27) and (28) ignore u_eq.
 
 @dataclass(frozen=True)
 class SignLaw:
-    """The ideal sliding-mode law, eq. (27): ``u = -(1/b) W sign(sigma)``, ``1/b = m_c^3/k^2`` for ``N = 3``."""
+    """The ideal sliding-mode law, eq. (27): ``u = -(W/b) sign(sigma)``, ``1/b = m_c^3/k^2`` for ``N = 3``."""
 
     W: float
-    b: float
+    uses_equivalent_control = False
 
     def __post_init__(self):
-        _check_positive("W", self.W)
-        _check_positive("b", self.b)
+        require([("W", self.W, POSITIVE)])
 
-    def __call__(self, sigma: float) -> float:
-        return -self.W / self.b * ((sigma > 0) - (sigma < 0))
+    def __call__(self, sigma: float, u_eq: float, b: float) -> float:
+        return -self.W / b * ((sigma > 0.0) - (sigma < 0.0))
 
 
 @dataclass(frozen=True)
@@ -185,80 +255,49 @@ class BoundaryLayerLaw:
 
     W: float = 5000.0
     mu: float = 5e-4
-    b: float = 1000.0
+    uses_equivalent_control = False
 
     def __post_init__(self):
-        _check_positive("W", self.W)
-        _check_positive("mu", self.mu, allow_zero=True)
-        _check_positive("b", self.b)
+        require([("W", self.W, POSITIVE), ("mu", self.mu, NON_NEGATIVE)])
 
-    def __call__(self, sigma: float) -> float:
+    def __call__(self, sigma: float, u_eq: float, b: float) -> float:
         den = abs(sigma) + self.mu
-        return 0.0 if den == 0.0 else -self.W / self.b * sigma / den
+        return -self.W / b * sigma / den if den else 0.0
 
 
 @dataclass(frozen=True)
 class EquivalentControlLaw:
-    """Chattering-reduced law: model-based equivalent control plus a small saturated switching term.
+    """Chattering-reduced law: the equivalent control plus a small saturated switching term.
 
     Setting ``d sigma / dt = -W_r sat(sigma / mu_r) - lambda_r sigma`` in eq. (26) with (21) gives
 
     .. math::
 
-        u = \\frac{1}{b}\\Big(F^{*(2N)} - \\sum_{j} a_j F^{(2j)} - d
-            - \\sum_{i=1}^{2N-1} \\kappa_i e^{(2N-i)}\\Big)
-            - \\frac{1}{b} W_r \\operatorname{sat}(\\sigma / \\mu_r) - \\frac{\\lambda_r}{b} \\sigma,
+        u = u_{eq} - \\frac{W_r}{b} \\operatorname{sat}(\\sigma / \\mu_r) - \\frac{\\lambda_r}{b} \\sigma,
 
-    where the first bracket is ``u_eq``; on the reference (``e = 0``) it is the flat
-    feedforward, eq. (10). ``mu_r`` should be at least ``W_r h`` so that ``sigma`` does not
-    cross the layer in one sampling step. ``lambda_r = 0`` (the default) is the plain
-    constant-rate reaching law; ``lambda_r > 0`` adds the proportional (exponential) term.
+    with ``u_eq`` of :func:`equivalent_control_combination`. ``mu_r`` should be at least
+    ``W_r h`` so that ``sigma`` does not cross the layer in one sampling step.
+    ``lambda_r = 0`` (the default) is the plain constant-rate reaching law; ``lambda_r > 0``
+    adds the proportional (exponential) term.
 
     Parameters
     ----------
     W_r, mu_r : float
         Switching gain (> 0) and layer width (> 0).
-    b : float
-        Input gain of eq. (21).
     reach_rate : float
         ``lambda_r`` (>= 0), 1/s.
     """
 
     W_r: float
     mu_r: float
-    b: float
     reach_rate: float = 0.0
+    uses_equivalent_control = True
 
     def __post_init__(self):
-        _check_positive("W_r", self.W_r)
-        _check_positive("mu_r", self.mu_r)
-        _check_positive("b", self.b)
-        _check_positive("reach_rate", self.reach_rate, allow_zero=True)
+        require([("W_r", self.W_r, POSITIVE), ("mu_r", self.mu_r, POSITIVE),
+                 ("reach_rate", self.reach_rate, NON_NEGATIVE)])
 
-    def switching(self, sigma: float) -> float:
-        """``-(1/b) W_r sat(sigma / mu_r)``."""
+    def __call__(self, sigma: float, u_eq: float, b: float) -> float:
         s = sigma / self.mu_r
-        return -self.W_r / self.b * (1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
-
-    def __call__(self, sigma: float, u_eq: float) -> float:
-        u = u_eq + self.switching(sigma)
-        if self.reach_rate:
-            u -= self.reach_rate / self.b * sigma
-        return u
-
-
-def equivalent_control(flat, surface: SlidingSurface, F, F_ref) -> float:
-    """``u_eq`` of :class:`EquivalentControlLaw` from estimated ``F..F^(2N-1)`` and ``F*..F*^(2N)``.
-
-    Parameters
-    ----------
-    flat : FlatnessModel
-    surface : SlidingSurface
-    F : array_like, shape (2N,)
-    F_ref : array_like, shape (2N+1,)
-    """
-    F = np.asarray(F, dtype=float)
-    F_ref = np.asarray(F_ref, dtype=float)
-    m = surface.order
-    return (F_ref[m + 1] - flat.delta(F[0::2]) - surface.sigma_dot_known(F, F_ref)) / flat.b
-
+        sat = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+        return u_eq - self.W_r / b * sat - self.reach_rate / b * sigma

@@ -3,6 +3,9 @@ import numpy as np
 import pytest
 
 from controller import ControllerConfig, FlatnessController, Schedule, paper_schedule
+from controller.estimators import BackwardDifference, KalmanObserver
+from controller.flatness import FlatnessModel
+from controller.smc import SlidingSurface, equivalent_control
 from plant_fmu.cable_model import CableParams, ZohStepper
 
 H = 1e-3
@@ -104,23 +107,44 @@ def test_general_n_closed_loop(n, estimator):
     assert abs(e[-1]) < 1e-6  # measured <= 2.6e-7
 
 
-@pytest.mark.parametrize("law", ["sign", "boundary_layer", "equivalent"])
+def stages_in_turn(ctl, ref, y0, ys):
+    """``(u, sigma)`` per step, from rest at ``y0``, of new stage objects called one after the other (no composition).
+
+    Estimator, flatness maps (15)-(20), surface (24), equivalent control (26), law: each with
+    its own step method, as the controller's stages are defined.
+    """
+    cfg, model = ctl.config, ctl.model
+    if cfg.estimator == "observer":
+        est = KalmanObserver(model, ctl.h, cfg.observer_q, cfg.observer_r)
+    else:
+        est = BackwardDifference(model.n, ctl.h, order=int(cfg.estimator[-1]))
+    flat, surface, law = FlatnessModel(model), SlidingSurface(ctl.kappa), ctl.law
+    est.reset(y0)
+    u_prev, out = 0.0, []
+    for k, y in enumerate(ys):
+        v = est.update(y, u_prev)
+        F = flat.derivatives(est.y_hat, v)
+        sigma = surface.sigma(F, ref[k])
+        u_prev = law(sigma, equivalent_control(flat, surface, F, ref[k]), flat.b)
+        out.append((u_prev, sigma))
+    return out
+
+
+@pytest.mark.parametrize("law, reach_rate", [("sign", 0.0), ("boundary_layer", 0.0), ("equivalent", 0.0),
+                                             ("equivalent", 10.0)])
 @pytest.mark.parametrize("estimator", ["backward1", "backward2", "observer"])
-def test_fast_path_equals_module_composition(law, estimator):
+def test_composed_step_equals_the_stages_in_turn(law, reach_rate, estimator):
     h, steps = H, 400
     ref = paper_schedule().grid(0.9, h, steps, 6)
     rng = np.random.default_rng(5)
     ys = Y0 + np.cumsum(1e-3 * rng.standard_normal((steps + 1, 3)), axis=0)
-    cfg = ControllerConfig(law=law, estimator=estimator, mu=0.5)
-    fast = FlatnessController(cfg, CableParams(), h, ref)
-    slow = FlatnessController(ControllerConfig(law=law, estimator=estimator, mu=0.5, fast=False), CableParams(), h, ref)
-    for c in (fast, slow):
-        c.reset(Y0, 0.0)
-    for k in range(steps + 1):
-        uf, sf = fast.step(k, ys[k])
-        us, ss = slow.step(k, ys[k])
-        assert sf == pytest.approx(ss, rel=1e-9, abs=1e-7), k
-        assert uf == pytest.approx(us, rel=1e-9, abs=1e-6), k  # |u| <= 5 N, du/dsigma <= 10
+    cfg = ControllerConfig(law=law, estimator=estimator, mu=0.5, reach_rate=reach_rate)
+    ctl = FlatnessController(cfg, CableParams(), h, ref)
+    ctl.reset(Y0, 0.0)
+    for k, (u_want, sigma_want) in enumerate(stages_in_turn(ctl, ref, Y0, ys)):
+        u, sigma = ctl.step(k, ys[k])
+        assert sigma == pytest.approx(sigma_want, rel=1e-9, abs=1e-7), k
+        assert u == pytest.approx(u_want, rel=1e-9, abs=1e-6), k  # |u| <= 5 N, du/dsigma <= 10
 
 
 def test_config_validation_collects_every_problem():

@@ -42,8 +42,24 @@ def test_estimator_validation():
         BackwardDifference(3, 0.0)
     with pytest.raises(ValueError, match="observer q must be finite and > 0"):
         KalmanObserver(CableParams(), H, q=-1.0)
-    with pytest.raises(ValueError, match=r"y: expected shape \(3,\)"):
+    with pytest.raises(ValueError, match="y: expected 3 positions, got 2"):
         BackwardDifference(3, H).update([1.0, 2.0])
+    with pytest.raises(ValueError, match="observer r must be finite and > 0, got True"):
+        KalmanObserver(CableParams(), H, r=True)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_stencils_are_the_textbook_backward_differences(order):
+    # the one definition of the stencils, against the usual formulas on random samples
+    rng = np.random.default_rng(order)
+    est = BackwardDifference(4, H, order=order)
+    est.reset(None)
+    ys = rng.standard_normal((6, 4))
+    got = [est.update(y) for y in ys]
+    for n in range(2, 6):
+        want = (ys[n] - ys[n - 1]) / H if order == 1 else (3 * ys[n] - 4 * ys[n - 1] + ys[n - 2]) / (2 * H)
+        np.testing.assert_allclose(got[n], want, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(got[1], (ys[1] - ys[0]) / H, rtol=1e-12, atol=1e-9)
 
 
 def _open_loop_run(noise, seed=0, steps=3000):

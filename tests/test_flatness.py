@@ -123,6 +123,28 @@ def test_equilibrium_is_a_rest_point_of_the_plant(p):
     np.testing.assert_allclose(A @ x + B * u + G, 0.0, atol=1e-9)
 
 
+@pytest.mark.parametrize("p", CASES, ids=lambda p: f"N{p.n}")
+def test_maps_are_derived_from_the_plants_matrices(p):
+    # the chain enters only through state_space: its position block is the model's stiffness
+    A = state_space(p)[0]
+    flat = FlatnessModel(p)
+    np.testing.assert_array_equal(flat.stiffness, A[p.n:, :p.n])
+    other = FlatnessModel(CableParams(n=p.n, m_c=2 * p.m_c, k=p.k, g=p.g))
+    np.testing.assert_allclose(other.stiffness, flat.stiffness / 2, rtol=1e-15)  # k/m_c halved
+
+
+@pytest.mark.parametrize("p", CASES, ids=lambda p: f"N{p.n}")
+def test_state_weights_compose_a_combination_with_the_maps(p):
+    flat = FlatnessModel(p)
+    rng = np.random.default_rng(4)
+    on_F, y, v = rng.normal(size=2 * p.n), rng.normal(size=p.n), rng.normal(size=p.n)
+    on_y, on_v, const = flat.state_weights(on_F)
+    want = on_F @ flat.derivatives(y, v)
+    assert on_y @ y + on_v @ v + const == pytest.approx(want, rel=1e-12, abs=1e-9 * np.abs(on_F).sum())
+    with pytest.raises(ValueError, match=rf"on_F: expected shape \({2 * p.n},\)"):
+        flat.state_weights(on_F[:-1])
+
+
 def test_rejects_damped_model_and_bad_shapes():
     with pytest.raises(ValueError, match="c must be 0"):
         FlatnessModel(CableParams(c=0.1))

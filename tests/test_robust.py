@@ -156,7 +156,7 @@ def test_adaptive_maps_equal_the_flatness_model(n):
         F = af.derivatives(w, y.tolist(), v.tolist())
         np.testing.assert_allclose(F, flat.derivatives(y, v), rtol=1e-12, atol=1e-9)
         assert af.delta(w, F[0::2]) == pytest.approx(flat.delta(np.array(F[0::2])), rel=1e-12, abs=1e-8)
-        assert af.b(w, 1.0 / m_c) == pytest.approx(flat.b, rel=1e-12)
+        assert af.input_gain(w, 1.0 / m_c) == pytest.approx(flat.b, rel=1e-12)
 
 
 # -- configuration and the reaching term ------------------------------------------------------
@@ -173,40 +173,29 @@ def test_adaptive_config_is_checked():
             FlatnessController(cfg, NOMINAL, H, ref)
 
 
-def test_adaptive_step_is_the_same_with_fast_false():
+def test_adaptive_pipeline_at_the_models_values_is_the_nominal_law():
+    # with the estimate held at the model's (w, theta), the maps at the estimate are the
+    # nominal ones: the stages in turn give the folded equivalent-control step
     ref = paper_schedule().grid(0.9, H, 300, 6)
     rng = np.random.default_rng(5)
     ys = Y0 + np.cumsum(1e-3 * rng.standard_normal((301, 3)), axis=0)
     a = FlatnessController(VARIANT, NOMINAL, H, ref)
-    b = FlatnessController(ControllerConfig(**{**VARIANT.__dict__, "fast": False}), NOMINAL, H, ref)
+    b = FlatnessController(ControllerConfig(**{**VARIANT.__dict__, "adaptive": False}), NOMINAL, H, ref)
+    held = (a.adaptation.w0, a.adaptation.theta0)
+    a.adaptation.update = lambda y, u_prev: held
     for c in (a, b):
         c.reset(Y0, 0.0)
     for k in range(301):
-        assert a.step(k, ys[k]) == b.step(k, ys[k])
-
-
-@pytest.mark.parametrize("estimator", ["backward1", "observer"])
-def test_reaching_term_fast_path_equals_module_composition(estimator):
-    ref = paper_schedule().grid(0.9, H, 400, 6)
-    rng = np.random.default_rng(7)
-    ys = Y0 + np.cumsum(1e-3 * rng.standard_normal((401, 3)), axis=0)
-    cfg = dict(law="equivalent", estimator=estimator, reach_rate=10.0)
-    fast = FlatnessController(ControllerConfig(**cfg), NOMINAL, H, ref)
-    slow = FlatnessController(ControllerConfig(**cfg, fast=False), NOMINAL, H, ref)
-    for c in (fast, slow):
-        c.reset(Y0, 0.0)
-    for k in range(401):
-        uf, sf = fast.step(k, ys[k])
-        us, ss = slow.step(k, ys[k])
-        assert sf == pytest.approx(ss, rel=1e-9, abs=1e-7), k
-        assert uf == pytest.approx(us, rel=1e-9, abs=1e-6), k
+        (ua, sa), (ub, sb) = a.step(k, ys[k]), b.step(k, ys[k])
+        assert sa == pytest.approx(sb, rel=1e-9, abs=1e-7), k
+        assert ua == pytest.approx(ub, rel=1e-9, abs=1e-6), k
 
 
 def test_reaching_term_of_the_law():
-    law = EquivalentControlLaw(W_r=100.0, mu_r=1.0, b=10.0, reach_rate=4.0)
-    # u = u_eq - (W_r/b) sat(sigma/mu_r) - (lambda_r/b) sigma
-    assert law(0.5, 2.0) == pytest.approx(2.0 - 10.0 * 0.5 - 0.4 * 0.5)
-    assert law(-3.0, 0.0) == pytest.approx(10.0 + 1.2)
-    assert EquivalentControlLaw(100.0, 1.0, 10.0)(0.5, 2.0) == 2.0 - 5.0
+    law = EquivalentControlLaw(W_r=100.0, mu_r=1.0, reach_rate=4.0)
+    # u = u_eq - (W_r/b) sat(sigma/mu_r) - (lambda_r/b) sigma, b = 10
+    assert law(0.5, 2.0, 10.0) == pytest.approx(2.0 - 10.0 * 0.5 - 0.4 * 0.5)
+    assert law(-3.0, 0.0, 10.0) == pytest.approx(10.0 + 1.2)
+    assert EquivalentControlLaw(100.0, 1.0)(0.5, 2.0, 10.0) == 2.0 - 5.0
     with pytest.raises(ValueError, match="reach_rate"):
-        EquivalentControlLaw(100.0, 1.0, 10.0, reach_rate=-1.0)
+        EquivalentControlLaw(100.0, 1.0, reach_rate=-1.0)

@@ -8,6 +8,7 @@ from controller.smc import (
     SignLaw,
     SlidingSurface,
     equivalent_control,
+    equivalent_control_combination,
     kappa_from_coefficients,
     kappa_from_roots,
     kappa_printed,
@@ -51,7 +52,9 @@ def test_rejections():
     with pytest.raises(ValueError, match="mu must be finite and >= 0, got -1e-05"):
         BoundaryLayerLaw(mu=-1e-5)
     with pytest.raises(ValueError, match="W must be finite and > 0, got -5.0"):
-        SignLaw(W=-5.0, b=1000.0)
+        SignLaw(W=-5.0)
+    with pytest.raises(ValueError, match="W_r must be finite and > 0, got nan; mu_r must be finite and > 0, got 0"):
+        EquivalentControlLaw(W_r=float("nan"), mu_r=0)
     with pytest.raises(ValueError, match="omega must be finite and > 0"):
         kappa_printed(omega=-5.0)
 
@@ -70,24 +73,28 @@ def test_surface_24_with_e_equal_F_minus_Fstar():
 
 def test_laws_27_28():
     b = 1000.0
-    sign = SignLaw(5000.0, b)
-    assert sign(0.3) == -5.0 and sign(-1e-9) == 5.0 and sign(0.0) == 0.0
-    bl = BoundaryLayerLaw(5000.0, 5e-4, b)
-    assert bl(5e-4) == pytest.approx(-2.5, rel=1e-14)
-    assert bl(-1.0) == pytest.approx(5.0 / (1 + 5e-4), rel=1e-14)
-    assert BoundaryLayerLaw(5000.0, 0.0, b)(0.0) == 0.0
+    sign = SignLaw(5000.0)
+    assert sign(0.3, 0.0, b) == -5.0 and sign(-1e-9, 0.0, b) == 5.0 and sign(0.0, 0.0, b) == 0.0
+    bl = BoundaryLayerLaw(5000.0, 5e-4)
+    assert bl(5e-4, 0.0, b) == pytest.approx(-2.5, rel=1e-14)
+    assert bl(-1.0, 0.0, b) == pytest.approx(5.0 / (1 + 5e-4), rel=1e-14)
+    assert BoundaryLayerLaw(5000.0, 0.0)(0.0, 0.0, b) == 0.0
+    # (27) and (28) use no equivalent control: u_eq does not change them
+    assert bl(0.3, 123.0, b) == bl(0.3, 0.0, b) and sign(0.3, 123.0, b) == -5.0
+    assert not SignLaw.uses_equivalent_control and not BoundaryLayerLaw.uses_equivalent_control
+    assert EquivalentControlLaw.uses_equivalent_control
 
 
 def test_equivalent_control_makes_sigma_dot_the_switching_term():
     p = CableParams()
     flat, surf = FlatnessModel(p), SlidingSurface(kappa_printed())
-    law = EquivalentControlLaw(W_r=50.0, mu_r=0.1, b=flat.b)
+    law = EquivalentControlLaw(W_r=50.0, mu_r=0.1)
     rng = np.random.default_rng(4)
     y, v = rng.normal(size=3), rng.normal(size=3)
     F = flat.derivatives(y, v)
     F_ref = rng.normal(size=7)
     sigma = surf.sigma(F, F_ref)
-    u = law(sigma, equivalent_control(flat, surf, F, F_ref))
+    u = law(sigma, equivalent_control(flat, surf, F, F_ref), flat.b)
     # sigma' = e^(6) + known part, e^(6) = F^(6)(y, u) - F*^(6)  (eq. (26))
     sigma_dot = flat.highest_derivative(y, u) - F_ref[6] + surf.sigma_dot_known(F, F_ref)
     sat = np.clip(sigma / 0.1, -1, 1)
@@ -96,3 +103,18 @@ def test_equivalent_control_makes_sigma_dot_the_switching_term():
     F_on = np.append(F_ref[:6], 0.0)
     u_ff = flat.parametrisation(F_ref[0::2])[1]
     assert equivalent_control(flat, surf, F_on[:6], F_ref) == pytest.approx(u_ff, rel=1e-12)
+
+
+def test_combinations_read_as_their_formulas():
+    flat, surf = FlatnessModel(CableParams()), SlidingSurface(kappa_printed())
+    rng = np.random.default_rng(6)
+    F, F_ref = rng.normal(size=6), rng.normal(size=7)
+    e = F - F_ref[:6]
+    # sigma = c . e (24); u_eq = (F*^(6) - delta(F) - sigma_dot_known) / b (26)
+    assert surf.combination(F, F_ref) == pytest.approx(surf.weights @ e, rel=1e-12)
+    z = equivalent_control_combination(surf, flat.a, flat.d, flat.b)
+    want = (F_ref[6] - flat.delta(F[0::2]) - surf.rate_weights @ e) / flat.b
+    assert z(F, F_ref) == pytest.approx(want, rel=1e-12)
+    np.testing.assert_array_equal(surf.rate_weights, np.append(0.0, surf.weights[:-1]))
+    with pytest.raises(ValueError, match="expected at least 6 and 7 derivatives, got 6 and 6"):
+        z(F, F_ref[:6])

@@ -1,0 +1,127 @@
+"""Golden trajectories: `cosim run --backend inprocess` gives the recorded ``y``, ``u``, ``sigma``.
+
+``tests/data/golden_trajectories.npz`` was recorded with the controller before its pipeline
+was composed from one object per stage (issue 13), with ``python tests/test_golden.py
+--record``. For every variant below it holds the SHA-256 of the float64 columns
+``y1..yN, u, sigma`` of ``results.csv`` at every step and those columns at every 10th step;
+for the paper run (law (28), ``backward1``) it holds every step.
+
+A run is bit-identical to its recording, except the variants listed in ``MOVED``, which
+evaluate the same equations with other roundings: their positions stay within ``1e-12``
+and their ``u`` and ``sigma`` within ``1e-9`` of the recording, relative to each column's
+largest value (at least 1), at every stored step.
+"""
+from __future__ import annotations
+
+import hashlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+GOLDEN = Path(__file__).parent / "data" / "golden_trajectories.npz"
+ROOT = Path(__file__).resolve().parents[1]
+EVERY = 10  # decimation of the stored samples
+TOL_POSITIONS = 1e-12
+# the adaptive variant's gain from the positions to u is about 1e4 N/m: a rounding-level
+# difference of the positions (1e-12 m) comes out 1e4 times larger in u (and in sigma)
+TOL_INPUT = 1e-9
+
+# name -> (scenario file or None for the paper's loop, --set overrides)
+VARIANTS = {
+    "paper": (None, ()),
+    "sign-backward1": (None, ("controller.law=sign",)),
+    "sign-backward2": (None, ("controller.law=sign", "controller.estimator=backward2")),
+    "sign-observer": (None, ("controller.law=sign", "controller.estimator=observer")),
+    "boundary_layer-backward2": (None, ("controller.estimator=backward2",)),
+    "boundary_layer-observer": (None, ("controller.estimator=observer",)),
+    "equivalent-backward1": (None, ("controller.law=equivalent",)),
+    "equivalent-backward2": (None, ("controller.law=equivalent", "controller.estimator=backward2")),
+    "equivalent-observer": (None, ("controller.law=equivalent", "controller.estimator=observer")),
+    "equivalent-reach-backward1": (None, ("controller.law=equivalent", "controller.reach_rate=10.0")),
+    "equivalent-reach-observer": (None, ("controller.law=equivalent", "controller.reach_rate=10.0",
+                                         "controller.estimator=observer")),
+    "equivalent-standard-backward2": (None, ("controller.law=equivalent", "controller.gains_form=standard",
+                                             "controller.estimator=backward2")),
+    "adaptive-backward1": ("scenarios/adaptive.toml", ()),
+    "adaptive-backward2": ("scenarios/adaptive.toml", ("controller.estimator=backward2",)),
+    "adaptive-nominal": ("scenarios/adaptive.toml", ("plant.m_c=0.1", "plant.k=1.0")),
+    "robustness": ("scenarios/robustness.toml", ()),
+}
+# variants whose arithmetic changed order in issue 13 (smooth laws: no relay): the adaptive
+# variant's law is EquivalentControlLaw's, u_eq - (W_r/b) sat - (lambda_r/b) sigma, where it
+# had (b u_eq - W_r sat - lambda_r sigma) / b, and its velocities are sum_l (s_l/h) y_(n-l)
+MOVED = frozenset({"adaptive-backward1", "adaptive-backward2", "adaptive-nominal"})
+
+
+def run_variant(name: str, out: Path) -> np.ndarray:
+    """Rows ``[y1..yN, u, sigma]`` of ``results.csv`` from ``cosim run --backend inprocess``."""
+    from cosim.cli import main
+
+    scenario, sets = VARIANTS[name]
+    argv = ["run"] + ([str(ROOT / scenario)] if scenario else [])
+    argv += ["--backend", "inprocess", "--no-figures", "--no-companion", "--out", str(out)]
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 0, name
+    with open(out / "results.csv") as f:
+        header = [h.strip('"') for h in f.readline().strip().split(",")]
+        data = np.loadtxt(f, delimiter=",", ndmin=2)
+    cols = [i for i, h in enumerate(header) if h.startswith("y")] + [header.index("u"), header.index("sigma")]
+    return np.ascontiguousarray(data[:, cols])
+
+
+def digest(rows: np.ndarray) -> str:
+    """SHA-256 of the float64 bytes of ``rows``."""
+    return hashlib.sha256(np.ascontiguousarray(rows, dtype="<f8").tobytes()).hexdigest()
+
+
+def record(out_root: Path) -> None:
+    """Run every variant and write :data:`GOLDEN` (only when a change is meant to move them)."""
+    data = {}
+    for name in VARIANTS:
+        rows = run_variant(name, out_root / name)
+        data[f"{name}.digest"] = np.array(digest(rows))
+        data[f"{name}.samples"] = rows[::EVERY]
+        if name == "paper":
+            data[f"{name}.rows"] = rows
+    GOLDEN.parent.mkdir(exist_ok=True)
+    np.savez_compressed(GOLDEN, **data)
+
+
+@pytest.fixture(scope="module")
+def golden():
+    with np.load(GOLDEN) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_trajectory_is_the_recorded_one(name, golden, tmp_path):
+    rows = run_variant(name, tmp_path / name)
+    old = golden[f"{name}.samples"]
+    assert rows[::EVERY].shape == old.shape
+    moved = _moved(rows[::EVERY], old)
+    n = old.shape[1] - 2  # positions, then u and sigma
+    if name not in MOVED:
+        assert digest(rows) == str(golden[f"{name}.digest"]), f"{name} moved by {moved.max():.3g}"
+    assert moved[:n].max() <= TOL_POSITIONS, (name, moved)
+    assert moved[n:].max() <= (TOL_INPUT if name in MOVED else TOL_POSITIONS), (name, moved)
+    if name == "paper":  # the paper run at every step, not only its digest
+        np.testing.assert_array_equal(rows, golden["paper.rows"])
+
+
+def _moved(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """Largest difference per column, relative to the column's largest recorded value (at least 1)."""
+    scale = np.maximum(1.0, np.abs(old).max(axis=0))
+    return np.max(np.abs(new - old), axis=0) / scale
+
+
+if __name__ == "__main__":  # python tests/test_golden.py --record
+    import tempfile
+
+    if sys.argv[1:] != ["--record"]:
+        sys.exit("usage: python tests/test_golden.py --record")
+    with tempfile.TemporaryDirectory() as tmp:
+        record(Path(tmp))
+    print(f"wrote {GOLDEN} ({GOLDEN.stat().st_size} bytes)")
