@@ -18,6 +18,26 @@ import numpy as np
 from .errors import CosimError
 
 BACKENDS = ("fmpy", "libcosim", "inprocess")
+INT64_MAX = 2 ** 63 - 1
+
+
+def libcosim_problems(sim: dict) -> list[str]:
+    """What libcosim cannot run: it counts time in int64 nanoseconds, from 0.
+
+    ``sim`` is the scenario's ``simulation`` table; each problem is one line naming the key.
+    """
+    out = []
+    if sim["start"] != 0.0:
+        out.append(f"simulation.start must be 0 with backend libcosim (its clock starts at 0), got {sim['start']!r}")
+    h_ns = sim["step"] * 1e9
+    # a whole number of ns up to float rounding (1e-6 ns, or 1e-12 relative for long steps)
+    if not h_ns < INT64_MAX or round(h_ns) < 1 or abs(h_ns - round(h_ns)) > max(1e-6, 1e-12 * h_ns):
+        out.append(f"simulation.step must be a whole number of nanoseconds (>= 1e-9 s) with backend libcosim "
+                   f"(it counts time in integer ns), got {sim['step']!r} s")
+    if not sim["stop"] * 1e9 < INT64_MAX:
+        out.append(f"simulation.stop must be < {INT64_MAX / 1e9:.4g} s with backend libcosim (int64 nanoseconds), "
+                   f"got {sim['stop']!r}")
+    return out
 
 
 def fmu_parameters(scenario) -> dict[str, float]:
@@ -115,11 +135,10 @@ class LibcosimBackend:
         from fmpy import read_model_description
 
         sim = scenario.simulation
+        problems = libcosim_problems(sim)  # load_scenario has reported these already
+        if problems:
+            raise CosimError(f"backend libcosim: {problems[0]}")
         h_ns = sim["step"] * 1e9
-        if abs(h_ns - round(h_ns)) > 1e-6 * max(1.0, h_ns):
-            raise CosimError(f"backend libcosim: simulation.step = {sim['step']} s is not a whole number of ns")
-        if sim["start"] != 0.0:
-            raise CosimError("backend libcosim: simulation.start must be 0")
         log_output_level(CosimLogLevel.WARNING)
         md = read_model_description(str(self.fmu_path))
         vr = {v.name: v.valueReference for v in md.modelVariables}

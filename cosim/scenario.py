@@ -26,20 +26,23 @@ BACKENDS = ("fmpy", "libcosim", "inprocess")
 DISTURBANCE_KINDS = ("step", "sine", "csv")
 # the paper's closed-loop initial positions (section 4), y1..y3
 PAPER_INITIAL_Y = (2.95, 4.95, 6.05)
+# the largest position [m] a run may reach in its first steps: the metrics square the error
+MAGNITUDE = 1e150
 
 
 # -- field checkers: each returns an error text or None -----------------------------------
 class _Field:
-    def __init__(self, kind, allowed="", ok=lambda v: True):
-        self.kind, self.allowed, self.ok = kind, allowed, ok
+    def __init__(self, kind, allowed="", ok=lambda v: True, inf_ok=False):
+        self.kind, self.allowed, self.ok, self.inf_ok = kind, allowed, ok, inf_ok
 
     def check(self, value):
         if self.kind is float:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                return f"a number{self._and()}"
-            value = float(value)
-            if not math.isfinite(value) and not self.allowed.startswith("inf"):
-                return f"a finite number{self._and()}"
+            what = "a number or inf" if self.inf_ok else "a number"
+            if not _is_number(value):
+                return f"{what}{self._and()}"
+            value = _as_float(value)
+            if math.isnan(value) or (math.isinf(value) and not (self.inf_ok and value > 0)):
+                return f"{what if self.inf_ok else 'a finite number'}{self._and()}"
         elif self.kind is int:
             if isinstance(value, bool) or not isinstance(value, int):
                 return f"an integer{self._and()}"
@@ -50,8 +53,7 @@ class _Field:
             if not isinstance(value, str):
                 return f"a string{self._and()}"
         elif self.kind is list:
-            if not (isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                    and math.isfinite(v) for v in value)):
+            if not (isinstance(value, list) and all(_is_finite(v) for v in value)):
                 return f"a list of finite numbers{self._and()}"
         if not self.ok(value):
             return self.allowed
@@ -61,8 +63,25 @@ class _Field:
         return f", {self.allowed}" if self.allowed else ""
 
 
-def _num(allowed="", ok=lambda v: True):
-    return _Field(float, allowed, ok)
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _as_float(v) -> float:
+    """``float(v)``; an integer too large for a float (TOML allows any) is ``inf``."""
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf if v > 0 else -math.inf
+
+
+def _is_finite(v) -> bool:
+    """A number (not a bool) that is a finite float64."""
+    return _is_number(v) and math.isfinite(_as_float(v))
+
+
+def _num(allowed="", ok=lambda v: True, inf_ok=False):
+    return _Field(float, allowed, ok, inf_ok)
 
 
 def _choice(*options):
@@ -104,7 +123,7 @@ DISTURBANCE_SCHEMA = {
     "mass": _Field(int, ">= 1 and <= plant.n", lambda v: v >= 1),
     "amplitude": _num(),
     "start": _num(),
-    "stop": _num("a number (inf allowed)"),
+    "stop": _num(inf_ok=True),
     "frequency": _num("> 0 [Hz]", lambda v: v > 0),
     "phase": _num(),
     "file": _Field(str, "a CSV file with columns time, force"),
@@ -233,7 +252,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         raise ScenarioError(f"--set {text!r}: expected a dotted key such as plant.m_c")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (ValueError, RecursionError):  # not TOML (TOMLDecodeError is a ValueError): a bare word
         value = raw.strip()
     return key.split("."), value
 
@@ -241,13 +260,21 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 def read_toml(path: Path, what: str) -> dict:
     """The tables of a TOML file; one clear :class:`ScenarioError` if it cannot be read or parsed."""
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_bytes().decode("utf-8-sig")
     except OSError as e:
         raise ScenarioError(f"{what} {path}: cannot be read ({e.strerror or e})")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{what} {path}: not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset {e.start}); "
+                            "TOML files are UTF-8")
+    if "\x00" in text:
+        raise ScenarioError(f"{what} {path}: holds a NUL character (at offset {text.index(chr(0))}); "
+                            "expected a TOML text file")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{what} {path}: not valid TOML ({e})")
+    except (RecursionError, ValueError) as e:  # arrays nested too deeply; an integer of > 4300 digits
+        raise ScenarioError(f"{what} {path}: not valid TOML ({type(e).__name__}: {e})")
 
 
 def load_scenario(path: str | Path | None = None, overrides: list[str] = (), **flags) -> Scenario:
@@ -294,7 +321,9 @@ def _merge(data, given, prefix, problems, base_dir):
                 continue
             for i, row in enumerate(table):
                 d = _check_table(f"disturbance[{i}]", row, DISTURBANCE_SCHEMA, problems)
-                if d is not None:
+                if d is not None and "\x00" in d.get("file", ""):
+                    problems.append(f"disturbance[{i}].file must be a path without NUL characters, got {d['file']!r}")
+                elif d is not None:
                     if "file" in d:
                         d["file"] = str((base_dir / d["file"]).resolve())
                     data["disturbance"].append(d)
@@ -327,7 +356,7 @@ def _merge(data, given, prefix, problems, base_dir):
             if err:
                 problems.append(f"{section}.{key} must be {err}, got {value!r}")
                 continue
-            data[section][key] = float(value) if schema[key] is not None and schema[key].kind is float else value
+            data[section][key] = _as_float(value) if schema[key] is not None and schema[key].kind is float else value
 
 
 def _check_table(name, table, schema, problems):
@@ -343,7 +372,7 @@ def _check_table(name, table, schema, problems):
         if err:
             problems.append(f"{name}.{key} must be {err}, got {value!r}")
             continue
-        out[key] = float(value) if schema[key].kind is float else value
+        out[key] = _as_float(value) if schema[key].kind is float else value
     return out
 
 
@@ -353,8 +382,7 @@ def _check_segments(value):
         return what
     last = -math.inf
     for seg in value:
-        if not (isinstance(seg, list) and len(seg) == 3
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in seg)):
+        if not (isinstance(seg, list) and len(seg) == 3 and all(_is_finite(v) for v in seg)):
             return what
         if not (seg[0] < seg[1] and seg[0] >= last):
             return what
@@ -369,12 +397,11 @@ def _resolve(data: dict, source: str) -> Scenario:
     problems = []
     plant, sim, init = data["plant"], data["simulation"], data["initial"]
     n = plant["n"]
-    if not sim["stop"] > sim["start"]:
-        problems.append(f"simulation.stop must be > simulation.start = {sim['start']}, got {sim['stop']}")
-    elif sim["step"] > sim["stop"] - sim["start"]:
-        problems.append(f"simulation.step must be <= stop - start = {sim['stop'] - sim['start']}, got {sim['step']}")
-    model = {"m_c": plant["m_c"], "k": plant["k"], "g": plant["g"]}
-    model.update(data["controller"].pop("model"))
+    problems += _time_grid_problems(sim)
+    model_given = data["controller"].pop("model")
+    model = {"m_c": plant["m_c"], "k": plant["k"], "g": plant["g"], **model_given}
+    # where each of the controller's model values was set, to name it in a message
+    model_keys = {k: (f"controller.model.{k}" if k in model_given else f"plant.{k}") for k in model}
     for key in ("y", "v"):
         if key in init and len(init[key]) != n:
             problems.append(f"initial.{key} must hold plant.n = {n} values, got {init[key]!r}")
@@ -385,10 +412,15 @@ def _resolve(data: dict, source: str) -> Scenario:
             problems.append(f"disturbance[{i}].file is required for kind = \"csv\"")
         elif d.get("kind") == "csv" and not Path(d["file"]).is_file():
             problems.append(f"disturbance[{i}].file must be an existing CSV file, got {d['file']!r}")
+    if sim["backend"] == "libcosim":
+        from .backends import libcosim_problems
+
+        problems += libcosim_problems(sim)
     if problems:
         raise ScenarioError(problems)
 
     # initial state: the paper's perturbed start for its closed loop, else the rest of F0
+    given = set(init)
     p = CableParams(**plant)
     if "y" not in init:
         if n == 3 and not sim["open_loop"]:
@@ -400,23 +432,165 @@ def _resolve(data: dict, source: str) -> Scenario:
         init["u"] = equilibrium(p, data["reference"]["F0"])[1] if sim["open_loop"] else 0.0
     init["y"] = [float(v) for v in init["y"]]
     init["v"] = [float(v) for v in init["v"]]
+    rest = [*([] if "y" in given else init["y"]), *([] if "u" in given else [init["u"]])]
+    if not all(abs(v) <= MAGNITUDE for v in rest):
+        inputs = {f"plant.{k}": plant[k] for k in ("m_c", "k", "g")}
+        raise ScenarioError(_out_of_range("the cable's rest state at reference.F0",
+                                          {**inputs, "reference.F0": data["reference"]["F0"]}))
     ctrl = data["controller"]
     scenario = Scenario(plant=plant, model=model, initial=init, reference=data["reference"], controller=ctrl,
                         simulation=sim, noise=data["noise"],
                         disturbance=tuple(Disturbance(**d) for d in data["disturbance"]), source=source)
-    # the controller's own checks (Hurwitz gains, W > 0, mu >= 0, ...)
-    if not sim["open_loop"]:
-        try:
-            _probe_controller(scenario)
-        except (ValueError, TypeError) as e:
-            msg = str(e)
-            raise ScenarioError(msg if msg.startswith("controller") else f"controller: {msg}")
+    problems = _check_numbers(scenario, model_keys)
+    if problems:
+        raise ScenarioError(problems)
     return scenario
 
 
-def _probe_controller(scenario: Scenario) -> None:
+def _time_grid_problems(sim: dict) -> list[str]:
+    """``t_n = start + n h`` for ``n = 0..steps`` must be a finite step count of increasing float64 times."""
+    start, stop, h = sim["start"], sim["stop"], sim["step"]
+    span = stop - start
+    if not stop > start:
+        return [f"simulation.stop must be > simulation.start = {start}, got {stop}"]
+    if not math.isfinite(span):
+        return [f"simulation.stop - simulation.start = {stop!r} - {start!r} overflows float64, so the step "
+                "count is infinite; expected a span below 1.7e308 s"]
+    if not math.isfinite(span / h):
+        return [f"simulation.step = {h!r} gives (stop - start) / step = {span!r} / {h!r}, which overflows "
+                "float64: the step count is infinite; expected a larger step"]
+    if h > span:
+        return [f"simulation.step must be <= stop - start = {span}, got {h}"]
+    # t_n + h must round to a larger float64 than t_n all along the grid; a step count that could
+    # not fit in the largest memory budget is left to cosim.budget, which names its size
+    from .budget import MAX_BUDGET, WORD
+
+    ulp = math.ulp(max(abs(start), abs(stop)))
+    if h <= 4 * ulp and span / h < MAX_BUDGET / WORD:
+        return [f"simulation.step = {h!r} is below the float64 resolution of the time t near "
+                f"{max(abs(start), abs(stop)):g} s ({ulp:.3g} s): the times t_n = start + n h would not increase"]
+    return []
+
+
+def _out_of_range(what: str, inputs: dict) -> str:
+    """One problem line: ``what`` would overflow float64; the input farthest from unit scale is named first."""
+    def scale(v):
+        return abs(math.log10(abs(v))) if v else 0.0
+
+    (key, value), *rest = sorted(inputs.items(), key=lambda kv: -scale(kv[1]))
+    others = ", ".join(f"{k} = {v:g}" for k, v in rest[:3])
+    return (f"{key} = {value!r} is out of range: {what} would overflow float64"
+            + (f" (next largest: {others})" if others else "") + "; expected values of physical scale")
+
+
+def _check_numbers(scenario: Scenario, model_keys: dict) -> list[str]:
+    """What a run derives before and in its first steps must be finite float64 numbers.
+
+    Huge or tiny inputs (``plant.g = 1e308``, ``plant.m_c = 1e-300``, a move of
+    ``reference.segments`` over 1e-100 s) overflow in the reference's derivatives, the
+    plant's step or the controller's precomputed terms: numpy would warn, and the run
+    would end in NaN. This computes them once, and two steps of the loop on the
+    reference's bounds (not its whole grid), with floating-point errors raised; a failure
+    is one line naming the input farthest from unit scale. The controller's own checks
+    (Hurwitz gains, W > 0, ...) come back as their messages.
+    """
+    import warnings
+
+    import numpy as np
+
+    from .signals import disturbance_bounds, reference_bounds
+
+    sim, init = scenario.simulation, scenario.initial
+    plant_in = {f"plant.{k}": scenario.plant[k] for k in ("m_c", "k", "g", "c")}
+    state_in = {"simulation.step": sim["step"], "initial.y": max(map(abs, init["y"])),
+                "initial.v": max(map(abs, init["v"]))}
+    with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        try:  # each names the segment or file at fault itself
+            F_bound = reference_bounds(scenario)
+            d_bound = disturbance_bounds(scenario)
+        except ScenarioError as e:
+            return e.problems
+        forces = {f"disturbance[{i}].amplitude": d.amplitude for i, d in enumerate(scenario.disturbance)
+                  if d.kind != "csv"}
+        model_in = {model_keys[k]: v for k, v in scenario.model.items()}
+        ref_in = {"reference.F0": scenario.reference["F0"],
+                  "reference.segments (largest |F*^(i)|)": float(np.max(F_bound[1:], initial=0.0))}
+        ctrl_in = {f"controller.{k}": (max(map(abs, v), default=0.0) if isinstance(v, list) else v)
+                   for k, v in scenario.controller.items() if v is not None and not isinstance(v, (bool, str))}
+        noise_in = {"noise.std": scenario.noise["std"]} if scenario.noise["std"] else {}
+        u0 = 0.0  # the closed loop's first input is the controller's
+        stage = "the open-loop input k F* - N(N+1)/2 m_c g"
+        try:
+            if sim["open_loop"]:
+                from .master import open_loop_input
+
+                u0 = float(open_loop_input(scenario, F_bound[:1])[0])
+                if not abs(u0) <= MAGNITUDE:
+                    raise FloatingPointError("the open-loop input is out of range")
+            stage = "the plant's first step"
+            plant = _probe_plant(scenario, d_bound, u0)
+            ok = True
+            if not sim["open_loop"]:
+                stage = "the controller's precomputed terms or first inputs"
+                ok = _probe_controller(scenario, F_bound, plant)
+        except (ArithmeticError, RuntimeWarning, np.linalg.LinAlgError):
+            ok = False
+        except (ValueError, TypeError) as e:  # the controller's own checks (Hurwitz gains, W > 0, ...)
+            msg = " ".join(str(e).split())  # one line, also for a message holding an array
+            if not stage.startswith("the controller"):
+                return [f"{stage}: {msg}"]
+            return [msg if msg.startswith("controller") else f"controller: {msg}"]
+    if ok:
+        return []
+    if stage.startswith("the plant"):
+        return [_out_of_range(stage, {**plant_in, **state_in, **forces})]
+    if stage.startswith("the open-loop"):
+        return [_out_of_range(stage, {**model_in, **ref_in})]
+    return [_out_of_range(stage, {**model_in, **ctrl_in, **ref_in, **plant_in, **state_in, **noise_in, **forces,
+                                  "initial.u": init["u"]})]
+
+
+def _probe_plant(scenario: Scenario, d_bound, u: float):
+    """One step ``(x, u) -> x+`` of the plant (its own exact step), checked once from the initial state.
+
+    The step holds ``u`` and the largest forces ``d_bound``; it raises ``FloatingPointError``
+    if the state leaves ``MAGNITUDE``.
+    """
+    import numpy as np
+    from plant_fmu.cable_model import ZohStepper
+
+    stepper, h = ZohStepper(scenario.plant_params()), scenario.simulation["step"]
+
+    def step(x, u):
+        out = stepper.step(x, u, h, d_bound)
+        if not np.all(np.abs(out) <= MAGNITUDE):
+            raise FloatingPointError("the plant's state is out of range")
+        return out
+
+    step(np.concatenate([scenario.initial["y"], scenario.initial["v"]]), u)
+    return step
+
+
+def _probe_controller(scenario: Scenario, F_bound, plant_step) -> bool:
+    """Two steps of the loop on a two-row reference (F0 at rest, then the bounds): are they finite?"""
     import numpy as np
     from controller import FlatnessController
 
-    ref = np.zeros((2, 2 * scenario.n + 1))
-    FlatnessController(scenario.controller_config(), scenario.model_params(), scenario.simulation["step"], ref)
+    n, h = scenario.n, scenario.simulation["step"]
+    ref = np.zeros((2, 2 * n + 1))
+    ref[0, 0] = scenario.reference["F0"]
+    ref[1] = F_bound
+    ctrl = FlatnessController(scenario.controller_config(), scenario.model_params(), h, ref)
+    # measurements with a 5-sigma noise sample on every position
+    noise = 5.0 * scenario.noise["std"]
+    y = np.asarray(scenario.initial["y"]) + noise
+    ctrl.reset(y, float(scenario.initial["u"]))
+    x = np.concatenate([scenario.initial["y"], scenario.initial["v"]])
+    for k in range(2):
+        u, sigma = ctrl.step(k, y)
+        if not (math.isfinite(u) and math.isfinite(sigma)):
+            return False
+        x = plant_step(x, u)
+        y = x[:n] + noise
+    return True

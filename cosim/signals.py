@@ -2,7 +2,10 @@
 from __future__ import annotations
 
 import csv
+import functools
+import io
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -16,7 +19,11 @@ def time_grid(scenario) -> np.ndarray:
 
 
 def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
-    """``F*, F*', ..., F*^(2N)`` on ``t``, shape ``(len(t), 2N + 1)``, evaluated in chunks."""
+    """``F*, F*', ..., F*^(2N)`` on ``t``, shape ``(len(t), 2N + 1)``, evaluated in chunks.
+
+    Each chunk is evaluated on the moves that overlap it only (before and after them ``F*``
+    holds), so the cost grows with ``len(t)`` plus the number of segments, not their product.
+    """
     from controller import Schedule
 
     n = scenario.n
@@ -29,9 +36,74 @@ def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
     for t0, t1, F1 in ref["segments"]:
         segments.append((t0, t1, F, F1))
         F = F1
-    schedule = Schedule(tuple(segments), order=2 * n)
+    starts = np.array([s[0] for s in segments])
+    ends = np.array([s[1] for s in segments])
     for i in range(0, len(t), chunk):
-        out[i:i + chunk] = schedule.evaluate(t[i:i + chunk], 2 * n)
+        tc = t[i:i + chunk]
+        # the moves with t_end > t_first and t_start < t_last; none: F* holds the last F_to
+        j0 = int(np.searchsorted(ends, tc[0], side="right"))
+        j1 = max(j0, int(np.searchsorted(starts, tc[-1], side="left")))
+        if j0 == j1:
+            out[i:i + chunk, 0] = segments[j0 - 1][3] if j0 > 0 else ref["F0"]
+            continue
+        with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused), overflowing for large N
+            schedule = Schedule(tuple(segments[j0:j1]), order=2 * n)
+        out[i:i + chunk] = schedule.evaluate(tc, 2 * n)
+    return out
+
+
+def reference_bounds(scenario) -> np.ndarray:
+    """Bounds of ``|F*|, |F*'|, ..., |F*^(2N)|`` over the whole reference, shape ``(2N + 1,)``.
+
+    A move of ``Delta F`` over ``T`` seconds has ``|F*^(i)| = |Delta F| |psi^(i)(tau)| / T^i``
+    (:mod:`controller.reference`); ``max |psi^(i)|`` is taken on 257 points of one unit move.
+    Raises :class:`ScenarioError` naming the first move whose bound is not a finite float64.
+    """
+    order = 2 * scenario.n
+    ref = scenario.reference
+    out = np.zeros(order + 1)
+    out[0] = max([abs(ref["F0"])] + [abs(s[2]) for s in ref["segments"]])
+    if not ref["segments"]:
+        return out
+    psi = _psi_peaks(order)
+    seg = np.asarray(ref["segments"], dtype=float)
+    with np.errstate(all="ignore"):
+        dur = seg[:, 1] - seg[:, 0]
+        dF = np.abs(np.diff(seg[:, 2], prepend=ref["F0"]))
+        for i in range(1, order + 1):
+            bound = np.where(dF == 0.0, 0.0, dF * psi[i] / dur ** i)
+            bad = ~np.isfinite(bound)
+            if bad.any():
+                j = int(np.argmax(bad))
+                raise ScenarioError(
+                    f"reference.segments[{j}] = {ref['segments'][j]!r} is out of range: F*^({i}) of this move "
+                    f"({dF[j]:g} m over {dur[j]:g} s) is not a finite float64; expected a longer or smaller move")
+            out[i] = bound.max()
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _psi_peaks(order: int) -> np.ndarray:
+    """``max |psi^(i)|`` on ``[0, 1]`` for ``i = 0..order``: one unit move, on 257 points."""
+    from controller import Schedule
+
+    with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused), overflowing for large N
+        unit = Schedule(((0.0, 1.0, 0.0, 1.0),), order=order)
+    peaks = np.abs(unit.evaluate(np.linspace(0.0, 1.0, 257), order)).max(axis=0)
+    peaks.flags.writeable = False
+    return peaks
+
+
+def disturbance_bounds(scenario) -> np.ndarray | None:
+    """The largest force each mass can get, ``sum |amplitude|`` or ``max |force|`` of a CSV; ``None`` if none."""
+    if not scenario.disturbance:
+        return None
+    out = np.zeros(scenario.n)
+    for i, d in enumerate(scenario.disturbance):
+        if d.kind == "csv":
+            out[d.mass - 1] += np.max(np.abs(read_force_csv(d.file, f"disturbance[{i}].file")[1]))
+        else:
+            out[d.mass - 1] += abs(d.amplitude)
     return out
 
 
@@ -56,10 +128,19 @@ def disturbance_grid(scenario, t: np.ndarray) -> np.ndarray | None:
 def read_force_csv(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
     """A two-column CSV (time [s], force [N]) with a header row; times increasing."""
     try:
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
+        text = Path(path).read_bytes().decode("utf-8-sig")
     except OSError as e:
         raise ScenarioError(f"{key}: cannot read {path!r} ({e.strerror or e})")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{key}: {path!r} is not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset "
+                            f"{e.start}); expected a CSV text file of time, force")
+    if "\x00" in text:
+        raise ScenarioError(f"{key}: {path!r} is not a CSV text file (a NUL character at offset "
+                            f"{text.index(chr(0))}); expected rows of time, force")
+    try:
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as e:
+        raise ScenarioError(f"{key}: {path!r} is not a CSV text file ({e}); expected rows of time, force")
     try:
         data = np.array([[float(a), float(b)] for a, b, *_ in rows[1:] if a.strip()], dtype=float)
     except (ValueError, TypeError):

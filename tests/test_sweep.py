@@ -269,18 +269,19 @@ def test_interrupted_sweep_resumes_with_nothing_lost_and_nothing_twice(tmp_path,
 
 def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path):
     spec = tmp_path / "fail.toml"
-    # g = 1e308 overflows the controller's model: the loop diverges at t = 0
-    spec.write_text(spec_text(**minimal(set={"simulation.backend": "inprocess", "simulation.stop": 3.0},
-                                        grid=[{"key": "plant.g", "values": [9.81, 1e308, 9.7]}])))
+    # a reaching rate of 1e5 /s at h = 1e-3 s makes the sampled loop unstable: it diverges at t = 0.18 s
+    spec.write_text(spec_text(**minimal(set={"simulation.backend": "inprocess", "simulation.stop": 3.0,
+                                             "controller.law": "equivalent"},
+                                        grid=[{"key": "controller.reach_rate", "values": [0.0, 1e5, 10.0]}])))
     out = tmp_path / "out"
     r = cosim("sweep", spec, "--out", out, "--workers", "2")
     assert r.returncode == 0, r.stderr
     assert "1 failed" in r.stdout
-    got = {x["plant.g"]: x for x in rows(out)}
-    assert got["1e+308"]["status"] == "failed"
-    assert got["1e+308"]["error"].startswith("CosimError:") and "diverged" in got["1e+308"]["error"]
-    assert got["1e+308"]["max_abs_error_after_transient"] == ""
-    assert got["9.81"]["status"] == got["9.7"]["status"] == "ok"
+    got = {x["controller.reach_rate"]: x for x in rows(out)}
+    assert got["100000.0"]["status"] == "failed"
+    assert got["100000.0"]["error"].startswith("CosimError:") and "diverged" in got["100000.0"]["error"]
+    assert got["100000.0"]["max_abs_error_after_transient"] == ""
+    assert got["0.0"]["status"] == got["10.0"]["status"] == "ok"
     # recorded: a rerun does not run it again
     again = cosim("sweep", spec, "--out", out, "--no-figures")
     assert again.returncode == 0 and "3 already" in again.stdout and len(rows(out)) == 3

@@ -31,14 +31,15 @@ def base(tmp_path_factory):
 
 
 def tiny_spec(path, label, values=(0.09, 0.1, 0.11)):
-    """Three cases (one labelled ``label``, one failing at t = 0) x ``values`` of the plant's mass."""
+    """Three cases (one labelled ``label``, one failing at t = 0.18 s) x ``values`` of the plant's mass."""
     path.write_text(spec_text(
         sweep={"name": "store", "base": str(PAPER),
                "metrics": ["final_abs_error", "max_abs_error_after_transient", "steps"]},
         set={"simulation.backend": "inprocess", "simulation.stop": 0.5},
         case=[{"label": label, "set": {"controller.law": "boundary_layer"}},
               {"label": "eq", "set": {"controller.law": "equivalent"}},
-              {"label": "diverge", "set": {"plant.g": 1e308}}],  # diverges: a failed row with its error
+              # an unstable sampled loop (reach rate 1e5 /s at h = 1e-3 s) diverges at t = 0.18 s: a failed row
+              {"label": "diverge", "set": {"controller.law": "equivalent", "controller.reach_rate": 1e5}}],
         grid=[{"key": "plant.m_c", "values": list(values)}]))
     return path
 

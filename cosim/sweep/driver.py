@@ -37,14 +37,15 @@ class Report:
         return self.total - self.before - self.ok - self.failed
 
 
-def plan(spec_path: str | Path, out: str | Path) -> Plan:
+def plan(spec_path: str | Path, out: str | Path, budget: int | None = None) -> Plan:
     """Parse, expand and resolve the spec, and check ``out`` against it (read-only).
 
-    Raises :class:`~cosim.errors.ScenarioError` for a bad spec, or an ``out`` that holds
-    another sweep.
+    Raises :class:`~cosim.errors.ScenarioError` for a bad spec, a spec whose runs would not
+    fit in the memory ``budget`` (:func:`cosim.budget.default_budget` if ``None``; checked
+    before it is expanded), or an ``out`` that holds another sweep.
     """
     spec_path = Path(spec_path)
-    spec = load_spec(spec_path)
+    spec = load_spec(spec_path, budget=budget)
     runs = expand(spec)
     scenarios = resolve(spec, runs)
     folder = SweepFolder(out, spec, spec_path.read_text(), runs, fingerprint(spec, runs, scenarios))

@@ -36,9 +36,10 @@ one line each naming the item, the value and what is expected.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ..errors import ScenarioError
 
@@ -158,16 +159,21 @@ class SweepSpec:
 
 
 # -- parsing --------------------------------------------------------------------------------
-def load_spec(path: str | Path) -> SweepSpec:
+def load_spec(path: str | Path, budget: int | None = None) -> SweepSpec:
     """Parse and check the spec at ``path``; raise :class:`ScenarioError` with every problem."""
     from ..scenario import read_toml
 
     path = Path(path)
-    return parse_spec(read_toml(path, "sweep spec"), source=str(path), base_dir=path.parent)
+    return parse_spec(read_toml(path, "sweep spec"), source=str(path), base_dir=path.parent, budget=budget)
 
 
-def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -> SweepSpec:
-    """Build a :class:`SweepSpec` from TOML tables; collect every problem before raising."""
+def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path("."), budget: int | None = None) -> SweepSpec:
+    """Build a :class:`SweepSpec` from TOML tables; collect every problem before raising.
+
+    The number of runs (cases x grid points x samples) is checked against the memory
+    ``budget`` (:func:`cosim.budget.default_budget` if ``None``) before any ranged axis is
+    filled in, so a spec of 10^9 runs is refused before it is expanded.
+    """
     problems: list[str] = []
     for name in data:
         if name not in _TABLES:
@@ -187,6 +193,9 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -
     if base is not None:
         if not isinstance(base, str):
             problems.append(f"sweep.base must be a path to a scenario file, got {base!r}")
+            base = None
+        elif "\x00" in base:
+            problems.append(f"sweep.base must be a path without NUL characters, got {base!r}")
             base = None
         else:
             p = (base_dir / base).resolve()
@@ -228,12 +237,12 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -
     for lab in sorted({x for x in labels if labels.count(x) > 1}):
         problems.append(f"case.label {lab!r} is used by {labels.count(lab)} cases; labels must be unique")
 
-    grid = []
+    pending = []
     raw_grid = _array(data, "grid", problems)
     for i, g in enumerate(raw_grid):
         axis = _axis(g, f"grid[{i}]", problems)
         if axis is not None:
-            grid.append(axis)
+            pending.append(axis)
 
     mc = _table(data, "monte_carlo", problems)
     _only(mc, "monte_carlo", ("samples", "seed", "param"), problems)
@@ -256,6 +265,11 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path(".")) -
             if dist is not None:
                 random.append(dist)
 
+    # the run count, before a ranged axis is filled in: refuse what would not fit in memory
+    problem = _size_problem(len(cases), [a.length for a in pending], samples if mc else 0, base, fixed, budget)
+    if problem:
+        raise ScenarioError(problems + [problem])
+    grid = [a for a in (_fill(a, problems) for a in pending) if a is not None]
     keys = [a.key for a in grid] + [d.key for d in random]
     for k in sorted({k for k in keys if keys.count(k) > 1}):
         problems.append(f"{k}: varied by more than one [[grid]] / [[monte_carlo.param]] entry; vary each key once")
@@ -329,7 +343,21 @@ def _keyed_table(t, where, allowed, other, example, problems) -> str | None:
     return key
 
 
-def _axis(g, where, problems) -> Axis | None:
+class _Pending(NamedTuple):
+    """A grid axis before its values are filled in: ``values`` given, or ``start, stop, num``."""
+
+    key: str
+    where: str
+    scale: str
+    values: list | None
+    span: tuple | None   # (start, stop, num)
+
+    @property
+    def length(self) -> int:
+        return len(self.values) if self.values is not None else self.span[2]
+
+
+def _axis(g, where, problems) -> _Pending | None:
     key = _keyed_table(g, where, ("key", "values", "start", "stop", "num", "scale"), "values", "plant.m_c",
                        problems)
     if key is None:
@@ -353,7 +381,8 @@ def _axis(g, where, problems) -> Axis | None:
             return None
         if scale == "log" and not all(_is_num(v) and v > 0 for v in values):
             problems.append(f"{where}.values must all be numbers > 0 with scale = \"log\", got {values!r}")
-    elif len(ranged) == 3:
+        return _Pending(key, where, scale, values, None)
+    if len(ranged) == 3:
         start, stop, num = g["start"], g["stop"], g["num"]
         bad = False
         if not (_is_num(start) and _is_num(stop)):
@@ -365,18 +394,48 @@ def _axis(g, where, problems) -> Axis | None:
         if not bad and scale == "log" and not (start > 0 and stop > 0):
             problems.append(f"{where}: start and stop must be > 0 with scale = \"log\", got {start!r} and {stop!r}")
             bad = True
-        if bad:
-            return None
-        values = _range(float(start), float(stop), num, scale)
-    else:
-        problems.append(f"{where}: give values = [...], or start, stop and num (missing "
-                        + ", ".join(k for k in ("start", "stop", "num") if k not in g) + ")")
-        return None
-    reprs = [repr(v) for v in values]
-    dup = sorted({r for r in reprs if reprs.count(r) > 1})
+        return None if bad else _Pending(key, where, scale, None, (float(start), float(stop), num))
+    problems.append(f"{where}: give values = [...], or start, stop and num (missing "
+                    + ", ".join(k for k in ("start", "stop", "num") if k not in g) + ")")
+    return None
+
+
+def _fill(a: _Pending, problems) -> Axis | None:
+    """The :class:`Axis` of a pending axis: its values, each listed once."""
+    values = a.values if a.values is not None else _range(*a.span, a.scale)
+    dup = sorted(r for r, count in Counter(map(repr, values)).items() if count > 1)
     if dup:
-        problems.append(f"{where}.values lists {', '.join(dup)} more than once")
-    return Axis(key=key, values=tuple(values), scale=scale)
+        problems.append(f"{a.where}.values lists {', '.join(dup)} more than once")
+    return Axis(key=a.key, values=tuple(values), scale=a.scale)
+
+
+def run_count(cases: int, lengths: list, samples: int) -> int:
+    """Runs of a spec: cases x grid points x Monte Carlo samples (each factor at least 1)."""
+    return max(1, cases) * math.prod(lengths) * max(1, samples)
+
+
+def _size_problem(cases: int, lengths: list, samples: int, base, fixed, budget) -> str | None:
+    """The budget problem of a spec's run count, with how it multiplies; ``None`` if it fits."""
+    from ..budget import sweep_size_problem
+
+    runs = run_count(cases, lengths, samples)
+    parts = [f"{cases} cases"] if cases else []
+    parts += [" x ".join(map(str, lengths)) + " grid points"] if lengths else []
+    parts += [f"{samples} samples"] if samples else []
+    return sweep_size_problem(runs, " x ".join(parts), _segments(base, fixed), budget)
+
+
+def _segments(base, fixed) -> int:
+    """Reference segments of each run's scenario (its memory grows with them): from [set], the base, or 2."""
+    from ..scenario import read_toml
+
+    segs = dict(fixed).get("reference.segments")
+    if segs is None and base is not None:
+        try:
+            segs = read_toml(Path(base), "scenario file").get("reference", {}).get("segments")
+        except (ScenarioError, AttributeError):
+            segs = None
+    return len(segs) if isinstance(segs, list) else 2
 
 
 def _range(start: float, stop: float, num: int, scale: str) -> list[float]:
