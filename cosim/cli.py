@@ -231,6 +231,11 @@ def main(argv=None) -> int:
             if not INTERRUPT.pending:
                 print(f"cosim {args.command}: error: {e}", file=sys.stderr)
                 return 1
+        except MemoryError:
+            if not INTERRUPT.pending:
+                print(f"cosim {args.command}: error: out of memory: the machine has less free memory than "
+                      f"--max-memory allowed; lower it, or the steps", file=sys.stderr)
+                return 1
         except Exception as e:  # a bug: one line for the user, the traceback with -v
             if not INTERRUPT.pending:
                 if args.verbose:

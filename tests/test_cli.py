@@ -110,3 +110,26 @@ def test_default_run_uses_the_fmu_cache_and_a_new_runs_folder(tmp_path):
     import zipfile
 
     assert zipfile.ZipFile(cached[0]).testzip() is None
+
+
+def test_out_of_memory_is_one_line_not_a_traceback(monkeypatch, capsys):
+    # a --max-memory above what the machine really has ends in MemoryError inside the run
+    import cosim.cli as cli
+
+    def exhausted(args):
+        raise MemoryError
+
+    monkeypatch.setattr(cli, "cmd_run", exhausted)
+    parser = cli.build_parser
+    monkeypatch.setattr(cli, "build_parser", lambda: _with_func(parser(), exhausted))
+    assert cli.main(["run"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "out of memory" in err[0] and "internal error" not in err[0]
+
+
+def _with_func(parser, func):
+    parser.set_defaults(func=func)
+    for action in parser._subparsers._group_actions:
+        for sub in action.choices.values():
+            sub.set_defaults(func=func)
+    return parser
