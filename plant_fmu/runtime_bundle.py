@@ -119,10 +119,9 @@ sys.path.insert(0, resources)
 with open(resources + "/slavemodule.txt") as f:
     module_name = f.readline().strip()
 module = __import__(module_name)
-with open(resources + "/" + module_name + ".py") as f:
-    class_name = next(line[6:].split("(")[0].strip() for line in f
-                      if line.startswith("class ") and "Fmi2Slave" in line)
-cls = getattr(module, class_name)
+# the class pythonfmu takes: the one with Fmi2Slave deepest in its MRO
+cls = max((c for c in vars(module).values() if isinstance(c, type) and any(
+    b.__name__ == "Fmi2Slave" for b in c.__mro__[1:])), key=lambda c: len(c.__mro__))
 slave = cls(instance_name="closure", resources=resources, logger=0, visible=False)
 slave._get_log_queue()
 by_type = {}

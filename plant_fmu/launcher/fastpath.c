@@ -85,6 +85,7 @@ static struct {
     void (*IncRef)(PyObject *);
     void (*DecRef)(PyObject *);
     int (*Err_ExceptionMatches)(PyObject *);
+    PyObject *(*Err_Occurred)(void);
     void (*Err_Clear)(void);
     void (*Err_Fetch)(PyObject **, PyObject **, PyObject **);
     void (*Err_SetString)(PyObject *, const char *);
@@ -96,6 +97,9 @@ static struct {
     int (*Bytes_AsStringAndSize)(PyObject *, char **, Py_ssize_t *);
     char *(*ByteArray_AsString)(PyObject *);
     int (*Callable_Check)(PyObject *);
+    PyObject *(*Unicode_FromString)(const char *);
+    PyObject *(*Import_GetModule)(PyObject *);
+    PyObject *(*Object_GetAttrString)(PyObject *, const char *);
     PyObject *None, *True;
     PyObject **Exc_Exception, **Exc_TypeError;
     int ready; /* 1 found, -1 not found */
@@ -124,6 +128,7 @@ static int find_python_api(void)
     FIND(IncRef, "Py_IncRef")
     FIND(DecRef, "Py_DecRef")
     FIND(Err_ExceptionMatches, "PyErr_ExceptionMatches")
+    FIND(Err_Occurred, "PyErr_Occurred")
     FIND(Err_Clear, "PyErr_Clear")
     FIND(Err_Fetch, "PyErr_Fetch")
     FIND(Err_SetString, "PyErr_SetString")
@@ -134,6 +139,9 @@ static int find_python_api(void)
     FIND(Bytes_AsStringAndSize, "PyBytes_AsStringAndSize")
     FIND(ByteArray_AsString, "PyByteArray_AsString")
     FIND(Callable_Check, "PyCallable_Check")
+    FIND(Unicode_FromString, "PyUnicode_FromString")
+    FIND(Import_GetModule, "PyImport_GetModule")
+    FIND(Object_GetAttrString, "PyObject_GetAttrString")
     FIND(None, "_Py_NoneStruct")
     FIND(True, "_Py_TrueStruct")
     FIND(Exc_Exception, "PyExc_Exception")
@@ -304,7 +312,7 @@ static PyObject *share(PyObject *self, PyObject *args)
 static PyMethodDefC share_def = {"_cable_launcher", (void *)share, PY_METH_VARARGS,
                                  "share the cable model's descriptor with the FMU's launcher"};
 
-void fast_offer(Launcher *L)
+void fast_offer(Launcher *L, const char *slave_module)
 {
     (void)L;
     if (!python_ready()) return;
@@ -312,14 +320,52 @@ void fast_offer(Launcher *L)
     PyObject *f = py.CFunction_NewEx(&share_def, NULL, NULL);
     if (!f || py.Sys_SetObject(share_def.ml_name, f) != 0) py.Err_Clear();
     if (f) py.DecRef(f);
+    /* pythonfmu's wrapper releases a reference to the entry module's namespace at each
+     * instantiation that it never took (cable_slave.py): take one for it, never released */
+    PyObject *name = slave_module ? py.Unicode_FromString(slave_module) : NULL;
+    PyObject *module = name ? py.Import_GetModule(name) : NULL; /* NULL: not imported yet */
+    if (module) {
+        PyObject *held = py.Object_GetAttrString(module, "__dict__"); /* the reference pythonfmu releases */
+        (void)held;
+        py.DecRef(module);
+    }
+    if (name) py.DecRef(name);
+    py.Err_Clear();
     py.GILState_Release(gil);
 }
 
-void fast_withdraw(void)
+int fast_withdraw(char *text, size_t n)
 {
-    if (!python_ready()) return;
-    int gil = py.GILState_Ensure();
+    if (!python_ready()) return 0;
+    int gil = py.GILState_Ensure(), pending = 0;
+    /* pythonfmu does not check every call it makes: an exception it left set is taken here */
+    if (py.Err_Occurred()) {
+        pending = py.Err_ExceptionMatches(*py.Exc_Exception) ? 1 : 2;
+        exception_text(text, n);
+    }
     if (py.Sys_SetObject(share_def.ml_name, NULL) != 0) py.Err_Clear();
+    py.GILState_Release(gil);
+    return pending;
+}
+
+void *fast_hold_log_queue(Launcher *L)
+{
+    Shared *S = &L->shared;
+    if (!S->load_state || !python_ready()) return NULL;
+    int gil = py.GILState_Ensure();
+    PyObject *model = py.Object_GetAttrString(S->load_state, "__self__");
+    PyObject *queue = model ? py.Object_GetAttrString(model, "log_queue") : NULL;
+    if (!queue) py.Err_Clear();
+    if (model) py.DecRef(model);
+    py.GILState_Release(gil);
+    return queue;
+}
+
+void fast_drop(void *object)
+{
+    if (!object || !python_ready()) return;
+    int gil = py.GILState_Ensure();
+    py.DecRef(object);
     py.GILState_Release(gil);
 }
 
@@ -360,8 +406,10 @@ static PyObject *call_model(Launcher *L, PyObject *callable, PyObject *arg, cons
         say(&L->host, L->name, fmi2Error, "fmi2%s: the model's %s failed: %s", L->call, what, text);
     } else {
         py.Err_Clear();
-        python_rearm_interrupt();
         say(&L->host, L->name, fmi2Error, "fmi2%s: interrupted; the call had no effect", L->call);
+        /* after the message: raised before it, the interrupt would go off in a Python logger,
+         * whose exception ctypes prints and drops */
+        python_rearm_interrupt();
     }
     return NULL;
 }

@@ -133,6 +133,7 @@ typedef struct {
     fmi2Status worst;               /* worst status the wrapper logged during the current call */
     int dead;                       /* the wrapper returned fmi2Fatal */
     int fatal_interrupt;            /* ... because a KeyboardInterrupt reached pythonfmu */
+    int lost_exception;             /* ... and pythonfmu lost the exception (fmi2Instantiate) */
     const char *call;               /* the FMI call in progress, for messages ("DoStep") */
     Shared shared;                  /* memory the model shares, if it did */
     int stepped_directly;           /* the last fmi2DoStep took the direct path ... */
@@ -150,9 +151,18 @@ int fast_get_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, fmi2Re
 int fast_do_step(Launcher *L, fmi2Real t, fmi2Real h);
 
 /* Around the wrapper's fmi2Instantiate / fmi2Reset: put the share function where the model's
- * constructor finds it (sys._cable_launcher), and take it away again. */
-void fast_offer(Launcher *L);
-void fast_withdraw(void);
+ * constructor finds it (sys._cable_launcher) and, for fmi2Instantiate, take the reference to
+ * the namespace of pythonfmu's entry module `slave_module` (NULL: none) that the wrapper
+ * releases without having taken it; then take the function away again. fast_withdraw also
+ * clears an exception the wrapper came back with (it does not check every call it makes):
+ * 0 none, 1 an Exception, 2 an interrupt (any other BaseException); its text in `text`. */
+void fast_offer(Launcher *L, const char *slave_module);
+int fast_withdraw(char *text, size_t n);
+/* The model's log queue, with a reference held (NULL if the model shares nothing), and
+ * releasing such a reference: around fmi2Reset, whose wrapper releases the queue twice when
+ * the new model fails. */
+void *fast_hold_log_queue(Launcher *L);
+void fast_drop(void *object);
 /* Unpin the descriptor and drop the model's callables (fmi2FreeInstance, fmi2Reset). */
 void fast_release(Launcher *L);
 /* 0, or how the last call into the model was interrupted (1 before, 2 after its commit);
@@ -166,7 +176,9 @@ int fast_load_state(Launcher *L, const char *bytes, size_t size, void **state);
 /* Python in the process (dlsym'd): 1 if it is there and initialised. */
 int python_ready(void);
 /* Raise the interrupt again for the host's Python: its SIGINT handler runs at its next
- * chance (nothing happens where Python handles no SIGINT). */
+ * chance (nothing happens where Python handles no SIGINT). The host's logger must not be
+ * called after it in the same FMI call: in a Python logger (fmpy) the handler's exception
+ * would be printed by ctypes and dropped. */
 void python_rearm_interrupt(void);
 
 /* --- proxy.c (continued) --------------------------------------------------------------- */

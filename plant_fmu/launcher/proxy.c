@@ -106,6 +106,10 @@ static void relay(fmi2ComponentEnvironment env, fmi2String name, fmi2Status stat
     /* pythonfmu turns an exception into fmi2Fatal: one that is an interrupt must reach the host */
     if (status == fmi2Fatal && (strstr(message, "KeyboardInterrupt") || strstr(message, "SystemExit")))
         L->fatal_interrupt = 1;
+    /* its second run of the entry module was cut short, and it lost the exception: the class
+     * is always there otherwise (cable_slave.py) */
+    if (status == fmi2Fatal && strstr(message, "[ctor] findClass") && strstr(message, "has no attribute ''"))
+        L->lost_exception = 1;
     if (serious || (L->logging_on && category_enabled(L, category)))
         emit(&L->host, name ? name : L->name, status, category ? category : status_category(status), message);
 }
@@ -116,7 +120,6 @@ static fmi2Status finish(Launcher *L, fmi2Status s)
 {
     int how = fast_interrupted(L);
     if (how || L->fatal_interrupt) {
-        python_rearm_interrupt();
         if (L->fatal_interrupt)
             say(&L->host, L->name, fmi2Error, "fmi2%s: interrupted inside pythonfmu, which gave up the instance",
                 L->call);
@@ -128,6 +131,9 @@ static fmi2Status finish(Launcher *L, fmi2Status s)
         L->fatal_interrupt = 0;
         if (how == 1 && s < fmi2Error) s = fmi2Error;
         if (how == 2 && L->worst < fmi2Warning) L->worst = fmi2Warning;
+        /* after the message: raised before it, the interrupt would go off in a Python logger,
+         * whose exception ctypes prints and drops */
+        python_rearm_interrupt();
     }
     if (s == fmi2Fatal) {
         L->dead = 1;
@@ -249,9 +255,10 @@ static const char *stable_alias(const char *path)
 /* What pythonfmu is given as fmuResourceLocation: file://<path>, the path decoded from any
  * form FMI 2.0 allows. pythonfmu 0.7.0 only cuts "file://" and turns "%20" into a space
  * (file:/p and file://localhost/p made it crash the host), so the path goes unescaped,
- * and one containing "%20" itself goes through /proc/self/fd. 0 after a message. */
+ * and one containing "%20" itself goes through /proc/self/fd. The first line of
+ * slavemodule.txt, pythonfmu's entry module, goes into `module`. 0 after a message. */
 static int resource_location(const fmi2CallbackFunctions *host, const char *name, const char *uri, char *out,
-                             size_t n)
+                             size_t n, char *module, size_t module_n)
 {
     char path[PATH_MAX + 16], probe[PATH_MAX + 48];
     if (!uri || !*uri) {
@@ -266,11 +273,15 @@ static int resource_location(const fmi2CallbackFunctions *host, const char *name
         return 0;
     }
     snprintf(probe, sizeof probe, "%s/slavemodule.txt", path);
-    if (access(probe, R_OK) != 0) {
+    FILE *f = fopen(probe, "r");
+    if (!f) {
         say(host, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation = %s: %s is not this FMU's resources "
             "folder (it has no slavemodule.txt)", uri ? uri : "NULL", path);
         return 0;
     }
+    if (!fgets(module, (int)module_n, f)) module[0] = '\0';
+    fclose(f);
+    module[strcspn(module, "\r\n")] = '\0';
     const char *use = strstr(path, "%20") ? stable_alias(path) : path;
     if (!use) {
         say(host, name, fmi2Error, "fmi2Instantiate: cannot open the resources folder %s", path);
@@ -320,7 +331,8 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     L->logging_on = loggingOn;
 
     SavedEnv env = {0, NULL, NULL};
-    char location[PATH_MAX + 16];
+    char location[PATH_MAX + 16], module[256] = "", left[1024] = "";
+    int interrupted = 0;
     pthread_mutex_lock(&load_lock);
     int ok = load(functions, name, fmuResourceLocation, &env);
     if (ok && record.guid && fmuGUID && strcmp(record.guid, fmuGUID) != 0) {
@@ -328,16 +340,29 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
             fmuGUID, record.guid);
         ok = 0;
     }
-    if (ok) ok = resource_location(functions, name, fmuResourceLocation, location, sizeof location);
+    if (ok) ok = resource_location(functions, name, fmuResourceLocation, location, sizeof location, module,
+                                   sizeof module);
     if (ok) {
         /* logging on, so that the wrapper hands every message to relay() */
         attaching = L;
-        fast_offer(L);
+        fast_offer(L, module);
         L->inner = inner.Instantiate(instanceName, fmuType, fmuGUID, location, &L->to_inner, visible, fmi2True);
-        fast_withdraw();
+        int pending = fast_withdraw(left, sizeof left);
         attaching = NULL;
-        if (!L->inner) {
-            if (L->fatal_interrupt) python_rearm_interrupt();
+        interrupted = L->fatal_interrupt || pending == 2;
+        if (L->inner && pending) {
+            /* the wrapper's instance may lack the model's log queue (whose messages would be lost) */
+            inner.FreeInstance(L->inner);
+            L->inner = NULL;
+            say(functions, name, fmi2Error, "fmi2Instantiate: %s while pythonfmu completed the instance (%s); "
+                "no instance was created", interrupted ? "interrupted" : "an exception", left);
+        } else if (!L->inner && interrupted) {
+            say(functions, name, fmi2Error, "fmi2Instantiate: interrupted; no instance was created");
+        } else if (!L->inner && L->lost_exception) {
+            say(functions, name, fmi2Error, "fmi2Instantiate: an exception (an interrupt, or one raised by a profile "
+                "or trace function) cut short pythonfmu's run of the entry module %s.py, and pythonfmu dropped "
+                "it; no instance was created", module);
+        } else if (!L->inner) {
             say(functions, name, fmi2Error,
                 "fmi2Instantiate: pythonfmu could not create the model (see the message before); "
                 "modules were looked for in the FMU's resources and %s%s",
@@ -350,6 +375,8 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     if (!L->inner) {
         fast_release(L);
         free_launcher(L);
+        /* last: raised before a message, the interrupt would go off in a Python logger */
+        if (interrupted) python_rearm_interrupt();
         return NULL;
     }
     return L;
@@ -445,14 +472,25 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
     if (!usable(L, "Reset")) return fmi2Error;
     /* pythonfmu replaces the model object: the old descriptor goes, the new model shares anew */
     pthread_mutex_lock(&load_lock);
+    void *queue = fast_hold_log_queue(L);
     fast_release(L);
     L->stepped_directly = 0;
     attaching = L;
-    fast_offer(L);
+    fast_offer(L, NULL);
     fmi2Status s = inner.Reset(L->inner);
-    fast_withdraw();
+    char left[1024];
+    int pending = fast_withdraw(left, sizeof left);
     attaching = NULL;
     pthread_mutex_unlock(&load_lock);
+    /* a new model that fails makes the wrapper release the old one's log queue a second time,
+     * which the reference held here pays for; else pythonfmu released it once, as it should */
+    if (s != fmi2Fatal) fast_drop(queue);
+    /* the wrapper came back with an exception set: its new model has no log queue, whose
+     * messages would be lost; an interrupt is reported and raised again by finish() */
+    if (pending == 1)
+        say(&L->host, L->name, fmi2Error, "fmi2Reset: pythonfmu came back with an exception set (%s)", left);
+    if (pending == 2) L->fatal_interrupt = 1;
+    if (pending) s = fmi2Fatal;
     return finish(L, s);
 }
 
