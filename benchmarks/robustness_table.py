@@ -12,6 +12,7 @@ import argparse
 import math
 
 from cosim.master import metrics
+from cosim.cli import parse_overrides
 from cosim.runner import run_scenario
 from cosim.scenario import load_scenario
 
@@ -39,10 +40,9 @@ METRICS = (
 
 def run_case(r_m: float, r_k: float, overrides: list[str], m_c: float = 0.1, k: float = 1.0) -> dict:
     """Metrics of one closed-loop run of the paper's scenario on a mismatched plant."""
-    scenario = load_scenario(None, [
-        f"plant.m_c={m_c * r_m!r}", f"plant.k={k * r_k!r}",
-        f"controller.model.m_c={m_c!r}", f"controller.model.k={k!r}",
-        "simulation.backend=inprocess", *overrides])
+    scenario = load_scenario(None, {
+        "plant.m_c": m_c * r_m, "plant.k": k * r_k, "controller.model.m_c": m_c, "controller.model.k": k,
+        "simulation.backend": "inprocess", **parse_overrides(overrides)})
     try:
         return metrics(run_scenario(scenario))
     except Exception as exc:  # a diverged run is a table entry, not a crash

@@ -112,9 +112,11 @@ def breakdown(fmu, quick: bool) -> dict:
 
     def steps():
         t = clock[0]
-        do = fmu_i.do_step
+        # the raw ctypes fmi2DoStep, as FmuInstance.stepper calls it
+        do, comp = fmu_i._do_step, fmu_i._comp
         for i in range(n_calls):
-            do(t + i * 1e-3, 1e-3)
+            if do(comp, t + i * 1e-3, 1e-3, 1):
+                raise RuntimeError("fmi2DoStep failed")
         clock[0] = t + n_calls * 1e-3
 
     step_us = per_call(steps)
@@ -152,7 +154,7 @@ def breakdown(fmu, quick: bool) -> dict:
 
     t = time_grid(s)
     ref = reference_grid(s, t)
-    ctrl = FlatnessController(s.controller_config(), s.model_params(), 1e-3, ref)
+    ctrl = FlatnessController(s.controller, s.model, 1e-3, ref)
     y = np.array([2.95, 4.95, 6.05])
     steps_avail = len(t) - 1
 
@@ -189,13 +191,15 @@ def exactness(quick: bool) -> dict:
     its own rounding is negligible) and the float64 modal solution (whose own rounding
     over 10^5 steps is of the same order as what is measured).
     """
-    from plant_fmu.closed_form import modal_solution, zoh_longdouble
+    # the test oracle lives beside the tests, out of the wheel
+    sys.path.insert(0, str(ROOT / "tests"))
+    from closed_form import modal_solution, zoh_longdouble
 
     out = {}
     for h in (1e-4, 1e-3, 1e-2):
         s = load_scenario(step=h, stop=2.0 if quick else 10.0, backend="inprocess")
         r = run_loop(s, make_backend("inprocess"))
-        args = (s.plant_params(), s.initial["y"], s.initial["v"])
+        args = (s.plant, s.initial.y, s.initial.v)
         sched = [(float(u), h) for u in r.u[:-1]]
         ld, modal = zoh_longdouble(*args, sched), modal_solution(*args, sched)
         scale = np.max(np.abs(ld))

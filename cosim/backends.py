@@ -10,41 +10,41 @@ Every backend has the same small interface, used by :func:`cosim.master.run_loop
 """
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from .errors import CosimError
 
-BACKENDS = ("fmpy", "libcosim", "inprocess")
 INT64_MAX = 2 ** 63 - 1
 
 
-def libcosim_problems(sim: dict) -> list[str]:
+def libcosim_problems(sim) -> list[str]:
     """What libcosim cannot run: it counts time in int64 nanoseconds, from 0.
 
-    ``sim`` is the scenario's ``simulation`` table; each problem is one line naming the key.
+    ``sim`` is the scenario's :class:`~cosim.sections.Simulation`; each problem is one line naming the key.
     """
     out = []
-    if sim["start"] != 0.0:
-        out.append(f"simulation.start must be 0 with backend libcosim (its clock starts at 0), got {sim['start']!r}")
-    h_ns = sim["step"] * 1e9
+    if sim.start != 0.0:
+        out.append(f"simulation.start must be 0 with backend libcosim (its clock starts at 0), got {sim.start!r}")
+    h_ns = sim.step * 1e9
     # a whole number of ns up to float rounding (1e-6 ns, or 1e-12 relative for long steps)
     if not h_ns < INT64_MAX or round(h_ns) < 1 or abs(h_ns - round(h_ns)) > max(1e-6, 1e-12 * h_ns):
         out.append(f"simulation.step must be a whole number of nanoseconds (>= 1e-9 s) with backend libcosim "
-                   f"(it counts time in integer ns), got {sim['step']!r} s")
-    if not sim["stop"] * 1e9 < INT64_MAX:
+                   f"(it counts time in integer ns), got {sim.step!r} s")
+    if not sim.stop * 1e9 < INT64_MAX:
         out.append(f"simulation.stop must be < {INT64_MAX / 1e9:.4g} s with backend libcosim (int64 nanoseconds), "
-                   f"got {sim['stop']!r}")
+                   f"got {sim.stop!r}")
     return out
 
 
 def fmu_parameters(scenario) -> dict[str, float]:
     """Parameters and start values of the FMU for a scenario."""
-    p = dict(scenario.plant)
-    out = {k: float(p[k]) for k in ("m_c", "k", "g", "c")}
-    for i, (y, v) in enumerate(zip(scenario.initial["y"], scenario.initial["v"])):
+    p = scenario.plant
+    out = {k: float(getattr(p, k)) for k in ("m_c", "k", "g", "c")}
+    for i, (y, v) in enumerate(zip(scenario.initial.y, scenario.initial.v)):
         out[f"y{i + 1}_start"] = y
         out[f"v{i + 1}_start"] = v
     return out
@@ -58,7 +58,7 @@ class InprocessBackend:
     def start(self, scenario):
         from plant_fmu.cable_model import CableModel
 
-        self.model = CableModel(scenario.plant_params(), scenario.initial["y"], scenario.initial["v"])
+        self.model = CableModel(scenario.plant, scenario.initial.y, scenario.initial.v)
         return self.model.x.copy()
 
     def step(self, n, t, h, u, d):
@@ -84,7 +84,7 @@ class FmpyBackend:
         n = scenario.n
         self.fmu = FmuInstance(self.fmu_path, logging_on=self.logging_on)
         try:
-            self.fmu.initialize(scenario.simulation["start"], fmu_parameters(scenario))
+            self.fmu.initialize(scenario.simulation.start, fmu_parameters(scenario))
             self._in_u = self.fmu.real_port(["u"])
             self._in_all = self.fmu.real_port(["u"] + [f"d{i + 1}" for i in range(n)])
             self._out = self.fmu.real_port([f"y{i + 1}" for i in range(n)] + [f"v{i + 1}" for i in range(n)])
@@ -138,7 +138,7 @@ class LibcosimBackend:
         problems = libcosim_problems(sim)  # load_scenario has reported these already
         if problems:
             raise CosimError(f"backend libcosim: {problems[0]}")
-        h_ns = sim["step"] * 1e9
+        h_ns = sim.step * 1e9
         log_output_level(CosimLogLevel.WARNING)
         md = read_model_description(str(self.fmu_path))
         vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -154,13 +154,13 @@ class LibcosimBackend:
         self.execution.add_manipulator(manipulator=self.manipulator)
         for name, value in fmu_parameters(scenario).items():
             self.execution.real_initial_value(self.index, vr[name], value)
-        self.execution.real_initial_value(self.index, vr["u"], float(scenario.initial["u"]))
+        self.execution.real_initial_value(self.index, vr["u"], float(scenario.initial.u))
         self._vr_u = [vr["u"]]
         self._vr_in = [vr["u"]] + [vr[f"d{i + 1}"] for i in range(n)]
         self._vr_out = [vr[f"y{i + 1}"] for i in range(n)] + [vr[f"v{i + 1}"] for i in range(n)]
         # one zero-length step would advance time; libcosim initialises on the first step,
         # so the initial outputs are the start values
-        return np.array(list(scenario.initial["y"]) + list(scenario.initial["v"]), dtype=float)
+        return np.array(list(scenario.initial.y) + list(scenario.initial.v), dtype=float)
 
     def step(self, n, t, h, u, d):
         if d is None:
@@ -182,12 +182,36 @@ class LibcosimBackend:
             self.execution = None
 
 
+@dataclass(frozen=True)
+class BackendInfo:
+    """One way to step the plant: its name, whether it runs the FMU, and what it cannot run."""
+
+    name: str
+    needs_fmu: bool
+    make: Callable        # (fmu_path) -> a backend
+    describe: str         # for --help
+    limits: Callable = lambda sim: []   # Simulation -> problems, one line each
+
+
+# every backend, the default first
+REGISTRY = {b.name: b for b in (
+    BackendInfo("fmpy", True, FmpyBackend, "fmpy (default)"),
+    BackendInfo("libcosim", True, LibcosimBackend, "libcosim (libcosimpy)", libcosim_problems),
+    BackendInfo("inprocess", False, lambda fmu_path: InprocessBackend(), "inprocess (pure model, no FMI)"),
+)}
+BACKEND_NAMES = tuple(REGISTRY)
+
+
+def needs_fmu(name: str) -> bool:
+    """Whether backend ``name`` steps the plant FMU (so a run needs its path)."""
+    return REGISTRY[name].needs_fmu
+
+
 def make_backend(name: str, fmu_path: str | Path | None = None):
     """A backend by name; FMU backends need ``fmu_path``."""
-    if name == "inprocess":
-        return InprocessBackend()
-    if name == "fmpy":
-        return FmpyBackend(fmu_path)
-    if name == "libcosim":
-        return LibcosimBackend(fmu_path)
-    raise CosimError(f"--backend must be one of {', '.join(BACKENDS)}, got {name!r}")
+    if name not in REGISTRY:
+        raise CosimError(f"--backend must be one of {', '.join(BACKEND_NAMES)}, got {name!r}")
+    info = REGISTRY[name]
+    if info.needs_fmu and fmu_path is None:
+        raise CosimError(f"backend {name} steps the plant FMU: give its path (cosim.fmu_cache.ensure_fmu builds it)")
+    return info.make(fmu_path)

@@ -105,15 +105,15 @@ def _loop_words(scenario) -> tuple[int, int]:
     n = scenario.n
     kept = 2 * n + 4
     ctrl = scenario.controller
-    closed = not scenario.simulation["open_loop"]
+    closed = not scenario.simulation.open_loop
     peak = kept + 1 + (2 * n + 1)       # + time-grid temporary, + the reference grid F*..F*^(2N)
     if closed:
         peak += 3                       # the controller's two per-step terms (+ one being built)
-        if ctrl.get("adaptive"):
+        if ctrl.adaptive:
             peak += 2                   # its adaptive variant builds two more
     if scenario.disturbance:
         peak += n + 3                   # the forces on each mass, + one disturbance being sampled
-    if scenario.noise["std"] > 0:
+    if scenario.noise.std > 0:
         peak += n                       # the measurement noise
     return peak, kept
 
@@ -159,7 +159,7 @@ def check_run(scenario, companion=None, figures: bool = True, budget: int | None
     if need > budget:
         sim = scenario.simulation
         raise BudgetError(_over(f"simulation: {_count(scenario.steps)} steps (stop - start = "
-                                f"{sim['stop'] - sim['start']:g} s, step = {sim['step']:g} s)", need, budget))
+                                f"{sim.stop - sim.start:g} s, step = {sim.step:g} s)", need, budget))
     return need
 
 
@@ -191,7 +191,7 @@ def check_sweep_runs(runs, scenarios, workers: int, budget: int | None = None) -
     run's arrays count ``workers`` times. Returns the bytes needed.
     """
     budget = default_budget() if budget is None else budget
-    parent = sweep_parent_bytes(len(scenarios), max((len(s.reference["segments"]) for s in scenarios), default=0))
+    parent = sweep_parent_bytes(len(scenarios), max((len(s.reference.segments) for s in scenarios), default=0))
     sizes = [_worker_bytes(s) for s in scenarios]
     if not sizes:
         return parent
@@ -203,7 +203,7 @@ def check_sweep_runs(runs, scenarios, workers: int, budget: int | None = None) -
         if workers:
             what = (f"sweep: {workers} worker{'s' if workers > 1 else ''} x run {run.index} "
                     f"({run.label() or 'the base scenario'}) of {_count(s.steps)} steps "
-                    f"(step = {s.simulation['step']:g} s), with {len(scenarios)} planned runs,")
+                    f"(step = {s.simulation.step:g} s), with {len(scenarios)} planned runs,")
         raise BudgetError(_over(what, need, budget))
     return need
 
@@ -220,3 +220,9 @@ def size_arg(text: str) -> int:
 
 MAX_MEMORY_HELP = ("memory budget, e.g. 512M, 4G, 1T: a larger run or sweep is refused before it allocates "
                    "(default: half the machine's memory, at most 64G, here {default})")
+
+
+def add_max_memory(parser) -> None:
+    """The ``--max-memory SIZE`` option of ``cosim run`` and ``cosim sweep``."""
+    parser.add_argument("--max-memory", type=size_arg, metavar="SIZE",
+                        help=MAX_MEMORY_HELP.format(default=format_size(default_budget())))

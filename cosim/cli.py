@@ -58,7 +58,8 @@ Exit status: 0 done, 1 the run failed, 2 bad input (nothing written), 130 Ctrl-C
 
 
 def _add_run(sub):
-    from .budget import MAX_MEMORY_HELP, default_budget, format_size, size_arg
+    from .backends import REGISTRY
+    from .budget import add_max_memory
 
     p = sub.add_parser("run", help="run the paper's loop or a scenario file", description=RUN_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -70,14 +71,13 @@ def _add_run(sub):
     p.add_argument("--stop", type=float, help="stop time [s] (default 10)")
     p.add_argument("--open-loop", action="store_true", default=None,
                    help="run Fig. 2: u = k (F* - 5.886) from the equilibrium")
-    p.add_argument("--backend", choices=("fmpy", "libcosim", "inprocess"),
-                   help="fmpy (default), libcosim (libcosimpy) or inprocess (pure model, no FMI)")
+    p.add_argument("--backend", choices=tuple(REGISTRY),
+                   help=", ".join(b.describe for b in REGISTRY.values()))
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario value, e.g. --set controller.W=3000 (repeatable)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-companion", action="store_true", help="skip the open-loop companion run")
-    p.add_argument("--max-memory", type=size_arg, metavar="SIZE",
-                   help=MAX_MEMORY_HELP.format(default=format_size(default_budget())))
+    add_max_memory(p)
     p.set_defaults(func=cmd_run)
 
 
@@ -87,16 +87,18 @@ def cmd_run(args) -> int:
 
     prog = "cosim run"
     try:
-        scenario = load_scenario(args.scenario, args.set, step=args.step, stop=args.stop,
+        overrides = parse_overrides(args.set)
+        scenario = load_scenario(args.scenario, overrides, step=args.step, stop=args.stop,
                                  backend=args.backend, open_loop=args.open_loop)
         companion = None
-        if not scenario.simulation["open_loop"] and not args.no_companion:
-            companion = load_scenario(args.scenario, args.set, step=args.step, stop=args.stop,
+        if not scenario.simulation.open_loop and not args.no_companion:
+            companion = load_scenario(args.scenario, overrides, step=args.step, stop=args.stop,
                                       backend=args.backend, open_loop=True)
         # what the run will allocate, against the memory budget, before anything is allocated
         check_run(scenario, companion, figures=not args.no_figures, budget=args.max_memory)
     except ScenarioError as e:
         return _fail(prog, e.problems)
+    from .backends import needs_fmu
     from .output import RunWriter, default_out_dir
     from .runner import execute
 
@@ -104,7 +106,13 @@ def cmd_run(args) -> int:
     writer = None
     try:
         writer = RunWriter(out, force=args.force)  # checks --out before anything runs
-        metrics = execute(scenario, writer, figures=not args.no_figures, companion=companion, progress=True)
+        fmu = None
+        if needs_fmu(scenario.simulation.backend):  # built once, or found in the cache
+            from .fmu_cache import ensure_fmu
+
+            fmu = ensure_fmu(scenario.n)
+        metrics = execute(scenario, writer, figures=not args.no_figures, companion=companion, progress=True,
+                          fmu_path=fmu)
         # an interrupt while the run was published or the summary printed still ends as one
         with INTERRUPT.deferred():
             _summary(metrics)
@@ -116,6 +124,24 @@ def cmd_run(args) -> int:
     except CosimError as e:
         return _interrupted(prog, out, writer) if INTERRUPT.pending else _fail(prog, [str(e)], status=1)
     return _interrupted(prog, out, writer) if INTERRUPT.pending else 0
+
+
+def parse_overrides(items) -> dict:
+    """``["controller.W=3000", ...]`` -> ``{"controller.W": 3000, ...}``: values are TOML, bare words strings."""
+    from .scenario import tomllib
+
+    out = {}
+    for text in items:
+        if "=" not in text:
+            raise ScenarioError(f"--set {text!r}: expected key=value, e.g. controller.W=3000")
+        key, raw = (part.strip() for part in text.split("=", 1))
+        if not key or any(not part for part in key.split(".")):
+            raise ScenarioError(f"--set {text!r}: expected a dotted key such as plant.m_c")
+        try:
+            out[key] = tomllib.loads(f"v = {raw}")["v"]
+        except (ValueError, RecursionError):  # not TOML (TOMLDecodeError is a ValueError): a bare word
+            out[key] = raw
+    return out
 
 
 def _interrupted(prog: str, out: Path, writer) -> int:
@@ -176,8 +202,10 @@ def _add_build(sub):
 
 
 def cmd_build(args) -> int:
-    if args.masses < 1 or args.masses > 40:
-        return _fail("cosim build", [f"--masses must be an integer >= 1 and <= 40, got {args.masses}"])
+    from .schema import MAX_MASSES
+
+    if args.masses < 1 or args.masses > MAX_MASSES:
+        return _fail("cosim build", [f"--masses must be an integer >= 1 and <= {MAX_MASSES}, got {args.masses}"])
     from plant_fmu.build import build_fmu
 
     path = build_fmu(args.out, args.masses, light=args.light)

@@ -30,7 +30,7 @@ workers, rerun to finish), 2 bad input (nothing written), 130 interrupted by Ctr
 
 
 def add_parser(sub) -> None:
-    from .budget import MAX_MEMORY_HELP, default_budget, format_size, size_arg
+    from .budget import add_max_memory
 
     p = sub.add_parser("sweep", help="robustness study: many runs, local cores or a dask cluster",
                        description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -42,8 +42,7 @@ def add_parser(sub) -> None:
                    help="run on a dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (see `dask scheduler`)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--max-memory", type=size_arg, metavar="SIZE",
-                   help=MAX_MEMORY_HELP.format(default=format_size(default_budget())))
+    add_max_memory(p)
     p.set_defaults(func=cmd_sweep)
 
 

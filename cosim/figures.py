@@ -50,21 +50,14 @@ def closed_loop_figures(result, out_dir: Path) -> list[Path]:
     ax.grid(alpha=0.3)
     paths.append(_save(fig, out_dir / "fig3_4a_tracking.png"))
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(t, result.error, lw=1)
-    ax.set(xlabel="time [s]", ylabel="e_F = F* - F [m]", title="Fig. 4b: tracking error")
-    ax.grid(alpha=0.3)
-    paths.append(_save(fig, out_dir / "fig4b_error.png"))
-
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(t, result.u, lw=0.6)
-    ax.set(xlabel="time [s]", ylabel="u_f [N]", title="Fig. 5a: control input")
-    ax.grid(alpha=0.3)
-    paths.append(_save(fig, out_dir / "fig5a_input.png"))
-
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(t, result.sigma, lw=0.6)
-    ax.set(xlabel="time [s]", ylabel="sigma [m/s^5]", title="Fig. 5b: sliding surface")
-    ax.grid(alpha=0.3)
-    paths.append(_save(fig, out_dir / "fig5b_sigma.png"))
+    # one signal against time per figure: (signal, line width, y label, title, file)
+    for signal, lw, ylabel, title, name in (
+            (result.error, 1, "e_F = F* - F [m]", "Fig. 4b: tracking error", "fig4b_error.png"),
+            (result.u, 0.6, "u_f [N]", "Fig. 5a: control input", "fig5a_input.png"),
+            (result.sigma, 0.6, "sigma [m/s^5]", "Fig. 5b: sliding surface", "fig5b_sigma.png")):
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.plot(t, signal, lw=lw)
+        ax.set(xlabel="time [s]", ylabel=ylabel, title=title)
+        ax.grid(alpha=0.3)
+        paths.append(_save(fig, out_dir / name))
     return paths

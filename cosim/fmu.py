@@ -26,8 +26,10 @@ _LEVEL = (logging.INFO, logging.WARNING, logging.WARNING, logging.ERROR, logging
 class FmuInstance:
     """One instance of an FMI 2.0 co-simulation FMU.
 
-    Use as a context manager: ``terminate`` and ``freeInstance`` are always called on
-    exit, also after an FMI error, an exception or Ctrl-C.
+    Its owner calls :meth:`close`, which calls ``terminate`` and ``freeInstance``
+    whatever state the instance is in: :class:`~cosim.backends.FmpyBackend` does so in
+    its ``close``, which the master loop calls in a ``finally``, so also after an FMI
+    error, an exception or Ctrl-C.
     """
 
     def __init__(self, fmu_path: str | Path, instance_name: str = "plant", logging_on: bool = False):
@@ -157,11 +159,6 @@ class FmuInstance:
 
         return step
 
-    def do_step(self, t: float, h: float) -> None:
-        status = self._do_step(self._comp, t, h, 1)
-        if status:
-            self._check(status, f"fmi2DoStep(t={t!r}, h={h!r})")
-
     def close(self) -> None:
         """Terminate (in step mode only, as FMI 2.0 allows) and free the instance; never raises twice."""
         if self._state == "closed":
@@ -177,13 +174,6 @@ class FmuInstance:
         finally:
             self._state = "closed"
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
 
 
 class RealPort:

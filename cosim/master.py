@@ -52,7 +52,7 @@ def open_loop_input(scenario, F_ref: np.ndarray) -> np.ndarray:
 
     For ``N = 3`` this is ``u = k (F* - 5.886)`` with the paper's values, i.e. ``y0 = F* - 5.886``.
     """
-    p = scenario.model_params()
+    p = scenario.model
     n = p.n
     return p.k * F_ref - n * (n + 1) / 2 * p.m_c * p.g
 
@@ -66,7 +66,7 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     the FMU's own Python code (where pythonfmu would swallow it).
     """
     sim = scenario.simulation
-    h, steps, n = sim["step"], scenario.steps, scenario.n
+    h, steps, n = sim.step, scenario.steps, scenario.n
     t = time_grid(scenario)
     ref = reference_grid(scenario, t)
     dist = disturbance_grid(scenario, t)
@@ -74,12 +74,12 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     X = np.empty((steps + 1, 2 * n))
     U = np.empty(steps + 1)
     S = np.full(steps + 1, np.nan)
-    open_loop = bool(sim["open_loop"])
+    open_loop = bool(sim.open_loop)
     ctrl = None
     if not open_loop:
         from controller import FlatnessController
 
-        ctrl = FlatnessController(scenario.controller_config(), scenario.model_params(), h, ref)
+        ctrl = FlatnessController(scenario.controller, scenario.model, h, ref)
     # the controller has taken what it needs: keep F* only (memory stays flat in the loop)
     F_ref = ref[:, 0].copy()
     del ref
@@ -94,7 +94,7 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
             interrupt.check()
             y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
             if ctrl is not None:
-                ctrl.reset(y_meas.copy(), float(scenario.initial["u"]))
+                ctrl.reset(y_meas.copy(), float(scenario.initial.u))
             begin = time.perf_counter()
             for k in range(steps):
                 if ctrl is not None:
@@ -133,6 +133,20 @@ def _progress(steps: int, enabled: bool):
 
     # shown only when the run takes longer than about 2 s
     return tqdm(total=steps, unit="step", delay=2.0, mininterval=0.5, leave=False)
+
+
+# the scalar entries of metrics(): the ones a sweep can collect (its sweep.metrics)
+SCALAR_METRICS = (
+    "max_abs_error_after_transient",
+    "final_abs_error",
+    "rms_error",
+    "rms_error_after_transient",
+    "peak_abs_u",
+    "u_total_variation_late",
+    "loop_seconds",
+    "us_per_step",
+    "steps",
+)
 
 
 def metrics(result: RunResult, transient: float = 2.0, late: tuple[float, float] = (8.5, 10.0)) -> dict:

@@ -35,7 +35,7 @@ def default_out_dir(root: str | Path = "runs") -> Path:
     raise RuntimeError(f"no free run folder under {root}")
 
 
-def write_csv(path: Path, result, columns_extra: bool = True) -> None:
+def write_csv(path: Path, result) -> None:
     """Quoted header, time first, one row per communication point (FMI cross-check style)."""
     n = result.n
     names = ["time", *[f"y{i + 1}" for i in range(n)], *[f"v{i + 1}" for i in range(n)], "F_ref", "u", "sigma", "e"]

@@ -10,13 +10,11 @@ from .master import RunResult, metrics, run_loop
 
 
 def run_scenario(scenario, progress: bool = False, fmu_path: str | Path | None = None) -> RunResult:
-    """Run ``scenario`` on its backend; FMU backends build or reuse the cached FMU."""
-    name = scenario.simulation["backend"]
-    if name != "inprocess" and fmu_path is None:
-        from .fmu_cache import ensure_fmu
+    """Run ``scenario`` on its backend; a backend that steps the FMU needs ``fmu_path``.
 
-        fmu_path = ensure_fmu(scenario.n)
-    return run_loop(scenario, make_backend(name, fmu_path), progress=progress)
+    Nothing is built here: the caller asks for the FMU (:func:`cosim.fmu_cache.ensure_fmu`).
+    """
+    return run_loop(scenario, make_backend(scenario.simulation.backend, fmu_path), progress=progress)
 
 
 def execute(scenario, out_dir, figures: bool = True, companion=None, progress: bool = False,
@@ -48,7 +46,7 @@ def execute(scenario, out_dir, figures: bool = True, companion=None, progress: b
             from .figures import closed_loop_figures, open_loop_figure
 
             if open_loop is not None:
-                open_loop_figure(open_loop, writer.path("fig2_open_loop.png"), k=scenario.plant["k"])
+                open_loop_figure(open_loop, writer.path("fig2_open_loop.png"), k=scenario.plant.k)
             if not result.open_loop:
                 closed_loop_figures(result, writer.stage)
         writer.write_json("metrics.json", m)

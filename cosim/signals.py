@@ -5,17 +5,17 @@ import csv
 import functools
 import io
 import math
-from pathlib import Path
 
 import numpy as np
 
 from .errors import ScenarioError
+from .textfile import read_text
 
 
 def time_grid(scenario) -> np.ndarray:
     """``t_n = t0 + n h`` for ``n = 0..steps``: no accumulated drift."""
     sim = scenario.simulation
-    return sim["start"] + sim["step"] * np.arange(scenario.steps + 1)
+    return sim.start + sim.step * np.arange(scenario.steps + 1)
 
 
 def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
@@ -29,11 +29,11 @@ def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
     n = scenario.n
     ref = scenario.reference
     out = np.zeros((len(t), 2 * n + 1))
-    if not ref["segments"]:
-        out[:, 0] = ref["F0"]
+    if not ref.segments:
+        out[:, 0] = ref.F0
         return out
-    segments, F = [], ref["F0"]
-    for t0, t1, F1 in ref["segments"]:
+    segments, F = [], ref.F0
+    for t0, t1, F1 in ref.segments:
         segments.append((t0, t1, F, F1))
         F = F1
     starts = np.array([s[0] for s in segments])
@@ -44,7 +44,7 @@ def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
         j0 = int(np.searchsorted(ends, tc[0], side="right"))
         j1 = max(j0, int(np.searchsorted(starts, tc[-1], side="left")))
         if j0 == j1:
-            out[i:i + chunk, 0] = segments[j0 - 1][3] if j0 > 0 else ref["F0"]
+            out[i:i + chunk, 0] = segments[j0 - 1][3] if j0 > 0 else ref.F0
             continue
         with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused), overflowing for large N
             schedule = Schedule(tuple(segments[j0:j1]), order=2 * n)
@@ -62,21 +62,21 @@ def reference_bounds(scenario) -> np.ndarray:
     order = 2 * scenario.n
     ref = scenario.reference
     out = np.zeros(order + 1)
-    out[0] = max([abs(ref["F0"])] + [abs(s[2]) for s in ref["segments"]])
-    if not ref["segments"]:
+    out[0] = max([abs(ref.F0)] + [abs(s[2]) for s in ref.segments])
+    if not ref.segments:
         return out
     psi = _psi_peaks(order)
-    seg = np.asarray(ref["segments"], dtype=float)
+    seg = np.asarray(ref.segments, dtype=float)
     with np.errstate(all="ignore"):
         dur = seg[:, 1] - seg[:, 0]
-        dF = np.abs(np.diff(seg[:, 2], prepend=ref["F0"]))
+        dF = np.abs(np.diff(seg[:, 2], prepend=ref.F0))
         for i in range(1, order + 1):
             bound = np.where(dF == 0.0, 0.0, dF * psi[i] / dur ** i)
             bad = ~np.isfinite(bound)
             if bad.any():
                 j = int(np.argmax(bad))
                 raise ScenarioError(
-                    f"reference.segments[{j}] = {ref['segments'][j]!r} is out of range: F*^({i}) of this move "
+                    f"reference.segments[{j}] = {list(ref.segments[j])!r} is out of range: F*^({i}) of this move "
                     f"({dF[j]:g} m over {dur[j]:g} s) is not a finite float64; expected a longer or smaller move")
             out[i] = bound.max()
     return out
@@ -127,16 +127,11 @@ def disturbance_grid(scenario, t: np.ndarray) -> np.ndarray | None:
 
 def read_force_csv(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
     """A two-column CSV (time [s], force [N]) with a header row; times increasing."""
-    try:
-        text = Path(path).read_bytes().decode("utf-8-sig")
-    except OSError as e:
-        raise ScenarioError(f"{key}: cannot read {path!r} ({e.strerror or e})")
-    except UnicodeDecodeError as e:
-        raise ScenarioError(f"{key}: {path!r} is not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset "
-                            f"{e.start}); expected a CSV text file of time, force")
-    if "\x00" in text:
-        raise ScenarioError(f"{key}: {path!r} is not a CSV text file (a NUL character at offset "
-                            f"{text.index(chr(0))}); expected rows of time, force")
+    text = read_text(path, f"{key}: cannot read {path!r} ({{reason}})",
+                     f"{key}: {path!r} is not UTF-8 text (byte {{byte}} at offset {{offset}}); "
+                     "expected a CSV text file of time, force",
+                     f"{key}: {path!r} is not a CSV text file (a NUL character at offset {{offset}}); "
+                     "expected rows of time, force")
     try:
         rows = list(csv.reader(io.StringIO(text, newline="")))
     except csv.Error as e:
@@ -152,8 +147,8 @@ def read_force_csv(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 def noise_grid(scenario, steps: int) -> np.ndarray | None:
     """Seeded white measurement noise on every position [m]; ``None`` if ``noise.std`` is 0."""
-    std = scenario.noise["std"]
+    std = scenario.noise.std
     if std == 0:
         return None
-    rng = np.random.default_rng(scenario.noise["seed"])
+    rng = np.random.default_rng(scenario.noise.seed)
     return rng.normal(0.0, std, size=(steps + 1, scenario.n))

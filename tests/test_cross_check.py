@@ -14,8 +14,9 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from plant_fmu.build import (CROSS_CHECK_STEP, CROSS_CHECK_STOP, MODEL_NAME, REF_OUTPUTS, build_fmu,
-                             cross_check_input, reference_trajectory, write_cross_check)
+from plant_fmu.build import MODEL_NAME, build_fmu
+from plant_fmu.cross_check import (CROSS_CHECK_STEP, CROSS_CHECK_STOP, REF_OUTPUTS, cross_check_input,
+                                   reference_trajectory, write_cross_check)
 
 UUID = re.compile(rb"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
 STEPS = int(round(CROSS_CHECK_STOP / CROSS_CHECK_STEP))
@@ -126,7 +127,7 @@ def test_fmpy_driven_by_in_csv_gives_the_exact_reference(built, fmpy_run):
 
 @pytest.mark.parametrize("n", [1, 3, 9, 10, 40])
 def test_ref_csv_keeps_every_point_in_under_1_mb_and_10_columns(tmp_path, n):
-    write_cross_check(tmp_path, n)
+    write_cross_check(tmp_path, n, MODEL_NAME)
     path = tmp_path / f"{MODEL_NAME}_ref.csv"
     ref = _csv(path)
     names = ref.dtype.names

@@ -118,11 +118,11 @@ def test_the_estimate_bounds_the_arrays_a_run_allocates(tmp_path):
     from cosim.runner import execute
     from cosim.scenario import load_scenario
 
-    sets = ['simulation.backend="inprocess"', "simulation.stop=1.0"]
+    sets = {"simulation.backend": "inprocess", "simulation.stop": 1.0}
     grow = []
     for steps in (3_000, 9_000):
-        s = load_scenario(None, [*sets, f"simulation.step={1.0 / steps}"])
-        c = load_scenario(None, [*sets, f"simulation.step={1.0 / steps}"], open_loop=True)
+        s = load_scenario(None, {**sets, "simulation.step": 1.0 / steps})
+        c = load_scenario(None, {**sets, "simulation.step": 1.0 / steps}, open_loop=True)
         tracemalloc.start()
         try:
             execute(s, tmp_path / f"run{steps}", figures=False, companion=c)
@@ -285,10 +285,10 @@ def test_the_reference_grid_on_many_segments_equals_the_whole_schedule():
 
     segs = [[0.1, 0.2, 3.0]] + [[0.5 + 0.01 * i, 0.5 + 0.01 * i + 0.004, float(i % 3)] for i in range(300)]
     segs += [[4.0, 4.0 + 1e-4, 7.0], [4.0 + 1e-4, 9.0, -1.0]]
-    s = load_scenario(None, ['simulation.backend="inprocess"', f"reference.segments={segs}",
-                             "simulation.step=1e-4"])
+    s = load_scenario(None, {"simulation.backend": "inprocess", "reference.segments": segs,
+                             "simulation.step": 1e-4})
     t = time_grid(s)
-    F, full = s.reference["F0"], []
+    F, full = s.reference.F0, []
     for t0, t1, F1 in segs:
         full.append((t0, t1, F, F1))
         F = F1

@@ -1,6 +1,8 @@
 """The fixed-step master end to end: the paper's numbers, exactness of the logged run, backends."""
 import numpy as np
 import pytest
+
+from cosim.errors import CosimError
 import scipy.linalg
 
 from cosim.backends import make_backend
@@ -76,13 +78,13 @@ def test_every_backend_gives_the_same_trajectory(fmu3, paper_fmpy, backend):
 
 def test_disturbance_noise_and_mismatch_change_the_run(fmu3, tmp_path):
     base = run_loop(load_scenario(stop=3.0, backend="inprocess"), make_backend("inprocess"))
-    noisy = run_loop(load_scenario(None, ["noise.std=1e-6", "noise.seed=1"], stop=3.0), make_backend("inprocess"))
-    again = run_loop(load_scenario(None, ["noise.std=1e-6", "noise.seed=1"], stop=3.0), make_backend("inprocess"))
+    noisy = run_loop(load_scenario(None, {"noise.std": 1e-6, "noise.seed": 1}, stop=3.0), make_backend("inprocess"))
+    again = run_loop(load_scenario(None, {"noise.std": 1e-6, "noise.seed": 1}, stop=3.0), make_backend("inprocess"))
     assert np.array_equal(noisy.x, again.x)  # seeded
     assert np.max(np.abs(noisy.x - base.x)) > 1e-9
     # a 10 % heavier plant than the model: the steady error of issue 7 (about 0.2 m)
     nominal = run_loop(load_scenario(backend="inprocess"), make_backend("inprocess"))
-    mismatch = run_loop(load_scenario(None, ["plant.m_c=0.11", "controller.model.m_c=0.1"]),
+    mismatch = run_loop(load_scenario(None, {"plant.m_c": 0.11, "controller.model.m_c": 0.1}),
                         make_backend("inprocess"))
     assert metrics(mismatch)["final_abs_error"] > 0.05 > 1e-4 > metrics(nominal)["final_abs_error"]
     spec = tmp_path / "d.toml"
@@ -132,3 +134,21 @@ def test_long_runs_show_a_progress_bar_short_ones_do_not(capsys):
     assert "step/s" in capsys.readouterr().err
     run_loop(load_scenario(stop=1.0, backend="inprocess"), make_backend("inprocess"), progress=True)
     assert "step" not in capsys.readouterr().err
+
+
+def test_every_metric_a_sweep_can_collect_is_a_scalar_of_metrics():
+    """cosim.master.SCALAR_METRICS is the one list: sweep specs check their names against it."""
+    from cosim.master import SCALAR_METRICS
+    from cosim.sweep import METRICS
+
+    m = metrics(run_loop(load_scenario(backend="inprocess"), make_backend("inprocess")))
+    assert METRICS == SCALAR_METRICS
+    assert all(isinstance(m[k], (int, float)) for k in SCALAR_METRICS)
+
+
+def test_an_fmu_backend_without_an_fmu_is_refused_not_built():
+    """run_scenario builds nothing: the caller asks for the FMU."""
+    from cosim.runner import run_scenario
+
+    with pytest.raises(CosimError, match="steps the plant FMU"):
+        run_scenario(load_scenario(stop=0.01))

@@ -5,7 +5,7 @@ import scipy.linalg
 
 from plant_fmu.cable_model import CableModel, CableParams, ZohStepper, augmented_matrix, equilibrium, expm, \
     state_space
-from plant_fmu.closed_form import modal_solution
+from closed_form import modal_solution
 
 
 def test_expm_matches_scipy_on_random_and_model_matrices():

@@ -2,41 +2,45 @@
 import pytest
 
 from cosim.errors import ScenarioError
-from cosim.scenario import load_scenario, parse_override
+from plant_fmu.cable_model import CableParams
+
+from cosim.cli import parse_overrides
+from cosim.scenario import load_scenario
+from cosim.sections import Initial
 
 import tomli_w
 
 
 def test_defaults_are_the_papers():
     s = load_scenario()
-    assert s.plant == {"n": 3, "m_c": 0.1, "k": 1.0, "g": 9.81, "c": 0.0}
-    assert s.initial == {"y": [2.95, 4.95, 6.05], "v": [0.0, 0.0, 0.0], "u": 0.0}
-    assert s.simulation["step"] == 1e-3 and s.simulation["stop"] == 10.0 and s.steps == 10000
-    assert s.controller["W"] == 5000.0 and s.controller["mu"] == 5e-4
-    assert s.model == {"m_c": 0.1, "k": 1.0, "g": 9.81}
+    assert s.plant == CableParams(n=3, m_c=0.1, k=1.0, g=9.81, c=0.0)
+    assert s.initial == Initial(y=(2.95, 4.95, 6.05), v=(0.0, 0.0, 0.0), u=0.0)
+    assert s.simulation.step == 1e-3 and s.simulation.stop == 10.0 and s.steps == 10000
+    assert s.controller.W == 5000.0 and s.controller.mu == 5e-4
+    assert s.model == CableParams(n=3, m_c=0.1, k=1.0, g=9.81, c=0.0)
 
 
 def test_open_loop_starts_from_the_equilibrium():
     s = load_scenario(open_loop=True)
-    assert s.initial["y"] == pytest.approx([3.057, 5.019, 6.0])
-    assert s.initial["u"] == pytest.approx(0.114)
+    assert s.initial.y == pytest.approx([3.057, 5.019, 6.0])
+    assert s.initial.u == pytest.approx(0.114)
 
 
 def test_file_then_flags_then_set(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text("[simulation]\nstep = 2e-3\nstop = 4.0\n[controller]\nW = 3000.0\n")
-    s = load_scenario(f, ["controller.W=2000", "controller.law=equivalent"], stop=5.0)
-    assert s.simulation["step"] == 2e-3 and s.simulation["stop"] == 5.0
-    assert s.controller["W"] == 2000.0 and s.controller["law"] == "equivalent"
+    s = load_scenario(f, {"controller.W": 2000, "controller.law": "equivalent"}, stop=5.0)
+    assert s.simulation.step == 2e-3 and s.simulation.stop == 5.0
+    assert s.controller.W == 2000.0 and s.controller.law == "equivalent"
 
 
 def test_resolved_scenario_round_trips(tmp_path):
-    s = load_scenario(None, ["plant.m_c=0.11", "controller.model.m_c=0.1", "noise.std=1e-6"])
+    s = load_scenario(None, {"plant.m_c": 0.11, "controller.model.m_c": 0.1, "noise.std": 1e-6})
     f = tmp_path / "resolved.toml"
     f.write_text(tomli_w.dumps(s.to_dict()))
     again = load_scenario(f)
     assert again.to_dict() == s.to_dict()
-    assert again.plant["m_c"] == 0.11 and again.model["m_c"] == 0.1
+    assert again.plant.m_c == 0.11 and again.model.m_c == 0.1
 
 
 @pytest.mark.parametrize("text, expected", [
@@ -85,13 +89,12 @@ def test_invalid_toml_and_missing_file(tmp_path):
 
 
 def test_overrides_parse_as_toml_or_bare_strings():
-    assert parse_override("controller.W=3000") == (["controller", "W"], 3000)
-    assert parse_override("controller.law=equivalent") == (["controller", "law"], "equivalent")
-    assert parse_override("initial.y=[1, 2, 3]") == (["initial", "y"], [1, 2, 3])
+    assert parse_overrides(["controller.W=3000", "controller.law=equivalent", "initial.y=[1, 2, 3]"]) == {
+        "controller.W": 3000, "controller.law": "equivalent", "initial.y": [1, 2, 3]}
     with pytest.raises(ScenarioError, match="expected key=value"):
-        parse_override("controller.W")
+        parse_overrides(["controller.W"])
 
 
 def test_non_hurwitz_roots_are_rejected():
     with pytest.raises(ScenarioError, match=r"roots: every root must have a negative real part, got \[3"):
-        load_scenario(None, ["controller.gains_form=roots", "controller.roots=[-1, -2, 3, -4, -5]"])
+        load_scenario(None, {"controller.gains_form": "roots", "controller.roots": [-1, -2, 3, -4, -5]})

@@ -17,7 +17,8 @@ from pathlib import Path
 
 
 def run(check: str, config: dict, trace_fd: int | None) -> dict:
-    from .dynamic import CHECKS, Context, Failed, Skip, binary_exports
+    from .dynamic import CHECKS, binary_exports
+    from .harness import Context, Failed, Skip
     from .fmi2 import Library
     from .model import ModelInfo
     from .static import binary_refusal, platform_binary

@@ -3,17 +3,17 @@
 They run in a child process (``child.py``), one check per process, so that an FMU that
 crashes or hangs takes only that check down; ``suite.py`` reports that as a problem.
 Every location is the FMI call, with its arguments, at which the problem showed; the
-child fills in the check's name.
+child fills in the check's name. What they share (the context, starting, stepping and
+observing an instance) is :mod:`cosim.compliance.harness`.
 """
 from __future__ import annotations
 
 import math
-import struct
-from dataclasses import dataclass
 from pathlib import Path
 
-from .fmi2 import ERROR, WARNING, Instance, Library, status_name
-from .model import ModelInfo
+from .fmi2 import ERROR
+from .harness import (Context, Failed, Skip, as_bits, excitation, expect_error, expect_ok, first_difference,
+                      instantiate_or_fail, observe, run_steps, start)
 from .report import Problem
 
 WARM_UP, COMPARE = 5, 20       # steps before a state is saved, steps compared after it
@@ -21,157 +21,6 @@ SHORT_RUN = 50                 # steps of the reset and two-instance runs
 LAG = 3                        # steps the second instance lags behind the first
 VARIABLE_STEPS = (1.0, 0.5, 2.0, 0.25, 1.75, 3.0, 0.1, 1.4)  # factors of h, cycled
 MAX_NAN_INPUTS = 10
-
-
-class Skip(Exception):
-    """The check does not apply to this FMU (the reason is the message)."""
-
-
-class Failed(Exception):
-    """A problem that ends the check: ``location`` and ``message``."""
-
-    def __init__(self, location: str, message: str):
-        super().__init__(message)
-        self.location, self.message = location, message
-
-
-@dataclass
-class Context:
-    info: ModelInfo
-    root: Path
-    lib: Library
-    options: dict
-    note: str = ""  # shown beside a check that ran but did less than its full job
-
-    def instance(self, name: str = "instance") -> Instance:
-        return Instance(self.lib, self.info.guid, self.root / "resources", name)
-
-    @property
-    def experiment(self) -> tuple[float, float, float]:
-        """(startTime, stopTime, stepSize) of the DefaultExperiment, with defaults for what is missing."""
-        de = self.info.default_experiment or {}
-        t0 = de.get("startTime") or 0.0
-        stop = de.get("stopTime")
-        stop = stop if stop is not None and stop > t0 else t0 + 1.0
-        h = de.get("stepSize")
-        h = h if h is not None and 0 < h <= stop - t0 else (stop - t0) / 500
-        return t0, stop, h
-
-    @property
-    def observed(self):
-        """(type, value references, names) of what the checks compare: the outputs, else the Real locals."""
-        groups = []
-        for type_ in ("Real", "Integer", "Boolean", "Enumeration"):
-            vs = self.info.of("output", type_)
-            if vs:
-                groups.append((type_, [v.vr for v in vs], [v.name for v in vs]))
-        if not groups:
-            vs = [v for v in self.info.of("local") if v.variability != "constant"]
-            if vs:
-                groups.append(("Real", [v.vr for v in vs], [v.name for v in vs]))
-        return groups
-
-    @property
-    def once(self) -> bool:
-        """The FMU may be instantiated only once per process: checks use a single instance."""
-        return bool(self.info.flags.get("canBeInstantiatedOnlyOncePerProcess"))
-
-    @property
-    def real_inputs(self):
-        return [v for v in self.info.of("input") if v.variability in ("continuous", "discrete")]
-
-
-# -- helpers ---------------------------------------------------------------------------------
-def expect_ok(inst: Instance, status: int, why: str = "") -> None:
-    if status > WARNING:
-        raise Failed(inst.last, f"returned {status_name(status)}, expected fmi2OK{why}{inst.logged()}")
-
-
-def expect_error(inst: Instance, status: int, rule: str) -> Problem | None:
-    """A problem unless the last call returned fmi2Error or fmi2Fatal."""
-    if status >= ERROR:
-        return None
-    return Problem("", inst.last, f"returned {status_name(status)}; {rule} must return fmi2Error or fmi2Fatal")
-
-
-def start(ctx: Context, inst: Instance, t0: float | None = None, instantiate: bool = True) -> None:
-    """Instantiate (unless reset), set up the experiment and pass through initialization mode."""
-    t0 = ctx.experiment[0] if t0 is None else t0
-    if instantiate and not inst.instantiate():
-        raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
-    expect_ok(inst, inst.setup_experiment(t0, ctx.experiment[1]))
-    expect_ok(inst, inst.enter_initialization_mode())
-    expect_ok(inst, inst.exit_initialization_mode())
-
-
-def observe(ctx: Context, inst: Instance, after: str = "") -> tuple:
-    """The observed values; a non-finite Real is a problem (``after`` names the call it followed)."""
-    row = []
-    for type_, vrs, names in ctx.observed:
-        status, values = inst.get(type_, vrs)
-        expect_ok(inst, status)
-        if type_ == "Real":
-            for name, value in zip(names, values):
-                if not math.isfinite(value):
-                    raise Failed(after or inst.last, f"{name} = {value!r} after an accepted step: "
-                                                     f"every output must be finite")
-        row += values
-    return tuple(row)
-
-
-def excitation(ctx: Context, phase: float = 0.0):
-    """Inputs for step i: start + a small sinusoid, inside [min, max]. ``None`` if the FMU has no Real input."""
-    inputs = ctx.real_inputs
-    if not inputs:
-        return None
-
-    def num(text, default):
-        try:
-            return float(text)
-        except (TypeError, ValueError):
-            return default
-
-    def at(i: int) -> list[float]:
-        out = []
-        for k, v in enumerate(inputs):
-            s = num(v.start, 0.0)
-            value = s + 0.1 * max(abs(s), 1.0) * math.sin(0.37 * i + 1.3 * k + phase)
-            lo, hi = num(v.min, -math.inf), num(v.max, math.inf)
-            out.append(min(max(value, lo), hi))
-        return out
-
-    at.vrs = [v.vr for v in inputs]
-    return at
-
-
-def run_steps(ctx: Context, inst: Instance, first: int, n: int, h: float, drive=None, t0=None) -> list[tuple]:
-    """Steps ``first .. first+n-1`` at t = t0 + i*h, inputs from ``drive``; the observed values after each."""
-    t0 = ctx.experiment[0] if t0 is None else t0
-    rows = []
-    for i in range(first, first + n):
-        if drive is not None:
-            expect_ok(inst, inst.set("Real", drive.vrs, drive(i)))
-        expect_ok(inst, inst.do_step(t0 + i * h, h))
-        step = inst.last
-        rows.append(observe(ctx, inst, after=step))
-    return rows
-
-
-def _bits(row) -> tuple:
-    return tuple(struct.pack("<d", v) if isinstance(v, float) else v for v in row)
-
-
-def first_difference(ctx: Context, a: list[tuple], b: list[tuple], first: int, h: float) -> str | None:
-    """Where two runs first differ (bit for bit), as text; ``None`` if they are identical."""
-    names = [n for _, _, ns in ctx.observed for n in ns]
-    t0 = ctx.experiment[0]
-    if len(a) != len(b):
-        return f"the runs have {len(a)} and {len(b)} steps"
-    for i, (ra, rb) in enumerate(zip(a, b)):
-        if _bits(ra) != _bits(rb):
-            j = next(k for k in range(len(ra)) if _bits((ra[k],)) != _bits((rb[k],)))
-            return f"{names[j]} after the step to t = {t0 + (first + i + 1) * h!r}: {ra[j]!r} vs. {rb[j]!r}"
-    return None
 
 
 # -- the checks --------------------------------------------------------------------------------
@@ -182,14 +31,11 @@ def check_default_experiment_run(ctx: Context) -> list[Problem]:
     cap = int(ctx.options.get("max_steps", 100_000))
     if steps > cap:
         ctx.note = f"the first {cap} of {steps} steps"
-    inst = ctx.instance("plain")
-    try:
+    with ctx.opened("plain") as inst:
         start(ctx, inst)
         observe(ctx, inst)
         run_steps(ctx, inst, 0, min(steps, cap), h)
         expect_ok(inst, inst.terminate())
-    finally:
-        inst.free_instance()
     return []
 
 
@@ -249,15 +95,9 @@ def check_cross_check(ctx: Context) -> list[Problem]:
         return row
 
     steps = int(round((stop - t0) / h))
-    inst = ctx.instance("cross-check")
     rows = []
-    try:
-        if not inst.instantiate():
-            raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
-        expect_ok(inst, inst.setup_experiment(t0, stop))
-        expect_ok(inst, inst.enter_initialization_mode())
-        apply(inst, t0, parameters + drives)
-        expect_ok(inst, inst.exit_initialization_mode())
+    with ctx.opened("cross-check") as inst:
+        start(ctx, inst, t0, stop=stop, initialize=lambda inst: apply(inst, t0, parameters + drives))
         rows.append([t0, *sample(inst)])
         for i in range(steps):
             t = t0 + i * h
@@ -265,8 +105,6 @@ def check_cross_check(ctx: Context) -> list[Problem]:
             expect_ok(inst, inst.do_step(t, h))
             rows.append([t0 + (i + 1) * h, *sample(inst)])
         expect_ok(inst, inst.terminate())
-    finally:
-        inst.free_instance()
     result = np.array([tuple(r) for r in rows], dtype=[("time", float)] + [(n, float) for n in names])
     rel_out = validate_result(result, reference.copy(), stop_time=stop)
     if rel_out > 0:
@@ -286,36 +124,26 @@ def check_cross_check(ctx: Context) -> list[Problem]:
 
 def check_do_step_before_initialization(ctx: Context) -> list[Problem]:
     t0, _, h = ctx.experiment
-    inst = ctx.instance("early-step")
-    try:
-        if not inst.instantiate():
-            raise Failed(inst.last, "returned NULL: the FMU could not be instantiated" + inst.logged())
+    with ctx.opened("early-step") as inst:
+        instantiate_or_fail(inst)
         p = expect_error(inst, inst.do_step(t0, h), "fmi2DoStep before initialization (right after fmi2Instantiate)")
-    finally:
-        inst.free_instance()
     return [p] if p else []
 
 
 def check_exit_initialization_twice(ctx: Context) -> list[Problem]:
-    inst = ctx.instance("exit-twice")
-    try:
+    with ctx.opened("exit-twice") as inst:
         start(ctx, inst)
         p = expect_error(inst, inst.exit_initialization_mode(), "a second fmi2ExitInitializationMode")
-    finally:
-        inst.free_instance()
     return [p] if p else []
 
 
 def check_terminate_twice(ctx: Context) -> list[Problem]:
     _, _, h = ctx.experiment
-    inst = ctx.instance("terminate-twice")
-    try:
+    with ctx.opened("terminate-twice") as inst:
         start(ctx, inst)
         run_steps(ctx, inst, 0, 1, h)
         expect_ok(inst, inst.terminate())
         p = expect_error(inst, inst.terminate(), "a second fmi2Terminate")
-    finally:
-        inst.free_instance()
     return [p] if p else []
 
 
@@ -327,8 +155,7 @@ def check_nan_input(ctx: Context) -> list[Problem]:
     t0, _, h = ctx.experiment
     problems = []
     for v in inputs[:1 if ctx.once else MAX_NAN_INPUTS]:
-        inst = ctx.instance(f"nan-{v.name}")
-        try:
+        with ctx.opened(f"nan-{v.name}") as inst:
             start(ctx, inst)
             if inst.set("Real", [v.vr], [math.nan]) >= ERROR:
                 continue
@@ -343,8 +170,6 @@ def check_nan_input(ctx: Context) -> list[Problem]:
             problems.append(Problem("", set_call, f"the NaN input {v.name} was accepted: fmi2SetReal and the "
                                     f"following fmi2DoStep returned no error (one of them must return fmi2Error "
                                     f"or fmi2Fatal){after}"))
-        finally:
-            inst.free_instance()
     return problems
 
 
@@ -352,43 +177,41 @@ def check_non_positive_step(ctx: Context) -> list[Problem]:
     t0, _, h = ctx.experiment
     problems = []
     for bad in (0.0,) if ctx.once else (0.0, -h):
-        inst = ctx.instance("bad-step")
-        try:
+        with ctx.opened("bad-step") as inst:
             start(ctx, inst)
             run_steps(ctx, inst, 0, 1, h)
             p = expect_error(inst, inst.do_step(t0 + h, bad), f"fmi2DoStep with communicationStepSize = {bad!r}")
             if p:
                 problems.append(p)
-        finally:
-            inst.free_instance()
     return problems
 
 
-def _warmed_up_state(ctx: Context, inst, h: float, drive):
-    """Start ``inst``, run the warm-up steps and take its FMU state (checked to be fmi2OK)."""
+def _warmed_up_state(ctx: Context, inst):
+    """Start ``inst``, run the warm-up steps and take its FMU state (checked to be fmi2OK).
+
+    Returns the state, the step size and the input drive (:func:`excitation`) of the run.
+    """
+    _, _, h = ctx.experiment
+    drive = excitation(ctx)
     start(ctx, inst)
     run_steps(ctx, inst, 0, WARM_UP, h, drive)
     status, state = inst.get_state()
     expect_ok(inst, status)
-    return state
+    return state, h, drive
 
 
 def check_state_round_trip(ctx: Context) -> list[Problem]:
     """fmi2GetFMUstate, run on, fmi2SetFMUstate, run again: the two runs are identical bit for bit."""
-    if not ctx.info.flags.get("canGetAndSetFMUstate"):
-        raise Skip('canGetAndSetFMUstate is not "true"')
-    _, _, h = ctx.experiment
-    drive = excitation(ctx)
-    inst = ctx.instance("state")
+    ctx.require("canGetAndSetFMUstate")
     problems = []
-    try:
-        state = _warmed_up_state(ctx, inst, h, drive)
+    with ctx.opened("state") as inst:
+        state, h, drive = _warmed_up_state(ctx, inst)
         saved = observe(ctx, inst)
         first = run_steps(ctx, inst, WARM_UP, COMPARE, h, drive)
         expect_ok(inst, inst.set_state(state))
         set_call = inst.last
         restored = observe(ctx, inst)
-        if _bits(restored) != _bits(saved):
+        if as_bits(restored) != as_bits(saved):
             problems.append(Problem("", set_call, f"after restoring, the outputs are {list(restored)}, "
                                     f"not the saved {list(saved)}"))
         second = run_steps(ctx, inst, WARM_UP, COMPARE, h, drive)
@@ -397,21 +220,15 @@ def check_state_round_trip(ctx: Context) -> list[Problem]:
             problems.append(Problem("", set_call, f"the run after fmi2SetFMUstate differs from the run after "
                                     f"fmi2GetFMUstate (bit for bit): {diff}"))
         expect_ok(inst, inst.free_state(state))
-    finally:
-        inst.free_instance()
     return problems
 
 
 def check_state_serialization(ctx: Context) -> list[Problem]:
     """Serialise a state, run on, deserialise it (here and into a second instance): identical runs."""
-    if not ctx.info.flags.get("canSerializeFMUstate"):
-        raise Skip('canSerializeFMUstate is not "true"')
-    _, _, h = ctx.experiment
-    drive = excitation(ctx)
-    inst, other = ctx.instance("serialize"), ctx.instance("deserialize")
+    ctx.require("canSerializeFMUstate")
     problems = []
-    try:
-        state = _warmed_up_state(ctx, inst, h, drive)
+    with ctx.opened("serialize") as inst, ctx.opened("deserialize") as other:
+        state, h, drive = _warmed_up_state(ctx, inst)
         status, data = inst.serialize(state)
         expect_ok(inst, status)
         if not data:
@@ -432,9 +249,6 @@ def check_state_serialization(ctx: Context) -> list[Problem]:
                 problems.append(Problem("", set_call, f"the run after fmi2DeSerializeFMUstate into {where} differs "
                                         f"from the run after serialising (bit for bit): {diff}"))
             expect_ok(target, target.free_state(restored))
-    finally:
-        other.free_instance()
-        inst.free_instance()
     return problems
 
 
@@ -442,9 +256,8 @@ def check_reset(ctx: Context) -> list[Problem]:
     """A run, fmi2Reset (in step mode, and after fmi2Terminate), the same run: identical results."""
     _, _, h = ctx.experiment
     drive = excitation(ctx)
-    inst = ctx.instance("reset")
     problems = []
-    try:
+    with ctx.opened("reset") as inst:
         start(ctx, inst)
         first = [observe(ctx, inst)] + run_steps(ctx, inst, 0, SHORT_RUN, h, drive)
         for terminate in (False, True):
@@ -459,20 +272,17 @@ def check_reset(ctx: Context) -> list[Problem]:
                 problems.append(Problem("", reset_call, f"the run after fmi2Reset"
                                         f"{' (after fmi2Terminate)' if terminate else ' (in step mode)'} differs "
                                         f"from the first run: {diff}"))
-    finally:
-        inst.free_instance()
     return problems
 
 
 def check_two_instances(ctx: Context) -> list[Problem]:
     """Two instances stepped in turn, with different inputs, give what each gives alone."""
-    if ctx.info.flags.get("canBeInstantiatedOnlyOncePerProcess"):
+    if ctx.once:
         raise Skip('canBeInstantiatedOnlyOncePerProcess is "true"')
     _, _, h = ctx.experiment
     drives = {"a": excitation(ctx, 0.0), "b": excitation(ctx, 2.0)}
     together = {"a": [], "b": []}
-    a, b = ctx.instance("a"), ctx.instance("b")
-    try:
+    with ctx.opened("a") as a, ctx.opened("b") as b:
         start(ctx, a)
         start(ctx, b)
         for i in range(SHORT_RUN + LAG):
@@ -480,17 +290,11 @@ def check_two_instances(ctx: Context) -> list[Problem]:
                 together["a"] += run_steps(ctx, a, i, 1, h, drives["a"])
             if i >= LAG:
                 together["b"] += run_steps(ctx, b, i - LAG, 1, h, drives["b"])
-    finally:
-        b.free_instance()
-        a.free_instance()
     problems = []
     for name in ("a", "b"):
-        alone = ctx.instance(f"{name}-alone")
-        try:
+        with ctx.opened(f"{name}-alone") as alone:
             start(ctx, alone)
             solo = run_steps(ctx, alone, 0, SHORT_RUN, h, drives[name])
-        finally:
-            alone.free_instance()
         diff = first_difference(ctx, solo, together[name], 0, h)
         if diff:
             problems.append(Problem("", f"instance '{name}' stepped in turn with instance "
@@ -501,13 +305,11 @@ def check_two_instances(ctx: Context) -> list[Problem]:
 
 def check_variable_steps(ctx: Context) -> list[Problem]:
     """Varying communication steps (0.1 h .. 3 h) run with fmi2OK and finite outputs."""
-    if not ctx.info.flags.get("canHandleVariableCommunicationStepSize"):
-        raise Skip('canHandleVariableCommunicationStepSize is not "true"')
+    ctx.require("canHandleVariableCommunicationStepSize")
     t0, stop, h = ctx.experiment
     end = min(stop, t0 + SHORT_RUN * h)
     drive = excitation(ctx)
-    inst = ctx.instance("variable-steps")
-    try:
+    with ctx.opened("variable-steps") as inst:
         start(ctx, inst)
         t, i = t0, 0
         while t < end - 1e-12 * max(1.0, abs(end)):
@@ -518,8 +320,6 @@ def check_variable_steps(ctx: Context) -> list[Problem]:
             observe(ctx, inst, after=inst.last)
             t, i = t + dt, i + 1
         expect_ok(inst, inst.terminate())
-    finally:
-        inst.free_instance()
     return []
 
 

@@ -5,6 +5,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..backends import needs_fmu
 from .expand import Run, expand, resolve
 from .spec import SweepSpec, load_spec
 from .store import SweepFolder, fingerprint
@@ -69,7 +70,7 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
     try:
         missing = [(r, s) for r, s in zip(p.runs, p.scenarios) if r.run_id not in done]
         fmus = _fmus([s for _, s in missing])
-        tasks = [Task(r.run_id, s, p.spec.metrics, fmus.get(s.n) if s.simulation["backend"] != "inprocess" else None)
+        tasks = [Task(r.run_id, s, p.spec.metrics, fmus.get(s.n) if needs_fmu(s.simulation.backend) else None)
                  for r, s in missing]
         by_id = {r.run_id: r for r, _ in missing}
         bar = _bar(report, progress)
@@ -115,7 +116,7 @@ def _fmus(scenarios) -> dict:
 
     out = {}
     for s in scenarios:
-        if s.simulation["backend"] != "inprocess" and s.n not in out:
+        if needs_fmu(s.simulation.backend) and s.n not in out:
             out[s.n] = str(ensure_fmu(s.n))
     return out
 

@@ -30,7 +30,12 @@ class Run:
     run_id: str
     case: str          # the case label, "" without cases
     params: tuple      # ((key, value), ...): the varied values, in the spec's key order
-    overrides: tuple   # ("key=value", ...): everything applied on top of the base scenario
+    assignments: tuple  # ((key, value), ...): everything applied on top of the base scenario
+
+    @property
+    def overrides(self) -> tuple:
+        """``("key=value", ...)``: the ``--set`` options that repeat the run with ``cosim run``."""
+        return tuple(f"{k}={format_value(v)}" for k, v in self.assignments)
 
     def label(self) -> str:
         parts = ([f"case={self.case}"] if self.case else []) + [f"{k}={format_value(v)}" for k, v in self.params]
@@ -38,7 +43,7 @@ class Run:
 
 
 def format_value(value) -> str:
-    """A value as TOML text (what ``--set key=value`` parses back to the same value)."""
+    """A value as TOML text, for people and ``cosim run --set key=value`` (which parses it back the same)."""
     return tomli_w.dumps({"v": value}).strip()[len("v = "):]
 
 
@@ -98,9 +103,8 @@ def expand(spec: SweepSpec) -> tuple[Run, ...]:
                 varied.update(draw)
                 assignments = {**fixed, **varied}
                 params = tuple((k, varied[k]) for k in keys if k in varied)
-                overrides = tuple(f"{k}={format_value(v)}" for k, v in assignments.items())
                 runs.append(Run(index=len(runs), run_id=run_id(assignments), case=case.label if case else "",
-                                params=params, overrides=overrides))
+                                params=params, assignments=tuple(assignments.items())))
     return tuple(runs)
 
 
@@ -116,24 +120,23 @@ def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                load_scenario(spec.base, list(overrides))
+                load_scenario(spec.base, dict(overrides))
         except ScenarioError as e:
             return [f"{where}: {p}" for p in e.problems]
         return []
 
-    fixed = [f"{k}={format_value(v)}" for k, v in spec.set]
+    fixed = list(spec.set)
     problems = problems_of(fixed, "set")
     if not problems:
         for c in spec.cases:
-            problems += problems_of(fixed + [f"{k}={format_value(v)}" for k, v in c.set], f"case {c.label!r}")
+            problems += problems_of(fixed + list(c.set), f"case {c.label!r}")
         for i, a in enumerate(spec.grid):
             for v in a.values:
-                problems += problems_of(fixed + [f"{a.key}={format_value(v)}"], f"grid[{i}] {a.key} = {format_value(v)}")
+                problems += problems_of(fixed + [(a.key, v)], f"grid[{i}] {a.key} = {format_value(v)}")
         for i, d in enumerate(spec.random):
             bounds = [d.low, d.high] if d.dist != "normal" else [d.mean] + [b for b in (d.low, d.high) if b is not None]
             for v in bounds:
-                problems += problems_of(fixed + [f"{d.key}={format_value(v)}"],
-                                        f"monte_carlo.param[{i}] {d.key} = {format_value(v)}")
+                problems += problems_of(fixed + [(d.key, v)], f"monte_carlo.param[{i}] {d.key} = {format_value(v)}")
     if problems:
         raise ScenarioError(list(dict.fromkeys(problems)))
 
@@ -148,7 +151,7 @@ def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                scenarios.append(load_scenario(spec.base, list(run.overrides)))
+                scenarios.append(load_scenario(spec.base, dict(run.assignments)))
         except ScenarioError as e:
             bad += [f"run {run.index} ({run.label()}): {p}" for p in e.problems]
     if bad:

@@ -67,7 +67,9 @@ def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
 
 def _fmu_for(task: Task, blob: tuple | None) -> str | None:
     """The FMU this worker uses: the parent's path if it sees it, else the shipped copy, else a build."""
-    if task.scenario.simulation["backend"] == "inprocess":
+    from ..backends import needs_fmu
+
+    if not needs_fmu(task.scenario.simulation.backend):
         return None
     if task.fmu_path and Path(task.fmu_path).is_file():
         return task.fmu_path

@@ -1,15 +1,16 @@
 """An independent closed form of the undamped cable, for checking the exact step.
 
-It shares no code with the model under test (:mod:`plant_fmu.cable_core` and its numpy
-front :mod:`plant_fmu.cable_model`) but the parameter record: the chain is written out
-from eqs. (1)-(3) and solved by its normal modes, so agreement checks the state-space
+A test oracle, kept beside the tests and out of the wheel. It shares no code with the
+model under test (:mod:`plant_fmu.cable_core` and its numpy front
+:mod:`plant_fmu.cable_model`) but the parameter record: the chain is written out from
+eqs. (1)-(3) and solved by its normal modes, so agreement checks the state-space
 matrices, the augmented ZOH exponential and the step together.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .cable_model import CableParams
+from plant_fmu.cable_model import CableParams
 
 __all__ = ["modal_solution", "zoh_longdouble"]
 
