@@ -417,7 +417,7 @@ def main(argv=None) -> int:
         print(f"   one fmi2 call: {lo['launcher_call_ns']:.1f} ns through the launcher, {lo['direct_call_ns']:.1f} ns "
               f"straight into pythonfmu (overhead {lo['launcher_call_ns'] - lo['direct_call_ns']:.1f} ns; "
               f"target < 100: {_mark(lo['launcher_call_ns'] - lo['direct_call_ns'] < 100)})")
-        print(f"   closed-loop step in the C host: {lo['launcher_step_us']:.1f} us (direct {lo['direct_step_us']:.1f} us)")
+        print(f"   closed-loop step in the C host: {lo['launcher_step_us']:.3g} us (direct {lo['direct_step_us']:.1f} us)")
     res["c_host"] = ch = c_host_cost(fmu)
     if ch and "error" not in ch:
         print("\n7. fmi2SetReal + fmi2DoStep + fmi2GetReal in one C host, this FMU beside the C FMU of tests/third_party")
