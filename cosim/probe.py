@@ -5,6 +5,7 @@ means the scenario can run.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 from .errors import ScenarioError
@@ -138,9 +139,9 @@ def _probe_plant(scenario, d_bound, u: float):
     if the state leaves ``MAGNITUDE``.
     """
     import numpy as np
-    from plant_fmu.cable_model import ZohStepper
 
-    stepper, h = ZohStepper(scenario.plant), scenario.simulation.step
+    h = scenario.simulation.step
+    stepper = _stepper(scenario.plant, h)
 
     def step(x, u):
         out = stepper.step(x, u, h, d_bound)
@@ -150,6 +151,19 @@ def _probe_plant(scenario, d_bound, u: float):
 
     step(np.concatenate([scenario.initial.y, scenario.initial.v]), u)
     return step
+
+
+@functools.lru_cache(maxsize=4)
+def _stepper(plant, h: float):
+    """The plant's exact stepper for step ``h`` alone, kept for the next scenarios of the same plant and step.
+
+    Its propagator (:func:`plant_fmu.cable_core.propagator`) is the probe's largest cost: a
+    ``cosim run`` and its open-loop companion, or the runs of a sweep that vary no plant key,
+    share it. Keyed by ``(plant, h)``, each stepper holds one step size only.
+    """
+    from plant_fmu.cable_model import ZohStepper
+
+    return ZohStepper(plant)
 
 
 def _probe_controller(scenario, F_bound, plant_step) -> bool:
