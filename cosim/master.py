@@ -101,7 +101,7 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                     y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
                     u, S[k] = ctrl.step(k, y_meas)
                     if not math.isfinite(u):
-                        raise CosimError(f"controller output u = {u!r} at t = {t[k]!r}: the loop diverged")
+                        raise CosimError(f"controller output u = {float(u)!r} at t = {float(t[k])!r}: the loop diverged")
                     U[k] = u
                 X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
                 if interrupt.signum is not None:

@@ -152,3 +152,12 @@ def test_an_fmu_backend_without_an_fmu_is_refused_not_built():
 
     with pytest.raises(CosimError, match="steps the plant FMU"):
         run_scenario(load_scenario(stop=0.01))
+
+
+def test_a_diverged_loop_says_where_in_plain_numbers():
+    # reach_rate 1e5 makes the sampled loop unstable (lambda h = 100): it diverges at t ~ 0.18 s
+    s = load_scenario(None, {"controller.law": "equivalent", "controller.reach_rate": 1e5},
+                      stop=1.0, backend="inprocess")
+    with pytest.raises(CosimError, match="the loop diverged") as e:
+        run_loop(s, make_backend("inprocess", None))
+    assert "np." not in str(e.value) and " at t = 0." in str(e.value)
