@@ -152,7 +152,8 @@ static int find_python_api(void)
     return ok;
 }
 
-int python_ready(void)
+/* Python in the process (dlsym'd): 1 if it is there and initialised. */
+static int python_ready(void)
 {
     return find_python_api() && py.IsInitialized();
 }
@@ -305,16 +306,14 @@ static PyObject *share(PyObject *self, PyObject *args)
     S->load_state = py.Tuple_GetItem(args, 1);
     S->dump_state = py.Tuple_GetItem(args, 2);
     S->view = view;
-    S->base = p;
     return py.CFunction_NewEx(&guard_def, descriptor, NULL);
 }
 
 static PyMethodDefC share_def = {"_cable_launcher", (void *)share, PY_METH_VARARGS,
                                  "share the cable model's descriptor with the FMU's launcher"};
 
-void fast_offer(Launcher *L, const char *slave_module)
+void fast_offer(const char *slave_module)
 {
-    (void)L;
     if (!python_ready()) return;
     int gil = py.GILState_Ensure();
     PyObject *f = py.CFunction_NewEx(&share_def, NULL, NULL);
@@ -372,7 +371,7 @@ void fast_drop(void *object)
 void fast_release(Launcher *L)
 {
     Shared *S = &L->shared;
-    if (!S->base) return;
+    if (!S->head) return;
     PyBuffer *view = S->view;
     void *refs[] = {S->load_state, S->dump_state};
     memset(S, 0, sizeof *S);
@@ -417,7 +416,7 @@ static PyObject *call_model(Launcher *L, PyObject *callable, PyObject *arg, cons
 int fast_dump_state(Launcher *L, void *state, char **bytes, size_t *size)
 {
     Shared *S = &L->shared;
-    if (!S->base || !S->dump_state || !python_ready()) return 0;
+    if (!S->head || !S->dump_state || !python_ready()) return 0;
     int gil = py.GILState_Ensure(), done = -1;
     PyObject *r = call_model(L, S->dump_state, state, "serialisation");
     char *data;
@@ -438,7 +437,7 @@ int fast_dump_state(Launcher *L, void *state, char **bytes, size_t *size)
 int fast_load_state(Launcher *L, const char *bytes, size_t size, void **state)
 {
     Shared *S = &L->shared;
-    if (!S->base || !S->load_state || !python_ready()) return 0;
+    if (!S->head || !S->load_state || !python_ready()) return 0;
     int gil = py.GILState_Ensure(), done = -1;
     PyObject *data = py.Bytes_FromStringAndSize(bytes, (Py_ssize_t)size);
     PyObject *r = data ? call_model(L, S->load_state, data, "state check") : NULL;
@@ -474,7 +473,7 @@ static inline int slot_of(const Shared *S, fmi2ValueReference vr)
 int fast_set_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
 {
     Shared *S = &L->shared;
-    if (!S->base || !(S->state->flags & DESC_INPUTS)) return 0;
+    if (!S->head || !(S->state->flags & DESC_INPUTS)) return 0;
     for (size_t i = 0; i < nvr; i++)
         if (!(slot_of(S, vr[i]) & SLOT_INPUT) || !isfinite(value[i])) return 0;
     double *z = S->state->z;
@@ -488,7 +487,7 @@ int fast_set_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, const 
 int fast_get_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
     Shared *S = &L->shared;
-    if (!S->base) return 0;
+    if (!S->head) return 0;
     for (size_t i = 0; i < nvr; i++)
         if (!slot_of(S, vr[i])) return 0;
     const double *z = S->state->z + (S->state->current ? S->width : 0);
@@ -499,7 +498,7 @@ int fast_get_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, fmi2Re
 int fast_do_step(Launcher *L, fmi2Real t, fmi2Real h)
 {
     Shared *S = &L->shared;
-    if (!S->base) return 0;
+    if (!S->head) return 0;
     DescState *st = S->state;
     /* the acceptance rule of the model's do_step: stepping, 0 < h < inf, t continues the last step */
     double scale = fabs(st->time) > 1.0 ? fabs(st->time) : 1.0;

@@ -104,8 +104,7 @@ typedef struct {
 
 /* What the launcher keeps of a shared descriptor. */
 typedef struct {
-    unsigned char *base;     /* the pinned descriptor; NULL: the model shares nothing */
-    DescHeader *head;
+    DescHeader *head;        /* the pinned descriptor; NULL: the model shares nothing */
     DescState *state;
     const DescKeys *keys;
     const double *phi;       /* rows x width, row-major */
@@ -156,7 +155,7 @@ int fast_do_step(Launcher *L, fmi2Real t, fmi2Real h);
  * releases without having taken it; then take the function away again. fast_withdraw also
  * clears an exception the wrapper came back with (it does not check every call it makes):
  * 0 none, 1 an Exception, 2 an interrupt (any other BaseException); its text in `text`. */
-void fast_offer(Launcher *L, const char *slave_module);
+void fast_offer(const char *slave_module);
 int fast_withdraw(char *text, size_t n);
 /* The model's log queue, with a reference held (NULL if the model shares nothing), and
  * releasing such a reference: around fmi2Reset, whose wrapper releases the queue twice when
@@ -173,8 +172,6 @@ int fast_interrupted(Launcher *L);
 int fast_dump_state(Launcher *L, void *state, char **bytes, size_t *size);
 int fast_load_state(Launcher *L, const char *bytes, size_t size, void **state);
 
-/* Python in the process (dlsym'd): 1 if it is there and initialised. */
-int python_ready(void);
 /* Raise the interrupt again for the host's Python: its SIGINT handler runs at its next
  * chance (nothing happens where Python handles no SIGINT). The host's logger must not be
  * called after it in the same FMI call: in a Python logger (fmpy) the handler's exception

@@ -345,7 +345,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     if (ok) {
         /* logging on, so that the wrapper hands every message to relay() */
         attaching = L;
-        fast_offer(L, module);
+        fast_offer(module);
         L->inner = inner.Instantiate(instanceName, fmuType, fmuGUID, location, &L->to_inner, visible, fmi2True);
         int pending = fast_withdraw(left, sizeof left);
         attaching = NULL;
@@ -457,7 +457,7 @@ EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi
 {
     Launcher *L = c;
     if (!usable(L, "GetRealStatus")) return fmi2Error;
-    if (!value) return null_argument(L, "value", 0);
+    CHECK_RESULT
     /* pythonfmu's wrapper did not see a step the launcher took directly */
     if (L->stepped_directly && s == fmi2LastSuccessfulTime) {
         *value = L->last_successful;
@@ -476,7 +476,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
     fast_release(L);
     L->stepped_directly = 0;
     attaching = L;
-    fast_offer(L, NULL);
+    fast_offer(NULL);
     fmi2Status s = inner.Reset(L->inner);
     char left[1024];
     int pending = fast_withdraw(left, sizeof left);

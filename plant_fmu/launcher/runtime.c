@@ -125,7 +125,10 @@ static int read_record(const char *root)
     size_t got;
     while (mem && (got = fread(chunk, 1, sizeof chunk, f)) > 0) fwrite(chunk, 1, got, mem);
     fclose(f);
-    if (!mem || fclose(mem) != 0 || !text) return 0;
+    if (!mem || fclose(mem) != 0 || !text) {
+        free(text);
+        return 0;
+    }
 
     Record r;
     memset(&r, 0, sizeof r);
@@ -370,15 +373,20 @@ static const char *missing_bundled_file(void)
     return NULL;
 }
 
+/* 1 if every file of the bundled runtime is there; else 0 after one message naming the first missing. */
+static int bundled_files_present(const fmi2CallbackFunctions *host, const char *name, const char *model)
+{
+    const char *missing = missing_bundled_file();
+    if (!missing) return 1;
+    say(host, name, fmi2Error, "%s cannot start its bundled Python %s: %s is missing. %s.", model,
+        record.version ? record.version : "", missing, bundled_hint());
+    return 0;
+}
+
 /* A host without Python, and a self-contained FMU: load and start the FMU's Python. */
 static int load_bundled(const fmi2CallbackFunctions *host, const char *name, const char *model)
 {
-    const char *missing = missing_bundled_file();
-    if (missing) {
-        say(host, name, fmi2Error, "%s cannot start its bundled Python %s: %s is missing. %s.", model,
-            record.version ? record.version : "", missing, bundled_hint());
-        return 0;
-    }
+    if (!bundled_files_present(host, name, model)) return 0;
     void *lib = dlopen(record.libpython, RTLD_NOW | RTLD_GLOBAL);
     if (!lib) {
         const char *why = dlerror();
@@ -452,17 +460,18 @@ static int start_installed(const fmi2CallbackFunctions *host, const char *name, 
 void *launcher_load(const fmi2CallbackFunctions *host, const char *name, const char *resource_uri,
                     SavedEnv *env)
 {
-    char from_self[PATH_MAX] = "", from_uri[PATH_MAX] = "";
-    int have_self = root_from_self(from_self, sizeof from_self);
-    int have_uri = root_from_uri(resource_uri, from_uri, sizeof from_uri);
-    const char *root = NULL;
     if (!root_dir[0]) {
-        if (have_self && read_record(from_self)) root = from_self;
-        else if (have_uri && read_record(from_uri)) root = from_uri;
-        else root = have_self ? from_self : (have_uri ? from_uri : NULL);
-        if (root) snprintf(root_dir, sizeof root_dir, "%s", root);
+        /* until it is known: find the FMU's folder, where the record is */
+        char from_self[PATH_MAX] = "", from_uri[PATH_MAX] = "";
+        int have_self = root_from_self(from_self, sizeof from_self);
+        int have_uri = root_from_uri(resource_uri, from_uri, sizeof from_uri);
+        const char *found;
+        if (have_self && read_record(from_self)) found = from_self;
+        else if (have_uri && read_record(from_uri)) found = from_uri;
+        else found = have_self ? from_self : (have_uri ? from_uri : NULL);
+        if (found) snprintf(root_dir, sizeof root_dir, "%s", found);
     }
-    root = root_dir[0] ? root_dir : NULL;
+    const char *root = root_dir[0] ? root_dir : NULL;
     const char *model = record.model ? record.model : "this FMU";
 
     int (*is_initialized)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
@@ -493,10 +502,7 @@ void *launcher_load(const fmi2CallbackFunctions *host, const char *name, const c
                 "%s cannot start its bundled Python %s: the host process already holds Python %.20s, "
                 "not started", model, record.version, running);
             return NULL;
-        } else if (missing_bundled_file() || !run_bundled(host, name, model, RTLD_DEFAULT)) {
-            if (missing_bundled_file())
-                say(host, name, fmi2Error, "%s cannot start its bundled Python %s: %s is missing. %s.", model,
-                    record.version ? record.version : "", missing_bundled_file(), bundled_hint());
+        } else if (!bundled_files_present(host, name, model) || !run_bundled(host, name, model, RTLD_DEFAULT)) {
             return NULL;
         }
     } else if (record.version && !record.bundled) {
