@@ -166,8 +166,9 @@ def complete_model_description(xml: bytes, sources: str = "") -> bytes:
     import pythonfmu
 
     root = ET.fromstring(xml)
-    root.set("generationTool", f"cable-cosim {package_version()} (pythonfmu {pythonfmu.__version__})")
-    root.set("version", package_version())
+    version = package_version()
+    root.set("generationTool", f"cable-cosim {version} (pythonfmu {pythonfmu.__version__})")
+    root.set("version", version)
     variables = root.find("ModelVariables")
     index = {sv.get("name"): i + 1 for i, sv in enumerate(variables)}
 

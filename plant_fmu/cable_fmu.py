@@ -214,6 +214,11 @@ def _read_n(resources):
         return 3
 
 
+def parameter_names(n):
+    """The parameters in the descriptor's order: m_c, k, g, c, y1_start.., v1_start.."""
+    return list(PARAMETERS) + [f"y{i + 1}_start" for i in range(n)] + [f"v{i + 1}_start" for i in range(n)]
+
+
 def _unsigned(vr):
     """A valueReference as the host passed it (pythonfmu hands it over as a signed int)."""
     return int(vr) & 0xFFFFFFFF
@@ -245,18 +250,15 @@ class CableFmu(Fmi2Slave):
         self.n = n
         self.modelName = "CableFmu"
         m, w = ROWS(n), WIDTH(n)
+        # name -> ("z", position in a buffer, is an input) or ("par", index);
         # z = [y (0..n-1), v (n..2n-1), u (2n), d (2n+1..3n), 1]
-        self._names = (["u"] + [f"y{i + 1}" for i in range(n)] + [f"v{i + 1}" for i in range(n)]
-                       + list(PARAMETERS) + [f"y{i + 1}_start" for i in range(n)]
-                       + [f"v{i + 1}_start" for i in range(n)] + [f"d{i + 1}" for i in range(n)])
-        # name -> ("z", position in a buffer, is an input) or ("par", index)
         self._where = {"u": ("z", m, True)}
         for i in range(n):
             self._where[f"y{i + 1}"] = ("z", i, False)
             self._where[f"v{i + 1}"] = ("z", n + i, False)
             self._where[f"d{i + 1}"] = ("z", m + 1 + i, True)
-        par_names = list(PARAMETERS) + [f"y{i + 1}_start" for i in range(n)] + [f"v{i + 1}_start" for i in range(n)]
-        for k, name in enumerate(par_names):
+        self._par_names = parameter_names(n)
+        for k, name in enumerate(self._par_names):
             self._where[name] = ("par", k, False)
         self._register_variables(n)
         self._vr = {v.name: v.value_reference for v in self.vars.values()}
@@ -542,10 +544,9 @@ class CableFmu(Fmi2Slave):
         s = self._desc.stage()
         n, m = self.n, ROWS(self.n)
         z = s.z(s.current)
-        par_names = [name for name in self._names if self._where[name][0] == "par"]
         return {"format": STATE_FORMAT, "n": n, "mode": MODE_NAMES[s.mode], "time": s.time, "u": z[m],
                 "d": list(z[m + 1:m + 1 + n]), "x": list(z[:m]),
-                "par": {name: s.d[s.par0 + self._where[name][1]] for name in par_names}}
+                "par": {name: s.d[s.par0 + self._where[name][1]] for name in self._par_names}}
 
     @fmi_call("fmi2SetFMUstate")
     def _set_fmu_state(self, state):
@@ -608,7 +609,7 @@ def _state_problem(state, n):
         if state["mode"] not in MODE_NAMES:
             return f"unknown mode {state['mode']!r}"
         par = state["par"]
-        expected = list(PARAMETERS) + [f"y{i + 1}_start" for i in range(n)] + [f"v{i + 1}_start" for i in range(n)]
+        expected = parameter_names(n)
         if not isinstance(par, dict) or sorted(par) != sorted(expected):
             missing = sorted(set(expected) - set(par)) if isinstance(par, dict) else expected
             return f"state's parameter table is incomplete (missing {', '.join(missing) or 'nothing'}; " \

@@ -195,12 +195,18 @@ def unshippable_extensions() -> dict[str, str]:
     out = {}
     for path in sorted(dynload.glob("*.so")):
         try:
-            foreign = sorted(set(needed_libraries(path)) - allowed)
+            why = _needs_beyond(path, allowed)
         except ValueError:
-            foreign = ["an unreadable ELF file"]
-        if foreign:
-            out[path.name.split(".")[0]] = f"needs {', '.join(foreign)}"
+            why = "needs an unreadable ELF file"
+        if why:
+            out[path.name.split(".")[0]] = why
     return out
+
+
+def _needs_beyond(path: Path, allowed: frozenset[str]) -> str:
+    """Why the extension module ``path`` cannot be shipped: the libraries it needs beyond ``allowed`` ('' if none)."""
+    foreign = sorted(set(needed_libraries(path)) - allowed)
+    return f"needs {', '.join(foreign)}" if foreign else ""
 
 
 def import_closure(resources: Path) -> dict[str, str]:
@@ -352,9 +358,9 @@ def add_runtime(entries: dict[str, bytes]) -> Runtime:
         allowed = GLIBC_LIBRARIES | {soname}
         shipped, left_out = [], []
         for name, path in sorted(ext.items()):
-            foreign = sorted(set(needed_libraries(path)) - allowed)
-            if foreign:
-                left_out.append((name, f"needs {', '.join(foreign)}"))
+            why = _needs_beyond(path, allowed)
+            if why:
+                left_out.append((name, why))
                 continue
             _strip(path, tmp / path.name)
             added[f"{layout['dynload']}/{path.name}"] = (tmp / path.name).read_bytes()
