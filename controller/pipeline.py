@@ -23,7 +23,7 @@ from array import array
 import numpy as np
 
 from .adaptive import AdaptiveFlatness, ChainParameterEstimator
-from .estimators import BackwardDifference, KalmanObserver
+from .estimators import BackwardDifference, KalmanObserver, positions
 from .flatness import FlatnessModel
 from .smc import FlatCombination, SlidingSurface, equivalent_control_combination
 
@@ -106,9 +106,7 @@ class DifferencePipeline:
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` (an array) measured at ``t_n``."""
-        y = y.tolist()
-        if len(y) != self.n:
-            raise ValueError(f"y: expected {self.n} positions, got {len(y)}")
+        y = positions(y, self.n)
         window = y + self._past  # y_n, y_(n-1), ... concatenated
         sigma = self._sigma_ref[n]
         for a, x in zip(self._sigma_filter, window):

@@ -93,8 +93,8 @@ class SweepFolder:
         self.out = Path(out)
         self.spec, self.spec_text, self.runs, self.fp = spec, spec_text, runs, fp
         self.header = columns(spec)
-        self._planned = {r.run_id: self._identity(r) for r in runs}
-        self.summary = SummaryCsv(self.out, self.header, self._planned, spec.metrics)
+        planned = {r.run_id: self._identity(r) for r in runs}
+        self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics)
         self.repaired = ""   # the one-line note of the last repair of summary.csv, if any
         self._summary = None
         self._lock_fd = None
