@@ -30,6 +30,8 @@ import os
 import time
 from pathlib import Path
 
+from plant_fmu.build import package_version
+
 from ..errors import ScenarioError
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken, write_atomic
 
@@ -41,15 +43,6 @@ FORMAT = 1
 
 class SweepLocked(RuntimeError):
     """Another ``cosim sweep`` holds the folder."""
-
-
-def project_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("cable-cosim")
-    except PackageNotFoundError:  # pragma: no cover - running from a source tree
-        return "unknown"
 
 
 def columns(spec) -> list[str]:
@@ -123,7 +116,7 @@ class SweepFolder:
             old_fp, old_spec = old["fingerprint"], old["spec"]
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ScenarioError(f"--out {out}: {MANIFEST} cannot be read ({e}); choose a new folder")
-        version = project_version()
+        version = package_version()
         if old.get("project_version") != version:
             raise ScenarioError(f"--out {out}: written by cable-cosim {old.get('project_version')}, "
                                 f"this is {version}; results of two versions are not mixed, choose a new --out")
@@ -150,7 +143,7 @@ class SweepFolder:
             write_atomic(self.out / SPEC_COPY, self.spec_text)
             write_atomic(self.out / PLAN, self._plan_csv())
             manifest = {"format": FORMAT, "name": self.spec.name, "description": self.spec.description,
-                        "fingerprint": self.fp, "project_version": project_version(),
+                        "fingerprint": self.fp, "project_version": package_version(),
                         "spec_file": self.spec.source, "spec": self.spec.to_dict(), "runs": len(self.runs),
                         "columns": self.header, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                         "command": command}
