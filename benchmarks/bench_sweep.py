@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.sweep import LocalPool, execute, plan
+from cosim.study import LocalPool, execute, plan
 
 SMOKE = Path(__file__).resolve().parents[1] / "scenarios" / "sweep-smoke.toml"
 

@@ -32,7 +32,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cosim.backends import make_backend  # noqa: E402
+from cosim.backends import REGISTRY, make_backend  # noqa: E402
+from cosim.errors import CosimError  # noqa: E402
 from cosim.fmu_cache import ensure_fmu  # noqa: E402
 from cosim.master import metrics, run_loop  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
@@ -56,22 +57,36 @@ def machine() -> dict:
 
 
 # 1 -------------------------------------------------------------------------------------
+# a backend whose run takes longer than this [s] is run once, not best of three
+SLOW_RUN = 5.0
+
+
 def closed_loop(fmu, quick: bool) -> dict:
-    """Loop wall time per backend on the paper run at h = 1e-4 (best of a few repeats)."""
+    """Loop wall time per backend of :data:`cosim.backends.REGISTRY` on the paper run at h = 1e-4.
+
+    Best of three repeats (one for a slow backend). A backend that closes the loop itself
+    (an exported system) is not stepped by :func:`run_loop` and is left out; one whose host
+    package is not installed is skipped.
+    """
     stop = 3.0 if quick else 10.0
     out = {}
-    for backend, repeats in (("inprocess", 3), ("fmpy", 3), ("libcosim", 1)):
-        try:
-            import libcosimpy  # noqa: F401
-        except ImportError:
-            if backend == "libcosim":
-                continue
+    for backend, info in REGISTRY.items():
+        if info.closes_loop:
+            continue
         best = None
-        for _ in range(1 if quick else repeats):
-            r = run_loop(load_scenario(step=1e-4, stop=stop, backend=backend), make_backend(backend, fmu))
+        for _ in range(1 if quick else 3):
+            try:
+                r = run_loop(load_scenario(step=1e-4, stop=stop, backend=backend), make_backend(backend, fmu))
+            except CosimError as e:  # e.g. libcosimpy not installed
+                print(f"   {backend}: skipped ({e})")
+                break
             m = metrics(r)
             if best is None or m["loop_seconds"] < best["loop_seconds"]:
                 best = m
+            if m["loop_seconds"] > SLOW_RUN:
+                break
+        if best is None:
+            continue
         out[backend] = {"steps": best["steps"], "loop_seconds": best["loop_seconds"],
                         "us_per_step": best["us_per_step"],
                         "max_abs_error_after_transient": best["max_abs_error_after_transient"]}
@@ -364,7 +379,7 @@ def main(argv=None) -> int:
     res["closed_loop"] = cl = closed_loop(fmu, args.quick)
     print("\n1. paper closed loop at h = 1e-4 (%d steps)" % cl["inprocess"]["steps"])
     print(f"   {'backend':10s} {'loop [s]':>9s} {'us/step':>8s}  max|e| t>=2s")
-    for b in ("inprocess", "fmpy", "libcosim"):
+    for b in REGISTRY:
         if b in cl:
             v = cl[b]
             print(f"   {b:10s} {v['loop_seconds']:9.3f} {v['us_per_step']:8.2f}  {v['max_abs_error_after_transient']:.2e}")

@@ -1,4 +1,4 @@
-"""Flatness-based sliding-mode control of the N-mass cable (Ochoa et al.), pure numpy/scipy.
+"""Flatness-based sliding-mode control of the N-mass cable (Ochoa et al.), numpy only.
 
 Modules, one idea each:
 
@@ -9,22 +9,31 @@ Modules, one idea each:
 - :mod:`controller.estimators`: velocity estimators fed with sampled positions;
 - :mod:`controller.smc`: sliding surface, its gains, the equivalent control and the laws;
 - :mod:`controller.adaptive`: online ``k/m_c``, ``1/m_c`` and the maps at the estimate;
+- :mod:`controller.joint`: state, ``k/m_c``, ``1/m_c`` and forces jointly estimated (an EKF);
+- :mod:`controller.transition`: a planned transition from the estimated state onto the reference;
+- :mod:`controller.robust`: the robust variant's stages composed into one step;
 - :mod:`controller.pipeline`: the stages composed into one step;
-- :mod:`controller.controller`: the composite called once per sampling step.
+- :mod:`controller.controller`: the composite called once per sampling step;
+- :mod:`controller.actuator`: the rate limit and saturation between the controller and the plant.
 """
+from .actuator import Actuator
 from .adaptive import AdaptiveFlatness, ChainParameterEstimator
 from .config import ESTIMATORS, GAINS_FORMS, LAWS, ControllerConfig
 from .controller import FlatnessController
 from .estimators import BackwardDifference, KalmanObserver, VelocityEstimator
+from .joint import JointEstimator
 from .flatness import FlatnessModel
 from .reference import Schedule, Segment, paper_schedule, rest_to_rest_coefficients
+from .robust import RobustPipeline
 from .smc import BoundaryLayerLaw, EquivalentControlLaw, FlatCombination, SignLaw, SlidingSurface
 from .smc import equivalent_control, equivalent_control_combination
 from .smc import kappa_from_coefficients, kappa_from_roots, kappa_printed, kappa_standard
+from .transition import plan_transition
 
 __all__ = [
     "ControllerConfig",
     "FlatnessController",
+    "Actuator",
     "LAWS",
     "GAINS_FORMS",
     "ESTIMATORS",
@@ -38,6 +47,9 @@ __all__ = [
     "KalmanObserver",
     "ChainParameterEstimator",
     "AdaptiveFlatness",
+    "JointEstimator",
+    "RobustPipeline",
+    "plan_transition",
     "FlatCombination",
     "SlidingSurface",
     "SignLaw",

@@ -199,9 +199,20 @@ class AdaptiveFlatness:
         self.c = tuple(float(x) for x in unit.gamma)
         self.alpha = tuple(float(x) for x in unit.a)
         self.delta0 = float(unit.d)
+        # d of eq. (21) per unit of each mass's constant acceleration: ell_(N-1) - sum_(j>=1) alpha_j ell_(j-1)
+        # (it sums to delta0: gravity is the same acceleration g on every mass)
+        self.delta0_per_mass = tuple(
+            float(x) for x in unit.T[n - 1] - sum(unit.a[j] * unit.T[j - 1] for j in range(1, n)))
 
-    def derivatives(self, w: float, y, v) -> list:
-        """``F, F', ..., F^(2N-1)`` from positions, velocities (lists of floats) and ``w``."""
+    def derivatives(self, w: float, y, v, accel=None) -> list:
+        """``F, F', ..., F^(2N-1)`` from positions, velocities (lists of floats) and ``w``.
+
+        ``accel``: the constant acceleration of each mass besides its springs and the input
+        (gravity plus a disturbance, :mod:`controller.robust`); ``None``: ``g`` on every mass.
+        Then ``F^(2j) = w^j ell_j . y + w^(j-1) ell_(j-1) . accel``.
+        """
+        if accel is not None:
+            return self._derivatives_accel(w, y, v, accel)
         out = []
         w_power = 1.0
         g_over_w = self.g / w  # g w^(j-1) c_j = (g / w) c_j w^j, and c_0 = 0
@@ -215,10 +226,33 @@ class AdaptiveFlatness:
             w_power *= w
         return out
 
-    def delta(self, w: float, F_even) -> float:
-        """``sum_j a_j F^(2j) + d`` of eq. (21) at ``w``: ``a_j = alpha_j w^(N-j)``, ``d = g delta_0 w^(N-1)``."""
+    def _derivatives_accel(self, w: float, y, v, accel) -> list:
+        """:meth:`derivatives` with the acceleration ``accel`` of each mass in place of ``g``."""
+        out = []
+        w_power = 1.0
+        on_accel = 0.0  # w^(j-1) ell_(j-1) . accel (0 for j = 0)
+        for terms in self._ell_terms:
+            py = pv = pa = 0.0  # ell_j . y, ell_j . v and ell_j . accel
+            for i, a in terms:
+                py += a * y[i]
+                pv += a * v[i]
+                pa += a * accel[i]
+            out.append(w_power * py + on_accel)
+            out.append(w_power * pv)
+            on_accel = w_power * pa
+            w_power *= w
+        return out
+
+    def delta(self, w: float, F_even, accel=None) -> float:
+        """``sum_j a_j F^(2j) + d`` of eq. (21) at ``w``: ``a_j = alpha_j w^(N-j)``, ``d = g delta_0 w^(N-1)``.
+
+        With ``accel`` (see :meth:`derivatives`), ``d = w^(N-1) sum_i delta0_per_mass_i accel_i``.
+        """
         n = self.n
-        out = self.g * self.delta0 * w ** (n - 1)
+        if accel is None:
+            out = self.g * self.delta0 * w ** (n - 1)
+        else:
+            out = w ** (n - 1) * sum(c * a for c, a in zip(self.delta0_per_mass, accel))
         w_power = 1.0
         for j in range(n - 1, -1, -1):
             w_power *= w

@@ -1,7 +1,8 @@
 """One way to check a setting: a :class:`Rule` says what a value must be; :func:`problems` collects every miss.
 
 Every setting of :mod:`controller` (the configuration, the stages' gains, the sampling
-period) is checked through these rules, so that each message reads the same way::
+period) is checked through these rules, and so is every key of a scenario file and of a
+sweep spec (:mod:`cosim.schema` builds on them), so that each message reads the same way::
 
     controller.W must be finite and > 0, got -5.0
 """
@@ -12,11 +13,11 @@ import numbers
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-__all__ = ["Rule", "above", "at_least", "one_of", "POSITIVE", "NON_NEGATIVE", "COUNT", "FLAG", "problems",
-           "require"]
+__all__ = ["Rule", "above", "at_least", "integer", "one_of", "is_finite", "is_integer", "NUMBER", "NUMBER_OR_INF",
+           "POSITIVE", "NON_NEGATIVE", "COUNT", "FLAG", "TEXT", "NAME", "NUMBERS", "problems", "require"]
 
 
-def _finite(value) -> bool:
+def is_finite(value) -> bool:
     """A real number (numpy scalars too, not ``bool``) that is finite as a float."""
     if not isinstance(value, numbers.Real) or isinstance(value, bool):
         return False
@@ -24,6 +25,21 @@ def _finite(value) -> bool:
         return math.isfinite(value)
     except OverflowError:  # an int too large for a float
         return False
+
+
+def _is_inf(value) -> bool:
+    """``+inf``, or an integer too large for a float (TOML allows any)."""
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return False
+    try:
+        return float(value) == math.inf
+    except OverflowError:
+        return value > 0
+
+
+def is_integer(value) -> bool:
+    """An integer (numpy integers too), not ``bool``."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -38,25 +54,45 @@ class Rule:
         return None if self.ok(value) else f"{name} must be {self.want}, got {value!r}"
 
 
-def above(bound: float) -> Rule:
-    """A finite number ``> bound``."""
-    return Rule(f"finite and > {bound:g}", lambda v: _finite(v) and v > bound)
+def _unit(unit: str) -> str:
+    return f" [{unit}]" if unit else ""
 
 
-def at_least(bound: float) -> Rule:
-    """A finite number ``>= bound``."""
-    return Rule(f"finite and >= {bound:g}", lambda v: _finite(v) and v >= bound)
+def above(bound: float, unit: str = "", inf_ok: bool = False) -> Rule:
+    """A finite number ``> bound`` (``inf_ok``: or ``+inf``); ``unit`` is named in the message."""
+    if inf_ok:
+        return Rule(f"> {bound:g}{_unit(unit)} or inf",
+                    lambda v: (is_finite(v) and v > bound) or _is_inf(v))
+    return Rule(f"finite and > {bound:g}{_unit(unit)}", lambda v: is_finite(v) and v > bound)
+
+
+def at_least(bound: float, unit: str = "") -> Rule:
+    """A finite number ``>= bound``; ``unit`` is named in the message."""
+    return Rule(f"finite and >= {bound:g}{_unit(unit)}", lambda v: is_finite(v) and v >= bound)
+
+
+def integer(low: int, high: int | None = None, unit: str = "") -> Rule:
+    """An integer ``>= low`` (and ``<= high`` if given); ``unit`` is named in the message."""
+    if high is None:
+        return Rule(f"an integer >= {low}{_unit(unit)}", lambda v: is_integer(v) and v >= low)
+    return Rule(f"an integer >= {low} and <= {high}{_unit(unit)}", lambda v: is_integer(v) and low <= v <= high)
 
 
 def one_of(options: tuple, want: str | None = None) -> Rule:
-    """One of ``options`` (compared with ``==``; ``want`` replaces the listed options in the message)."""
-    return Rule(want or f"one of {options}", lambda v: any(type(v) is type(o) and v == o for o in options))
+    """One of ``options``, of the same type (``want`` replaces the listed options in the message)."""
+    return Rule(want or "one of " + ", ".join(map(repr, options)),
+                lambda v: any(type(v) is type(o) and v == o for o in options))
 
 
+NUMBER = Rule("a finite number", is_finite)
+NUMBER_OR_INF = Rule("a number or inf", lambda v: is_finite(v) or _is_inf(v))
 POSITIVE = above(0.0)
 NON_NEGATIVE = at_least(0.0)
-COUNT = Rule("an integer >= 0", lambda v: isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 0)
+COUNT = integer(0)
 FLAG = Rule("true or false", lambda v: v is True or v is False)
+TEXT = Rule("a string", lambda v: isinstance(v, str))
+NAME = Rule("a non-empty string", lambda v: isinstance(v, str) and v != "")
+NUMBERS = Rule("a list of finite numbers", lambda v: isinstance(v, (list, tuple)) and all(map(is_finite, v)))
 
 
 def problems(checks: Iterable[tuple[str, object, Rule]], prefix: str = "") -> list[str]:

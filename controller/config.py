@@ -2,13 +2,14 @@
 
 Each field's ``metadata["rule"]`` is the :class:`controller.checks.Rule` its value must meet
 (``None``: checked where it is used, e.g. the roots when the gains are built); the rules
-that tie fields together are in :meth:`ControllerConfig.problems`.
+that tie fields together are in :meth:`ControllerConfig.problems`. A scenario file's
+``[controller]`` values are checked against the same rules when the file is read.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from .checks import FLAG, NON_NEGATIVE, POSITIVE, Rule, above, one_of, problems
+from .checks import FLAG, NON_NEGATIVE, POSITIVE, Rule, above, is_finite, one_of, problems
 from .smc import kappa_from_coefficients, kappa_from_roots, kappa_printed, kappa_standard
 
 __all__ = ["ControllerConfig", "LAWS", "GAINS_FORMS", "ESTIMATORS"]
@@ -80,6 +81,33 @@ class ControllerConfig:
         ``adaptive``: weight of the model's parameters, in samples of data.
     adapt_clip : float
         ``adaptive``: estimates stay within ``[model / clip, model * clip]``.
+    robust : bool
+        ``law = "equivalent"``: the robust variant (:mod:`controller.robust`, docs/robust.md):
+        state, ``k/m_c``, ``1/m_c`` and a force on each mass estimated jointly from the
+        positions (an extended Kalman filter, :mod:`controller.joint`), a warm-up, a planned
+        transition onto the reference and the law at the estimate; ``estimator`` is not used.
+    robust_noise : float or None
+        ``robust``: std [m] of the measurement noise the filter is built for (``R = s^2 I``,
+        raised to 1e-6 m). ``None``: the scenario's ``noise.std`` (set when the scenario is
+        read; 1e-6 m outside a scenario).
+    robust_bandwidth : float
+        ``robust``: ``omega_b`` [rad/s], the bandwidth of the disturbance estimate, from which
+        the filter's process noise follows (``q_a = s^2 h omega_b^6``).
+    warmup : float
+        ``robust``: seconds after ``t0`` during which the input holds the model's equilibrium
+        input of ``F*(t0)`` while the estimates converge; then the transition is planned.
+    learn : float
+        ``robust``: seconds after ``t0`` from which ``k/m_c`` and ``1/m_c`` are held (>= ``warmup``).
+    transition : float
+        ``robust``: length [s] of the planned transition onto the reference.
+    settle : float
+        ``robust``: seconds after ``t0`` from which the transition must be back on ``F*``.
+    robust_gain_exponent : float
+        ``robust``: ``q``; from the end of the warm-up the roots of (25) are those of ``kappa``
+        times ``(b_hat / b_0)^q``, ``b`` the input gain of eq. (21) at the estimate and at the model.
+    robust_input_filter : float
+        ``robust``: corner ``omega_u`` [rad/s] of the first-order smoothing of the law's input
+        after the warm-up (``inf``: none).
     """
 
     law: str = _setting("boundary_layer", one_of(LAWS))
@@ -102,6 +130,15 @@ class ControllerConfig:
     adapt_tau: float = _setting(2.0, POSITIVE)
     adapt_prior: float = _setting(10.0, POSITIVE)
     adapt_clip: float = _setting(4.0, above(1.0))
+    robust: bool = _setting(False, FLAG)
+    robust_noise: float | None = _setting(None, NON_NEGATIVE)
+    robust_bandwidth: float = _setting(15.0, POSITIVE)
+    warmup: float = _setting(0.1, NON_NEGATIVE)
+    learn: float = _setting(1.0, NON_NEGATIVE)
+    transition: float = _setting(3.0, POSITIVE)
+    settle: float = _setting(2.0, NON_NEGATIVE)
+    robust_gain_exponent: float = _setting(0.25, NON_NEGATIVE)
+    robust_input_filter: float = _setting(70.0, above(0.0, inf_ok=True))
 
     def problems(self) -> list[str]:
         """Every invalid setting, one message each (empty if valid)."""
@@ -118,6 +155,16 @@ class ControllerConfig:
         elif self.adaptive is True and self.estimator == "observer":
             out.append("controller.estimator must be 'backward1' or 'backward2' with adaptive = true "
                        "(the observer is built on the nominal model), got 'observer'")
+        # the robust variant is the equivalent-control law on its own estimator
+        if self.robust is True and self.law != "equivalent":
+            out.append(f"controller.law must be 'equivalent' with robust = true, got {self.law!r}")
+        elif self.robust is True and self.adaptive is True:
+            out.append("controller.adaptive must be false with robust = true (the robust variant estimates "
+                       "k/m_c and 1/m_c itself), got true")
+        if self.robust is True and all(is_finite(x) for x in (self.warmup, self.learn)) \
+                and self.learn < self.warmup:
+            out.append(f"controller.learn must be >= controller.warmup = {self.warmup!r} (the transition is "
+                       f"planned from the estimates at the end of the warm-up), got {self.learn!r}")
         return out
 
     def kappa(self, n: int) -> tuple[float, ...]:

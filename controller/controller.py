@@ -25,6 +25,7 @@ from .config import ControllerConfig
 from .estimators import BackwardDifference, KalmanObserver
 from .flatness import FlatnessModel
 from .pipeline import AdaptivePipeline, DifferencePipeline, ObserverPipeline
+from .robust import robust_pipeline
 from .smc import BoundaryLayerLaw, EquivalentControlLaw, SignLaw, SlidingSurface
 
 __all__ = ["FlatnessController"]
@@ -79,7 +80,10 @@ class FlatnessController:
         self.mu_r = config.mu_r if config.mu_r is not None else config.mu_r_steps * config.W_r * h
         self.law = _law(config, self.mu_r)
         self.adaptation = None
-        if config.estimator == "observer":
+        if config.robust:
+            self._pipeline = robust_pipeline(config, model, h, self.surface, self.law, ref)
+            self.estimator = self._pipeline.estimator
+        elif config.estimator == "observer":
             self.estimator = KalmanObserver(model, h, config.observer_q, config.observer_r)
             self._pipeline = ObserverPipeline(self.estimator, self.flat, self.surface, self.law, ref)
         else:
@@ -121,6 +125,16 @@ class FlatnessController:
         """
         return self._pipeline.step(n, y)
 
+    def applied(self, u_act: float) -> None:
+        """Tell the controller the input ``u_act`` actually held over ``[t_n, t_{n+1})`` after its :meth:`step`.
+
+        An actuator (:class:`controller.Actuator`) may have limited the command. ``u_act``
+        becomes :attr:`u_prev`, the input the estimators (the observer's prediction, the
+        adaptive estimate) take as held before the next sample, so that they do not wind up.
+        Without this call they take the command.
+        """
+        self._pipeline.applied(float(u_act))
+
     def info(self) -> dict:
         """What a run used, for ``metrics.json``."""
         c = self.config
@@ -133,7 +147,7 @@ class FlatnessController:
             "zeta": c.zeta,
             "W": c.W,
             "mu": c.mu,
-            "estimator": c.estimator,
+            "estimator": "joint" if c.robust else c.estimator,
             "b": self.flat.b,
             "h": self.h,
             "n_masses": self.n,
@@ -153,7 +167,9 @@ class FlatnessController:
             out["adapt_clip"] = c.adapt_clip
             out["k_over_m_c_estimate"] = self.adaptation.w
             out["m_c_estimate"] = 1.0 / self.adaptation.theta
-        if c.estimator == "observer":
+        if c.robust:
+            out.update(self._pipeline.info())
+        elif c.estimator == "observer":
             out["observer_q"] = c.observer_q
             out["observer_r"] = c.observer_r
             out["observer_gain_norm"] = float(np.linalg.norm(self.estimator.K))

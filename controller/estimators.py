@@ -24,13 +24,13 @@ difference on the second update and the three-point formula from the third on.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from plant_fmu.cable_model import CableParams, ZohStepper
 
 from .checks import POSITIVE, one_of, require
 
-__all__ = ["VelocityEstimator", "BackwardDifference", "KalmanObserver", "STENCILS", "positions"]
+__all__ = ["VelocityEstimator", "BackwardDifference", "KalmanObserver", "STENCILS", "positions",
+           "solve_discrete_are"]
 
 
 class VelocityEstimator:
@@ -128,6 +128,55 @@ class BackwardDifference(VelocityEstimator):
         return self._past[0]
 
 
+def solve_discrete_are(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, max_iter: int = 100) -> np.ndarray:
+    """The stabilising solution ``X`` of the discrete algebraic Riccati equation, numpy only.
+
+    .. math::
+
+        X = a^T X a - a^T X b\\, (r + b^T X b)^{-1} b^T X a + q,
+
+    as ``scipy.linalg.solve_discrete_are(a, b, q, r)``, by the structure-preserving doubling
+    algorithm (Chu, Fan, Lin and Wang, 2004): with ``A_0 = a``, ``G_0 = b r^{-1} b^T``,
+    ``H_0 = q`` and ``W_k = I + G_k H_k``,
+
+    .. math::
+
+        A_{k+1} = A_k W_k^{-1} A_k, \\quad G_{k+1} = G_k + A_k W_k^{-1} G_k A_k^T, \\quad
+        H_{k+1} = H_k + A_k^T H_k W_k^{-1} A_k,
+
+    ``H_k`` converges quadratically to ``X`` when ``(a, b)`` is stabilisable and ``(q, a)``
+    detectable. It stops when ``H`` changes by less than an ulp of its norm.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If ``H`` diverges or has not converged after ``max_iter`` doublings (no stabilising
+        solution), as scipy's does.
+    """
+    A = np.array(a, dtype=float)
+    G = b @ np.linalg.solve(r, b.T)
+    H = np.array(q, dtype=float)
+    eye = np.eye(A.shape[0])
+    for _ in range(max_iter):
+        W = eye + G @ H
+        # W^-1 A and W^-1 G, then the three updates from the old A, G, H
+        WA, WG = np.linalg.solve(W, A), np.linalg.solve(W, G)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging H is refused below
+            H_next = H + A.T @ H @ WA
+            G = G + A @ WG @ A.T
+            A = A @ WA
+        if not (np.all(np.isfinite(H_next)) and np.all(np.isfinite(G)) and np.all(np.isfinite(A))):
+            break
+        # symmetric by construction: keep the rounding symmetric too
+        H_next, G = (H_next + H_next.T) / 2, (G + G.T) / 2
+        converged = np.linalg.norm(H_next - H, 1) <= 1e-15 * np.linalg.norm(H_next, 1)
+        H = H_next
+        if converged:
+            return H
+    raise np.linalg.LinAlgError("solve_discrete_are: no convergence (the pair is not stabilisable or not detectable: "
+                     "there is no stabilising solution)")
+
+
 class KalmanObserver(VelocityEstimator):
     """Steady-state Kalman filter on the exact ZOH model of the cable (current-estimate form).
 
@@ -173,7 +222,7 @@ class KalmanObserver(VelocityEstimator):
         Q[n:, n:] = self.q * np.eye(n)
         R = self.r * np.eye(n)
         # predicted-error covariance P solves the filter DARE; K = P C^T (C P C^T + R)^-1
-        Pp = scipy.linalg.solve_discrete_are(Ad.T, C.T, Q, R)
+        Pp = solve_discrete_are(Ad.T, C.T, Q, R)
         self.K = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + R)
         self.C = C
         self._x = np.zeros(2 * n)

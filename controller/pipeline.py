@@ -11,10 +11,13 @@ a system's matrices), and only the law is called as it stands. Three forms:
 
 - :class:`DifferencePipeline`: backward differences, a short filter on the last samples;
 - :class:`ObserverPipeline`: the Kalman observer, one matrix-vector product per step;
-- :class:`AdaptivePipeline`: maps at the online estimate, not affine: the stages in turn.
+- :class:`AdaptivePipeline`: maps at the online estimate, not affine: the stages in turn;
+- :class:`controller.robust.RobustPipeline` (``robust = true``): the joint estimator, a planned
+  transition and the maps at the estimate, also in turn (its own module).
 
-Each has ``reset(y0, u0)``, ``step(n, y) -> (u, sigma)`` and ``u_prev``, the input held
-before the last sample.
+Each has ``reset(y0, u0)``, ``step(n, y) -> (u, sigma)``, ``u_prev``, the input held
+before the next sample (the last ``u``), and ``applied(u_act)``, which replaces it by the
+input an actuator actually held.
 """
 from __future__ import annotations
 
@@ -64,7 +67,17 @@ def _filter(P: np.ndarray, Q: np.ndarray, weights: tuple) -> tuple:
     return tuple(x for row in rows for x in row)
 
 
-class DifferencePipeline:
+class _HeldInput:
+    """``u_prev``, the input held before the next sample, and :meth:`applied`, which sets it."""
+
+    u_prev = 0.0
+
+    def applied(self, u_act: float) -> None:
+        """The input held after the last step was ``u_act`` (an actuator limited the command)."""
+        self.u_prev = u_act
+
+
+class DifferencePipeline(_HeldInput):
     """Backward differences, maps (15)-(20), surface (24) and equivalent control folded into filters.
 
     With the stencil ``s`` of the estimator's current start-up stage,
@@ -124,7 +137,7 @@ class DifferencePipeline:
         return u, sigma
 
 
-class ObserverPipeline:
+class ObserverPipeline(_HeldInput):
     """The Kalman observer with the maps, the surface and the equivalent control: one product a step.
 
     With ``w_n = [x_hat_(n-1), u_(n-1), 1, y_n]`` and the observer of
@@ -196,8 +209,13 @@ class ObserverPipeline:
         self.u_prev = u
         return u, sigma
 
+    def applied(self, u_act: float) -> None:
+        """The input held after the last step was ``u_act``: it goes into ``w_(n+1)``'s ``u_n`` slot."""
+        self._pairs[self._turn][0][2 * self.n] = u_act
+        self.u_prev = u_act
 
-class AdaptivePipeline:
+
+class AdaptivePipeline(_HeldInput):
     """``adaptive = true``: the stages in turn, with the maps at the online estimate ``(w, theta)``.
 
     .. math::

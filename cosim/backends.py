@@ -10,6 +10,7 @@ Every backend has the same small interface, used by :func:`cosim.master.run_loop
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -191,6 +192,8 @@ class BackendInfo:
     make: Callable        # (fmu_path) -> a backend
     describe: str         # for --help
     limits: Callable = lambda sim: []   # Simulation -> problems, one line each
+    closes_loop: bool = False           # it steps the controller too (an exported system): its delay is fixed
+    input_delay: int = 0                # steps from the controller's output to the plant's input (C1)
 
 
 # every backend, the default first
@@ -198,8 +201,33 @@ REGISTRY = {b.name: b for b in (
     BackendInfo("fmpy", True, FmpyBackend, "fmpy (default)"),
     BackendInfo("libcosim", True, LibcosimBackend, "libcosim (libcosimpy)", libcosim_problems),
     BackendInfo("inprocess", False, lambda fmu_path: InprocessBackend(), "inprocess (pure model, no FMI)"),
+    # the exported system (cosim.export) in libcosim, closed by its own master (cosim.system_run);
+    # an open-loop run (the companion of Fig. 2) steps the plant FMU alone in libcosim
+    BackendInfo("libcosim-ssp", True, LibcosimBackend,
+                "libcosim-ssp (the exported SSP system: plant and controller FMUs in libcosim, input delay 1)",
+                libcosim_problems, closes_loop=True, input_delay=1),
 )}
 BACKEND_NAMES = tuple(REGISTRY)
+
+
+def resolve_input_delay(sim, grid_ok: bool = True):
+    """``(sim, problems)``: ``simulation.input_delay`` resolved and checked against the backend.
+
+    Not given (``None``), it is the backend's own delay. A backend that closes the loop
+    itself has a fixed delay and refuses any other. With a valid time grid (``grid_ok``)
+    the delay must not exceed the step count: the plant would never see the controller.
+    """
+    info, d = REGISTRY[sim.backend], sim.input_delay
+    if d is None:
+        return dataclasses.replace(sim, input_delay=info.input_delay), []
+    fixed = info.input_delay
+    if info.closes_loop and d != fixed:
+        return sim, [f"simulation.input_delay must be {fixed} with backend {info.name} (its master moves the "
+                     f"controller's output to the plant {fixed} step{'s' * (fixed != 1)} later), got {d}"]
+    if grid_ok and d > sim.steps:
+        return sim, [f"simulation.input_delay must be <= the step count {sim.steps} (the plant would never see "
+                     f"the controller's output), got {d}"]
+    return sim, []
 
 
 def needs_fmu(name: str) -> bool:

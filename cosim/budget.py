@@ -100,15 +100,18 @@ def _loop_words(scenario) -> tuple[int, int]:
     """Float64 words per step of :func:`cosim.master.run_loop`: ``(peak, kept)``.
 
     ``peak`` is while the loop is set up (the reference grid is alive), ``kept`` what the
-    returned :class:`~cosim.master.RunResult` holds: ``t``, ``x`` (2N), ``u``, ``sigma``, ``F*``.
+    returned :class:`~cosim.master.RunResult` holds: ``t``, ``x`` (2N), ``u``, ``sigma``, ``F*``
+    and, in closed loop, ``u_cmd``.
     """
     n = scenario.n
-    kept = 2 * n + 4
     ctrl = scenario.controller
     closed = not scenario.simulation.open_loop
+    kept = 2 * n + 4 + closed           # + the commands u_cmd in closed loop
     peak = kept + 1 + (2 * n + 1)       # + time-grid temporary, + the reference grid F*..F*^(2N)
     if closed:
         peak += 3                       # the controller's two per-step terms (+ one being built)
+        if scenario.simulation.input_delay:
+            peak += 1                   # the delay's ring: input_delay <= steps values
         if ctrl.adaptive:
             peak += 2                   # its adaptive variant builds two more
     if scenario.disturbance:
@@ -120,7 +123,7 @@ def _loop_words(scenario) -> tuple[int, int]:
 
 def _write_words(scenario) -> int:
     """Float64 words per step to write ``results.csv`` and the metrics: the stacked columns, ``e``."""
-    return 2 * scenario.n + 5 + 3
+    return 2 * scenario.n + 5 + (not scenario.simulation.open_loop) + 3
 
 
 def _figure_words(scenario) -> int:

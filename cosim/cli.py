@@ -39,9 +39,11 @@ y1 = 2.95, velocities 0, u(0) = 0, h = 1e-3 s, to t = 10 s, with the fmpy backen
 it also runs the open-loop companion (u = k (F* - 5.886)) for Fig. 2.
 
 Writes to --out (default: a new folder under ./runs/, printed as the last line):
-  results.csv            time, y1..yN, v1..vN, F_ref, u, sigma, e (u in row n is held over [t_n, t_n+1))
+  results.csv            time, y1..yN, v1..vN, F_ref, u, u_cmd, sigma, e (u in row n is held over
+                         [t_n, t_n+1); u_cmd, closed loop only, is the command before [actuator] and
+                         simulation.input_delay)
   metrics.json           steps, loop_seconds, max_abs_error_after_transient (t >= 2 s), final_abs_error,
-                         rms_error, peak_abs_u, u_total_variation_late ([8.5, 10] s), gains, backend
+                         rms_error, peak_abs_u, u_total_variation_late ([8.5, 10] s), gains, backend, version
   scenario.toml          the resolved scenario: `cosim run DIR/scenario.toml` repeats the run
   fig2_open_loop.png     positions without control (open loop, or the companion run)
   fig3_4a_tracking.png, fig4b_error.png, fig5a_input.png, fig5b_sigma.png   (closed loop)
@@ -82,40 +84,24 @@ def _add_run(sub):
 
 
 def cmd_run(args) -> int:
-    from .budget import check_run
-    from .scenario import load_scenario
+    from .api_run import plan_run
+    from .output import default_out_dir
 
     prog = "cosim run"
+    out = Path(args.out) if args.out else default_out_dir()
     try:
-        overrides = parse_overrides(args.set)
-        scenario = load_scenario(args.scenario, overrides, step=args.step, stop=args.stop,
-                                 backend=args.backend, open_loop=args.open_loop)
-        companion = None
-        if not scenario.simulation.open_loop and not args.no_companion:
-            companion = load_scenario(args.scenario, overrides, step=args.step, stop=args.stop,
-                                      backend=args.backend, open_loop=True)
-        # what the run will allocate, against the memory budget, before anything is allocated
-        check_run(scenario, companion, figures=not args.no_figures, budget=args.max_memory)
+        # the scenario, the memory budget and --out, checked in this order before anything runs
+        plan = plan_run(args.scenario, set=parse_overrides(args.set), step=args.step, stop=args.stop,
+                        backend=args.backend, open_loop=args.open_loop, out=out, force=args.force,
+                        figures=not args.no_figures, companion=not args.no_companion, max_memory=args.max_memory)
     except ScenarioError as e:
         return _fail(prog, e.problems)
-    from .backends import needs_fmu
-    from .output import RunWriter, default_out_dir
-    from .runner import execute
-
-    out = Path(args.out) if args.out else default_out_dir()
-    writer = None
+    writer = plan.writer
     try:
-        writer = RunWriter(out, force=args.force)  # checks --out before anything runs
-        fmu = None
-        if needs_fmu(scenario.simulation.backend):  # built once, or found in the cache
-            from .fmu_cache import ensure_fmu
-
-            fmu = ensure_fmu(scenario.n)
-        metrics = execute(scenario, writer, figures=not args.no_figures, companion=companion, progress=True,
-                          fmu_path=fmu)
+        run = plan.execute(progress=True)  # what cosim.api.run does
         # an interrupt while the run was published or the summary printed still ends as one
         with INTERRUPT.deferred():
-            _summary(metrics)
+            _summary(run.metrics)
             print(out)
     except KeyboardInterrupt:
         return _interrupted(prog, out, writer)
@@ -128,6 +114,7 @@ def cmd_run(args) -> int:
 
 def parse_overrides(items) -> dict:
     """``["controller.W=3000", ...]`` -> ``{"controller.W": 3000, ...}``: values are TOML, bare words strings."""
+    from .api_args import DOTTED_KEY, require
     from .scenario import tomllib
 
     out = {}
@@ -135,8 +122,7 @@ def parse_overrides(items) -> dict:
         if "=" not in text:
             raise ScenarioError(f"--set {text!r}: expected key=value, e.g. controller.W=3000")
         key, raw = (part.strip() for part in text.split("=", 1))
-        if not key or any(not part for part in key.split(".")):
-            raise ScenarioError(f"--set {text!r}: expected a dotted key such as plant.m_c")
+        require([("--set key", key, DOTTED_KEY)])
         try:
             out[key] = tomllib.loads(f"v = {raw}")["v"]
         except (ValueError, RecursionError):  # not TOML (TOMLDecodeError is a ValueError): a bare word
@@ -188,40 +174,85 @@ The FMU is self-contained: it carries the Python runtime its model needs, so it 
 FMI host on Linux x86-64 (glibc >= 2.35), with no Python installed. --light leaves the
 runtime out (about 3 MB smaller): hosts without Python of their own then need the Python
 this build ran with, at the same paths.
+
+--controller [SCENARIO] builds the controller FMU instead, CableController.fmu (inputs y1..yN,
+output u; it carries numpy too, about 17 MB): the scenario's controller settings, model,
+reference, step, start, initial.u and actuator (default: the paper's) become its parameters'
+start values, and its plant.n its N (--masses must then be left out or agree).
 """
 
 
 def _add_build(sub):
     p = sub.add_parser("build", help="build the plant FMU", description=BUILD_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--masses", type=int, default=3, help="number of lumped masses N (default 3)")
+    p.add_argument("--masses", type=int, default=None, help="number of lumped masses N (default 3)")
     p.add_argument("--out", default=".", help="output folder (default: the current folder)")
     p.add_argument("--light", action="store_true",
                    help="leave the Python runtime out: rely on the installed Python this build runs with")
+    p.add_argument("--controller", nargs="?", const="", default=None, metavar="SCENARIO",
+                   help="build the controller FMU, its parameters from SCENARIO (default: the paper's loop)")
     p.set_defaults(func=cmd_build)
 
 
 def cmd_build(args) -> int:
-    from .schema import MAX_MASSES
+    from controller.checks import problems
 
-    if args.masses < 1 or args.masses > MAX_MASSES:
-        return _fail("cosim build", [f"--masses must be an integer >= 1 and <= {MAX_MASSES}, got {args.masses}"])
+    from .api_args import MASSES
+
+    masses = 3 if args.masses is None else args.masses
+    found = problems([("--masses", masses, MASSES)])
+    if found:
+        return _fail("cosim build", found)
+    if args.controller is not None:
+        return _build_controller(args)
     from plant_fmu.build import build_fmu
 
-    path = build_fmu(args.out, args.masses, light=args.light)
+    path = build_fmu(args.out, masses, light=args.light)
+    print(path.resolve())
+    return 0
+
+
+def _build_controller(args) -> int:
+    """``cosim build --controller [SCENARIO]``: the controller FMU with the scenario's start values."""
+    from .scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.controller or None)
+    except ScenarioError as e:
+        return _fail("cosim build", e.problems)
+    if args.masses is not None and args.masses != scenario.n:
+        return _fail("cosim build", [f"--masses {args.masses} disagrees with plant.n = {scenario.n} of "
+                                     f"{scenario.source}; leave --masses out with --controller"])
+    from controller_fmu.build import build_controller_fmu, start_values
+
+    path = build_controller_fmu(args.out, scenario.n, start_values(scenario), light=args.light)
     print(path.resolve())
     return 0
 
 
 # -- main ------------------------------------------------------------------------------------
+class _Version(argparse.Action):
+    """``--version``: the package version (the one in metrics.json and the FMU), read only when asked."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from plant_fmu.build import package_version
+
+        print(f"cosim (cable-cosim) {package_version()}")
+        parser.exit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cosim", description="Flatness-based sliding-mode control of a flexible cable, "
                                                 "with the plant as an FMI 2.0 co-simulation FMU.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log FMU messages and debug output")
+    parser.add_argument("--version", action=_Version, help="print the cable-cosim version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     _add_run(sub)
     _add_build(sub)
-    for extra in ("validate", "sweep"):
+    for extra in ("validate", "sweep", "export"):
         mod = _optional_command(extra)
         if mod is not None:
             mod.add_parser(sub)

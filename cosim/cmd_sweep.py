@@ -1,4 +1,4 @@
-"""``cosim sweep``: argument parsing only; the work is in :mod:`cosim.sweep`."""
+"""``cosim sweep``: argument parsing only; the work is in :mod:`cosim.study`."""
 from __future__ import annotations
 
 import argparse
@@ -53,25 +53,20 @@ def _fail(problems, status=2) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .budget import check_sweep_runs
+    from .api_sweep import lost_line, open_pool, plan_sweep
     from .errors import CosimError, ScenarioError
     from .interrupt import INTERRUPT
-    from .sweep import DaskPool, LocalPool, SweepLocked, execute, plan
-    from .sweep.store import SUMMARY
+    from .study import SweepLocked, execute
+    from .study.store import SUMMARY
 
-    if args.workers is not None and args.workers < 1:
-        return _fail([f"--workers must be an integer >= 1, got {args.workers}"])
-    if args.workers is not None and args.scheduler:
-        return _fail(["--workers is for the local pool; with --scheduler the cluster's workers run the sweep"])
     try:
-        p = plan(args.spec, args.out, budget=args.max_memory)
-        # the parent's lists and, on local workers, the largest run's arrays once per worker
-        workers = 0 if args.scheduler else (args.workers or os.cpu_count() or 1)
-        check_sweep_runs(p.runs, p.scenarios, workers, budget=args.max_memory)
+        # the options, the spec, --out and the memory, checked before anything is written
+        p, workers = plan_sweep(args.spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                                budget=args.max_memory, flag="--")
     except ScenarioError as e:
         return _fail(e.problems)
     try:
-        pool = DaskPool(args.scheduler) if args.scheduler else LocalPool(args.workers or os.cpu_count() or 1)
+        pool = open_pool(args.scheduler, workers)
     except CosimError as e:
         return _fail([str(e)], status=1)
     report = None  # stays None if an interrupt ends execute() outside its loop over the runs
@@ -97,9 +92,7 @@ def cmd_sweep(args) -> int:
               f"command to finish", file=sys.stderr)
         return INTERRUPT.status
     if report.lost:
-        reason = next(iter(report.lost.values()))
-        print(f"cosim sweep: {len(report.lost)} runs lost their worker ({reason}); run the same command to retry",
-              file=sys.stderr)
+        print(f"cosim sweep: {lost_line(report, 'run the same command to retry')}", file=sys.stderr)
         return 1
     for path in report.figures:
         print(f"  {path}")

@@ -42,20 +42,20 @@ def add_parser(sub) -> None:
 
 
 def cmd_validate(args) -> int:
+    from controller.checks import problems
+    from cosim.api_args import JOBS, TIMEOUT
     from cosim.compliance import UsageError, render, to_text, validate
     from cosim.interrupt import INTERRUPT
     from cosim.output import file_problem, write_file
 
     prog = "cosim validate"
-    if not args.timeout > 0:
-        print(f"{prog}: error: --timeout must be > 0, got {args.timeout:g}", file=sys.stderr)
-        return 2
-    if args.jobs is not None and args.jobs < 1:
-        print(f"{prog}: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
-        return 2
+    found = problems([("--timeout", args.timeout, TIMEOUT), ("--jobs", args.jobs, JOBS)])
     problem = file_problem(args.report) if args.report else None
     if problem is not None:
-        print(f"{prog}: error: --report {args.report}: {problem}", file=sys.stderr)
+        found.append(f"--report {args.report}: {problem}")
+    for line in found:
+        print(f"{prog}: error: {line}", file=sys.stderr)
+    if found:
         return 2
     try:
         report = validate(args.fmu, input_csv=args.input, reference_csv=args.reference, timeout=args.timeout,

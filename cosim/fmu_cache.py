@@ -1,4 +1,4 @@
-"""The plant FMU, built on demand into a cache keyed by a hash of its sources."""
+"""The plant and controller FMUs, built on demand into a cache keyed by a hash of their sources."""
 from __future__ import annotations
 
 import os
@@ -35,10 +35,27 @@ def ensure_fmu(n_masses: int = 3) -> Path:
     from plant_fmu.build import build_fmu, source_digest
 
     target = cache_dir() / f"CableFmu-n{n_masses}-{source_digest(n_masses)}.fmu"
+    return _cached(target, lambda folder: build_fmu(folder, n_masses, cross_check=False))
+
+
+def ensure_controller_fmu(n_masses: int = 3, start: dict | None = None) -> Path:
+    """Path of an up-to-date ``CableController.fmu`` for ``n_masses`` and the parameters' ``start`` values.
+
+    ``start`` is :func:`controller_fmu.build.start_values` of a scenario (the paper's when None).
+    Cached as :func:`ensure_fmu`: the file name carries a hash of the controller's and the
+    plant's sources, the launcher, the numpy version and the start values.
+    """
+    from controller_fmu.build import build_controller_fmu, source_digest
+
+    target = cache_dir() / f"CableController-n{n_masses}-{source_digest(n_masses, start)}.fmu"
+    return _cached(target, lambda folder: build_controller_fmu(folder, n_masses, start))
+
+
+def _cached(target: Path, build) -> Path:
+    """``target`` if it is there and intact, else ``build(folder)``'s FMU renamed to it."""
     if target.is_file() and _intact(target):
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
-        built = build_fmu(tmp, n_masses, cross_check=False)
-        os.replace(built, target)
+        os.replace(build(tmp), target)
     return target

@@ -1,15 +1,17 @@
-"""The fixed-step master: sample, control, hold, step.
+"""The fixed-step master: sample, control, limit, delay, hold, step.
 
 At each communication point ``t_n = t0 + n h`` the master reads the positions (the
 only measurements, plus the scenario's seeded noise), asks the controller for the
-input and holds it over ``[t_n, t_n+1)`` (zero-order hold) while the backend steps
-the plant. Everything per step goes into preallocated arrays: memory stays flat
-and nothing is allocated per step by the master.
+command, passes it through the actuator (``[actuator]``) and the input delay
+(``simulation.input_delay``) and holds the result over ``[t_n, t_n+1)`` (zero-order
+hold) while the backend steps the plant. Everything per step goes into preallocated
+arrays: memory stays flat and nothing is allocated per step by the master.
 """
 from __future__ import annotations
 
 import math
 import time
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,13 +27,14 @@ class RunResult:
 
     t: np.ndarray
     x: np.ndarray          # positions y1..yN then velocities v1..vN
-    u: np.ndarray
+    u: np.ndarray          # the input the plant held: the command limited by the actuator, then delayed
     sigma: np.ndarray      # NaN in open loop
     F_ref: np.ndarray      # the reference F*
     loop_seconds: float
     backend: str
     open_loop: bool
     controller: dict = field(default_factory=dict)
+    u_cmd: np.ndarray | None = None   # the controller's command u_cmd[n] = f(y(t_n)); None in open loop
 
     @property
     def n(self) -> int:
@@ -60,6 +63,25 @@ def open_loop_input(scenario, F_ref: np.ndarray) -> np.ndarray:
 def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     """Run one scenario on a started-here ``backend``; the backend is always closed afterwards.
 
+    At ``t_n = t0 + n h`` (``n = 0 .. steps - 1``), in this order:
+
+    1. ``y_n``: the positions the backend returned for ``t_n`` (plus the seeded noise);
+    2. ``u_cmd[n] = f(y_n)``: the controller's command (:meth:`controller.FlatnessController.step`);
+    3. ``u_act[n]``: the command rate-limited and saturated by ``[actuator]``
+       (:class:`controller.Actuator`, ``u_act[-1] = initial.u``); the controller is told
+       ``u_act[n]`` (:meth:`~controller.FlatnessController.applied`), not the delayed value;
+    4. ``u[n] = u_act[n - d]`` for ``n >= d``, ``initial.u`` for ``n < d``, with
+       ``d = simulation.input_delay`` (a ring of ``d`` values);
+    5. the backend holds ``u[n]`` over ``[t_n, t_n+1)`` and returns the state at ``t_n+1``.
+
+    ``d = 0`` is the ideal sampled loop: the command computed from ``y(t_n)`` acts at once.
+    ``d = 1`` is what a fixed-step Jacobi master (libcosim, Ecos) does with the plant and a
+    controller FMU: both step over ``[t_n, t_n+1)`` on the inputs they were given at
+    ``t_n``, and only then are outputs moved to inputs, so ``u_n`` reaches the plant at
+    ``t_n+1`` (README, "Sampling and input delay"). Row ``steps`` holds the next command and
+    the input that would be held next. ``RunResult.u`` is the applied ``u``, ``u_cmd`` the
+    command. An open-loop run holds its prescribed input as it is (no actuator, no delay).
+
     A Ctrl-C or SIGTERM recorded by :data:`cosim.interrupt.INTERRUPT` raises
     ``KeyboardInterrupt`` after the step it arrived in, and in place of any error it caused.
     The first one is only recorded while the backend runs, so no exception is raised inside
@@ -75,11 +97,19 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     U = np.empty(steps + 1)
     S = np.full(steps + 1, np.nan)
     open_loop = bool(sim.open_loop)
-    ctrl = None
+    ctrl = actuator = U_cmd = None
+    u0 = float(scenario.initial.u)
+    delay = 0 if open_loop else int(sim.input_delay or 0)
     if not open_loop:
-        from controller import FlatnessController
+        from controller import Actuator, FlatnessController
 
         ctrl = FlatnessController(scenario.controller, scenario.model, h, ref)
+        U_cmd = np.empty(steps + 1)
+        if scenario.actuator.limits:
+            actuator = Actuator(scenario.actuator.u_max, scenario.actuator.du_max, h)
+            actuator.reset(u0)
+    # the last d actuator outputs, u_act[n - d] at index n % d (initial.u before the first)
+    ring = array("d", [u0]) * delay
     # the controller has taken what it needs: keep F* only (memory stays flat in the loop)
     F_ref = ref[:, 0].copy()
     del ref
@@ -94,7 +124,7 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
             interrupt.check()
             y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
             if ctrl is not None:
-                ctrl.reset(y_meas.copy(), float(scenario.initial.u))
+                ctrl.reset(y_meas.copy(), u0)
             begin = time.perf_counter()
             for k in range(steps):
                 if ctrl is not None:
@@ -102,6 +132,14 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                     u, S[k] = ctrl.step(k, y_meas)
                     if not math.isfinite(u):
                         raise CosimError(f"controller output u = {float(u)!r} at t = {float(t[k])!r}: the loop diverged")
+                    U_cmd[k] = u
+                    # the actuator limits the command, and the controller is told what it let through
+                    if actuator is not None:
+                        u = actuator.apply(u)
+                        ctrl.applied(u)
+                    # the delay: hold u_act[k - d] and keep u_act[k] in its place
+                    if delay:
+                        u, ring[k % delay] = ring[k % delay], u
                     U[k] = u
                 X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
                 if interrupt.signum is not None:
@@ -109,9 +147,11 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                 if bar is not None and k % 2000 == 1999:
                     bar.update(2000)
             loop_seconds = time.perf_counter() - begin
-            if ctrl is not None:  # the last row: what the controller would hold next
+            if ctrl is not None:  # the last row: the next command and the input that would be held next
                 y_meas = X[steps, :n] if noise is None else X[steps, :n] + noise[steps]
-                U[steps], S[steps] = ctrl.step(steps, y_meas)
+                U_cmd[steps], S[steps] = ctrl.step(steps, y_meas)
+                u = U_cmd[steps] if actuator is None else actuator.apply(float(U_cmd[steps]))
+                U[steps] = ring[steps % delay] if delay else u
         except CosimError:
             interrupt.check()  # an FMI error caused by an interrupt is the interrupt
             raise
@@ -123,7 +163,7 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     if not np.all(np.isfinite(X)):
         raise CosimError("the plant state became non-finite: the loop diverged")
     return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref, loop_seconds=loop_seconds, backend=backend.name,
-                     open_loop=open_loop, controller={} if ctrl is None else ctrl.info())
+                     open_loop=open_loop, controller={} if ctrl is None else ctrl.info(), u_cmd=U_cmd)
 
 
 def _progress(steps: int, enabled: bool):

@@ -35,13 +35,25 @@ def default_out_dir(root: str | Path = "runs") -> Path:
     raise RuntimeError(f"no free run folder under {root}")
 
 
-def write_csv(path: Path, result) -> None:
-    """Quoted header, time first, one row per communication point (FMI cross-check style)."""
+def csv_columns(result) -> dict:
+    """The columns of ``results.csv`` by name, in order: time, y1..yN, v1..vN, F_ref, u, [u_cmd,] sigma, e.
+
+    ``u`` is the input held over ``[t_n, t_n+1)``; a closed-loop run adds ``u_cmd``, the
+    controller's command, which the actuator and the input delay turn into ``u``.
+    """
     n = result.n
-    names = ["time", *[f"y{i + 1}" for i in range(n)], *[f"v{i + 1}" for i in range(n)], "F_ref", "u", "sigma", "e"]
-    data = np.column_stack([result.t, result.x, result.F_ref, result.u, result.sigma, result.error])
+    cmd = {} if result.u_cmd is None else {"u_cmd": result.u_cmd}
+    return {"time": result.t, **{f"y{i + 1}": result.x[:, i] for i in range(n)},
+            **{f"v{i + 1}": result.x[:, n + i] for i in range(n)}, "F_ref": result.F_ref, "u": result.u, **cmd,
+            "sigma": result.sigma, "e": result.error}
+
+
+def write_csv(path: Path, result) -> None:
+    """Quoted header, time first, one row per communication point (FMI cross-check style): :func:`csv_columns`."""
+    columns = csv_columns(result)
+    data = np.column_stack(list(columns.values()))
     with open(path, "w") as f:
-        f.write(",".join(f'"{c}"' for c in names) + "\n")
+        f.write(",".join(f'"{c}"' for c in columns) + "\n")
         np.savetxt(f, data, delimiter=",", fmt="%.17g")
 
 
@@ -85,25 +97,44 @@ def file_problem(path: str | Path) -> str | None:
 
 
 def write_file(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all: a file beside it, renamed over it.
+    """Write ``text`` (UTF-8, newlines as given) to ``path`` whole or not at all, durably.
 
-    An interrupt that arrived before the rename leaves ``path`` as it was.
+    The text goes to a file beside ``path``, is fsynced, and is renamed over ``path``; the
+    folder is fsynced after. An interrupt that arrived before the rename leaves ``path`` as it was.
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
     try:
-        tmp.write_text(text)
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
         with INTERRUPT.deferred():
             INTERRUPT.check()
             os.replace(tmp, path)
+        fsync_dir(path.parent)
     finally:
         with INTERRUPT.deferred():
             tmp.unlink(missing_ok=True)
 
 
-def _is_run_file(path: Path) -> bool:
+def fsync_dir(path: Path) -> None:
+    """Make a rename or a new file in the folder ``path`` durable (where the OS allows)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - e.g. Windows
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _is_run_file(path: Path, patterns=RUN_FILES) -> bool:
     name = path.name
-    if not any(fnmatch.fnmatchcase(name, pattern) for pattern in RUN_FILES):
+    if not any(fnmatch.fnmatchcase(name, pattern) for pattern in patterns):
         return False
     return name.startswith(".partial-") or path.is_symlink() or path.is_file()
 
@@ -123,7 +154,13 @@ class RunWriter:
     ``out_dir/.partial-<pid>``, and its files are moved in one by one, ``metrics.json``
     last (an earlier run's ``metrics.json`` is deleted first). :meth:`discard` removes the
     staging folder and the parents :meth:`open` made.
+
+    A subclass writing other files sets :attr:`files` (what ``force`` may clear) and
+    :attr:`last` (the file that marks the folder complete).
     """
+
+    files = RUN_FILES
+    last = "metrics.json"
 
     def __init__(self, out_dir: str | Path, force: bool = False):
         self.out = Path(out_dir)
@@ -150,9 +187,9 @@ class RunWriter:
         if names and not self.force:
             raise ScenarioError(f"{where}: the folder is not empty (it holds {names[0]}); give --force to replace "
                                 f"an earlier run there, or choose another folder")
-        other = [n for n in names if not _is_run_file(self.target / n)]
+        other = [n for n in names if not _is_run_file(self.target / n, self.files)]
         if other:
-            raise ScenarioError(f"{where}: --force clears only what a run writes ({', '.join(RUN_FILES)}), "
+            raise ScenarioError(f"{where}: --force clears only what a run writes ({', '.join(self.files)}), "
                                 f"but the folder also holds {other[0]}")
 
     def open(self) -> Path:
@@ -200,13 +237,13 @@ class RunWriter:
         return self.out
 
     def _publish_inside(self) -> None:
-        # an earlier run's metrics.json goes first, ours comes last
+        # an earlier run's metrics.json (self.last) goes first, ours comes last
         earlier = sorted((n for n in os.listdir(self.target) if n != self.stage.name),
-                         key=lambda n: n != "metrics.json")
+                         key=lambda n: n != self.last)
         for name in earlier:
             p = self.target / name
             shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-        names = sorted(os.listdir(self.stage), key=lambda n: n == "metrics.json")
+        names = sorted(os.listdir(self.stage), key=lambda n: n == self.last)
         for name in names:
             os.replace(self.stage / name, self.target / name)
         self.stage.rmdir()

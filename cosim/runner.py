@@ -5,15 +5,22 @@ from pathlib import Path
 
 import tomli_w
 
-from .backends import make_backend
+from .backends import REGISTRY, make_backend
 from .master import RunResult, metrics, run_loop
 
 
 def run_scenario(scenario, progress: bool = False, fmu_path: str | Path | None = None) -> RunResult:
     """Run ``scenario`` on its backend; a backend that steps the FMU needs ``fmu_path``.
 
-    Nothing is built here: the caller asks for the FMU (:func:`cosim.fmu_cache.ensure_fmu`).
+    Nothing is built here: the caller asks for the FMU (:func:`cosim.fmu_cache.ensure_fmu`). A
+    backend that closes the loop itself (``libcosim-ssp``) runs a closed-loop scenario as the
+    exported system (:func:`cosim.system_run.run_system`, which takes the controller FMU from
+    the cache); an open-loop one steps the plant FMU alone in that backend's ``make``.
     """
+    if REGISTRY[scenario.simulation.backend].closes_loop and not scenario.simulation.open_loop:
+        from .system_run import run_system
+
+        return run_system(scenario, progress=progress, plant_fmu=fmu_path)
     return run_loop(scenario, make_backend(scenario.simulation.backend, fmu_path), progress=progress)
 
 
@@ -26,35 +33,55 @@ def execute(scenario, out_dir, figures: bool = True, companion=None, progress: b
     Nothing is published unless the runs finish and no interrupt arrived
     (:mod:`cosim.interrupt`); then ``KeyboardInterrupt`` is raised.
     """
-    from .output import RunWriter, write_csv
+    from .output import RunWriter
 
     writer = out_dir if isinstance(out_dir, RunWriter) else RunWriter(out_dir, force=force)
+    result, extra, m = simulate(scenario, companion, progress=progress, fmu_path=fmu_path)
+    write_run(writer, scenario, result, extra, m, figures=figures)
+    return m
+
+
+def simulate(scenario, companion=None, progress: bool = False, fmu_path: str | Path | None = None):
+    """Run ``scenario`` and its open-loop ``companion`` (if any); nothing is written.
+
+    Returns ``(result, companion_result, metrics)``: the metrics are those of metrics.json.
+    """
+    from plant_fmu.build import package_version
+
     result = run_scenario(scenario, progress=progress, fmu_path=fmu_path)
     extra = run_scenario(companion, fmu_path=fmu_path) if companion is not None else None
     m = metrics(result)
     m["scenario_source"] = scenario.source
+    m["version"] = package_version()
+    if extra is not None:
+        m["open_loop_companion"] = {k: v for k, v in metrics(extra).items()
+                                    if k in ("residual_oscillation_after_8s", "peak_abs_u", "steps")}
+    return result, extra, m
+
+
+def write_run(writer, scenario, result, extra, m: dict, figures: bool = True) -> None:
+    """Write one run's folder through ``writer`` (a :class:`~cosim.output.RunWriter`) and publish it.
+
+    ``extra`` is the open-loop companion's result or ``None``; ``m`` the metrics of :func:`simulate`.
+    On any error, or an interrupt, the staged files are discarded and ``out`` stays as it was.
+    """
+    from .output import write_csv
+
     try:
         writer.open()
         write_csv(writer.path("results.csv"), result)
         writer.write_text("scenario.toml", _toml_header(scenario) + tomli_w.dumps(scenario.to_dict()))
-        open_loop = result if result.open_loop else extra
         if extra is not None:
             write_csv(writer.path("results_open_loop.csv"), extra)
-            m["open_loop_companion"] = {k: v for k, v in metrics(extra).items()
-                                        if k in ("residual_oscillation_after_8s", "peak_abs_u", "steps")}
         if figures:
-            from .figures import closed_loop_figures, open_loop_figure
+            from .figures import run_figures, save
 
-            if open_loop is not None:
-                open_loop_figure(open_loop, writer.path("fig2_open_loop.png"), k=scenario.plant.k)
-            if not result.open_loop:
-                closed_loop_figures(result, writer.stage)
+            save(run_figures(result, extra, k=scenario.plant.k), writer.stage)
         writer.write_json("metrics.json", m)
         writer.publish()
     except BaseException:
         writer.discard()
         raise
-    return m
 
 
 def _toml_header(scenario) -> str:

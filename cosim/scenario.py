@@ -20,11 +20,11 @@ else:  # pragma: no cover
 from controller import ControllerConfig
 from plant_fmu.cable_model import CableParams, equilibrium
 
-from .backends import REGISTRY
+from .backends import REGISTRY, resolve_input_delay
 from .errors import ScenarioError
 from .probe import MAGNITUDE, number_problems, out_of_range, time_grid_problems
-from .schema import MODEL_KEYS, merge
-from .sections import Disturbance, Initial, Noise, Reference, Simulation, table
+from .schema import DISTURBANCE_SCHEMA, MODEL_KEYS, check_table, merge
+from .sections import Actuator, Disturbance, Initial, Noise, Reference, Simulation, table
 from .textfile import read_text
 
 # the paper's closed-loop initial positions (section 4), y1..y3
@@ -43,6 +43,7 @@ class Scenario:
     reference: Reference = field(default_factory=Reference)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     simulation: Simulation = field(default_factory=Simulation)
+    actuator: Actuator = field(default_factory=Actuator)        # between controller and plant
     noise: Noise = field(default_factory=Noise)
     disturbance: tuple = ()                                    # Disturbance, ...
     source: str = "paper defaults"
@@ -60,7 +61,8 @@ class Scenario:
         ctrl = {k: v for k, v in table(self.controller).items() if v is not None}
         ctrl["model"] = {k: getattr(self.model, k) for k in MODEL_KEYS}
         out = {"plant": table(self.plant), "initial": table(self.initial), "reference": table(self.reference),
-               "controller": ctrl, "simulation": table(self.simulation), "noise": table(self.noise)}
+               "controller": ctrl, "simulation": table(self.simulation), "actuator": table(self.actuator),
+               "noise": table(self.noise)}
         dist = []
         for d in self.disturbance:
             row = {k: v for k, v in table(d).items() if not (k == "file" and not v)}
@@ -79,7 +81,8 @@ def paper_defaults() -> dict:
         "initial": {},
         "reference": table(Reference()),
         "controller": {**table(ControllerConfig()), "model": {}},
-        "simulation": table(Simulation()),
+        "simulation": {k: v for k, v in table(Simulation()).items() if v is not None},
+        "actuator": table(Actuator()),
         "noise": table(Noise()),
         "disturbance": [],
     }
@@ -98,24 +101,30 @@ def read_toml(path: Path, what: str) -> dict:
         raise ScenarioError(f"{what} {path}: not valid TOML ({type(e).__name__}: {e})")
 
 
-def load_scenario(path: str | Path | None = None, overrides: dict[str, Any] | None = None, **flags) -> Scenario:
+def load_scenario(path: str | Path | None = None, overrides: dict[str, Any] | None = None, *,
+                  tables: dict | None = None, source: str | None = None, **flags) -> Scenario:
     """Resolve a scenario: paper defaults, then the file at ``path``, then ``overrides`` and ``flags``.
 
     ``overrides`` maps dotted keys to values, e.g. ``{"controller.W": 3000.0}``.
     ``flags`` are the CLI's named options: ``step``, ``stop``, ``backend``, ``open_loop``
-    (``None`` means not given).
+    (``None`` means not given). ``tables`` is a scenario given as TOML tables in place of
+    the file (:func:`cosim.run`); file names in it are relative to the current folder.
+    ``source`` names the scenario in ``scenario.toml`` (default: the path, or "paper defaults").
     """
     data = paper_defaults()
     problems: list[str] = []
-    source = "paper defaults"
+    label = "paper defaults"
     if path is not None:
         path = Path(path)
-        source = str(path)
+        label = str(path)
         merge(data, read_toml(path, "scenario file"), problems, base_dir=path.parent)
+    elif tables is not None:
+        label = "scenario tables"
+        merge(data, tables, problems, base_dir=Path.cwd())
     for key, value in (overrides or {}).items():
         keys = key.split(".")
         if keys[0] == "disturbance":
-            problems.append(f"--set {key}: disturbances are set in the scenario file, not with --set")
+            _override_disturbance(data, key, keys, value, problems)
             continue
         node = cur = {}
         for k in keys[:-1]:
@@ -127,7 +136,25 @@ def load_scenario(path: str | Path | None = None, overrides: dict[str, Any] | No
             merge(data, {"simulation": {name: flags[name]}}, problems, base_dir=Path.cwd())
     if problems:
         raise ScenarioError(problems)
-    return _resolve(data, source)
+    return _resolve(data, label if source is None else source)
+
+
+def _override_disturbance(data: dict, key: str, keys: list, value, problems: list) -> None:
+    """``disturbance.<i>.<field> = value``: one field of the scenario's ``i``-th ``[[disturbance]]`` (from 0).
+
+    Disturbances themselves are added in the scenario file; an override changes one that is
+    there (a sweep varies the mass, amplitude or start of a force this way).
+    """
+    rows = data["disturbance"]
+    if len(keys) != 3 or not keys[1].isdigit() or int(keys[1]) >= len(rows):
+        problems.append(f"--set {key}: expected disturbance.<i>.<key> with i one of the scenario's "
+                        f"{len(rows)} [[disturbance]] tables (from 0); disturbances are added in the scenario file")
+        return
+    checked = check_table(f"disturbance[{keys[1]}]", {keys[2]: value}, DISTURBANCE_SCHEMA, problems)
+    if checked:
+        if "file" in checked:
+            checked["file"] = str((Path.cwd() / checked["file"]).resolve())
+        rows[int(keys[1])].update(checked)
 
 
 def _resolve(data: dict, source: str) -> Scenario:
@@ -135,7 +162,8 @@ def _resolve(data: dict, source: str) -> Scenario:
     problems = []
     sim = Simulation(**data["simulation"])
     init, n = data["initial"], data["plant"]["n"]
-    problems += time_grid_problems(sim)
+    grid = time_grid_problems(sim)
+    problems += grid
     model_given = data["controller"].pop("model")
     # where each of the controller's model values was set, to name it in a message
     model_keys = {k: (f"controller.model.{k}" if k in model_given else f"plant.{k}") for k in MODEL_KEYS}
@@ -150,6 +178,8 @@ def _resolve(data: dict, source: str) -> Scenario:
         elif d.get("kind") == "csv" and not Path(d["file"]).is_file():
             problems.append(f"disturbance[{i}].file must be an existing CSV file, got {d['file']!r}")
     problems += REGISTRY[sim.backend].limits(sim)
+    sim, found = resolve_input_delay(sim, grid_ok=not grid)
+    problems += found
     if problems:
         raise ScenarioError(problems)
 
@@ -157,10 +187,13 @@ def _resolve(data: dict, source: str) -> Scenario:
     reference = Reference(data["reference"]["F0"], tuple(tuple(s) for s in data["reference"]["segments"]))
     initial = _initial(init, plant, reference, sim)
     ctrl = data["controller"]
+    # the robust variant's filter is built for the scenario's measurement noise unless told otherwise
+    if ctrl.get("robust") is True and ctrl.get("robust_noise") is None:
+        ctrl["robust_noise"] = float(data["noise"]["std"])
     controller = ControllerConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in ctrl.items()})
     model = CableParams(n=n, c=0.0, **{k: model_given.get(k, getattr(plant, k)) for k in MODEL_KEYS})
     scenario = Scenario(plant=plant, model=model, initial=initial, reference=reference, controller=controller,
-                        simulation=sim, noise=Noise(**data["noise"]),
+                        simulation=sim, actuator=Actuator(**data["actuator"]), noise=Noise(**data["noise"]),
                         disturbance=tuple(Disturbance(**d) for d in data["disturbance"]), source=source)
     problems = number_problems(scenario, model_keys)
     if problems:

@@ -1,27 +1,31 @@
 """The scenario schema: every key of a scenario file, its type and its range, checked one way.
 
-The defaults are those of the typed sections the keys fill (:mod:`cosim.sections`,
+Each key is a :class:`Field`: the :class:`controller.checks.Rule` its value must meet (the
+rules the controller checks its own settings with) and the type its section holds. The
+defaults are those of the typed sections the keys fill (:mod:`cosim.sections`,
 :class:`plant_fmu.cable_model.CableParams`, :class:`controller.ControllerConfig`). A
 failed check is one line naming the key, the value and what is allowed::
 
-    plant.k must be > 0, got -1.0
+    plant.k must be finite and > 0, got -1.0
+
+The sweep spec's tables (:mod:`cosim.study.spec`) are checked by the same :func:`check_table`.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
+
+from controller.checks import (COUNT, FLAG, NON_NEGATIVE, NUMBER, NUMBER_OR_INF, NUMBERS, POSITIVE, TEXT, Rule,
+                               above, at_least, integer, is_finite, one_of)
 
 from .backends import BACKEND_NAMES
 
 # the largest number of masses N a plant (and its FMU) may have
 MAX_MASSES = 40
 DISTURBANCE_KINDS = ("step", "sine", "csv")
-
-
-def is_number(v) -> bool:
-    """A number that is not a bool."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def as_float(v) -> float:
@@ -32,158 +36,169 @@ def as_float(v) -> float:
         return math.inf if v > 0 else -math.inf
 
 
-def is_finite(v) -> bool:
-    """A number (not a bool) that is a finite float64."""
-    return is_number(v) and math.isfinite(as_float(v))
-
-
+@dataclass(frozen=True)
 class Field:
-    """One key's type (``kind``) and range (``ok``, described by ``allowed``)."""
+    """One key: the rule its value must meet, how the section holds it, and whether it must be given."""
 
-    def __init__(self, kind, allowed="", ok=lambda v: True, inf_ok=False):
-        self.kind, self.allowed, self.ok, self.inf_ok = kind, allowed, ok, inf_ok
+    rule: Rule
+    convert: Callable = lambda v: v
+    required: bool = False
 
-    def check(self, value):
-        """What ``value`` must be (the text after "must be"), or None if it passes."""
-        if self.kind is float:
-            what = "a number or inf" if self.inf_ok else "a number"
-            if not is_number(value):
-                return f"{what}{self._and()}"
-            value = as_float(value)
-            if math.isnan(value) or (math.isinf(value) and not (self.inf_ok and value > 0)):
-                return f"{what if self.inf_ok else 'a finite number'}{self._and()}"
-        elif self.kind is int:
-            if isinstance(value, bool) or not isinstance(value, int):
-                return f"an integer{self._and()}"
-        elif self.kind is bool:
-            if not isinstance(value, bool):
-                return "true or false"
-        elif self.kind is str:
-            if not isinstance(value, str):
-                return f"a string{self._and()}"
-        elif self.kind is list:
-            if not (isinstance(value, list) and all(is_finite(v) for v in value)):
-                return f"a list of finite numbers{self._and()}"
-        if not self.ok(value):
-            return self.allowed
-        return None
-
-    def convert(self, value):
-        """The checked value as the section holds it (numbers as float)."""
-        return as_float(value) if self.kind is float else value
-
-    def _and(self):
-        return f", {self.allowed}" if self.allowed else ""
+    def problems(self, name: str, value) -> list[str]:
+        """``"<name> must be <allowed>, got <value>"`` if ``value`` breaks the rule (else nothing)."""
+        msg = self.rule.problem(name, value)
+        return [] if msg is None else [msg]
 
 
-def num(allowed="", ok=lambda v: True, inf_ok=False) -> Field:
-    return Field(float, allowed, ok, inf_ok)
+def number(rule: Rule = NUMBER, required: bool = False) -> Field:
+    """A number the section holds as a float."""
+    return Field(rule, as_float, required)
 
 
-def choice(*options) -> Field:
-    return Field(str, "one of " + ", ".join(f'"{o}"' for o in options), lambda v: v in options)
+def field_of(rule: Rule, required: bool = False) -> Field:
+    """A value held as given (an integer, a string, a flag, a list)."""
+    return Field(rule, required=required)
 
 
-class Segments(Field):
-    """``reference.segments``: ``[t_start, t_end, F_end]`` triples in time order."""
+def _strings(v) -> bool:
+    return isinstance(v, list) and len(v) > 0 and all(isinstance(x, str) for x in v)
 
-    def __init__(self):
-        super().__init__(object, "a list of [t_start, t_end, F_end] triples with t_start < t_end, in time order")
 
-    def check(self, value):
-        if not isinstance(value, list):
-            return self.allowed
-        last = -math.inf
-        for seg in value:
-            if not (isinstance(seg, list) and len(seg) == 3 and all(is_finite(v) for v in seg)):
-                return self.allowed
-            if not (seg[0] < seg[1] and seg[0] >= last):
-                return self.allowed
-            last = seg[1]
-        return None
+@dataclass(frozen=True)
+class Names(Field):
+    """A non-empty list of distinct names, each meeting ``item``; a bad name is named by its index."""
+
+    item: Rule = NUMBER
+
+    def problems(self, name: str, value) -> list[str]:
+        found = super().problems(name, value)
+        if found:
+            return found
+        found = [msg for i, v in enumerate(value) if (msg := self.item.problem(f"{name}[{i}]", v)) is not None]
+        if len(set(value)) != len(value):
+            found.append(f"{name} must list each name once, got {value!r}")
+        return found
+
+
+def names(options: tuple, what: str) -> Names:
+    """A non-empty list of distinct ``what``, each one of ``options``, held as a tuple."""
+    return Names(Rule(f"a non-empty list of {what}", _strings), tuple, item=one_of(tuple(options)))
+
+
+def _segments_ok(value) -> bool:
+    """``[t_start, t_end, F_end]`` triples of finite numbers, each move after the last."""
+    if not isinstance(value, list):
+        return False
+    last = -math.inf
+    for seg in value:
+        if not (isinstance(seg, list) and len(seg) == 3 and all(is_finite(v) for v in seg)):
+            return False
+        if not (seg[0] < seg[1] and seg[0] >= last):
+            return False
+        last = seg[1]
+    return True
+
+
+SEGMENTS = Rule("a list of [t_start, t_end, F_end] triples with t_start < t_end, in time order", _segments_ok)
+# a file name given in a TOML file: a string the OS can open
+PATH = Rule("a path (a string without NUL characters)", lambda v: isinstance(v, str) and "\x00" not in v)
 
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "plant": {
-        "n": Field(int, f">= 1 and <= {MAX_MASSES}", lambda v: 1 <= v <= MAX_MASSES),
-        "m_c": num("> 0", lambda v: v > 0),
-        "k": num("> 0", lambda v: v > 0),
-        "g": num(),
-        "c": num(">= 0", lambda v: v >= 0),
+        "n": field_of(integer(1, MAX_MASSES)),
+        "m_c": number(POSITIVE),
+        "k": number(POSITIVE),
+        "g": number(),
+        "c": number(NON_NEGATIVE),
     },
     "initial": {
-        "y": Field(list, "one position per mass [m]"),
-        "v": Field(list, "one velocity per mass [m/s]"),
-        "u": num(),
+        "y": field_of(Rule("a list of finite numbers, one position per mass [m]", NUMBERS.ok)),
+        "v": field_of(Rule("a list of finite numbers, one velocity per mass [m/s]", NUMBERS.ok)),
+        "u": number(),
     },
     "reference": {
-        "F0": num(),
-        "segments": Segments(),
+        "F0": number(),
+        "segments": field_of(SEGMENTS),
     },
     "simulation": {
-        "start": num(),
-        "stop": num("> start", lambda v: True),
-        "step": num("> 0", lambda v: v > 0),
-        "backend": choice(*BACKEND_NAMES),
-        "open_loop": Field(bool),
+        "start": number(),
+        "stop": number(),   # > start: cosim.probe.time_grid_problems
+        "step": number(POSITIVE),
+        "backend": field_of(one_of(BACKEND_NAMES)),
+        "open_loop": field_of(FLAG),
+        "input_delay": field_of(integer(0, unit="steps")),
+    },
+    "actuator": {
+        "u_max": number(above(0.0, "N", inf_ok=True)),
+        "du_max": number(above(0.0, "N/s", inf_ok=True)),
     },
     "noise": {
-        "std": num(">= 0 [m]", lambda v: v >= 0),
-        "seed": Field(int, ">= 0", lambda v: v >= 0),
+        "std": number(at_least(0.0, "m")),
+        "seed": field_of(COUNT),
     },
 }
 # the controller's model of the plant ([controller.model]): the plant's values unless given
 MODEL_KEYS = {k: SCHEMA["plant"][k] for k in ("m_c", "k", "g")}
 DISTURBANCE_SCHEMA = {
-    "kind": choice(*DISTURBANCE_KINDS),
-    "mass": Field(int, ">= 1 and <= plant.n", lambda v: v >= 1),
-    "amplitude": num(),
-    "start": num(),
-    "stop": num(inf_ok=True),
-    "frequency": num("> 0 [Hz]", lambda v: v > 0),
-    "phase": num(),
-    "file": Field(str, "a CSV file with columns time, force"),
+    "kind": field_of(one_of(DISTURBANCE_KINDS)),
+    "mass": field_of(Rule("an integer >= 1 and <= plant.n", integer(1).ok)),
+    "amplitude": number(),
+    "start": number(),
+    "stop": number(NUMBER_OR_INF),
+    "frequency": number(above(0.0, "Hz")),
+    "phase": number(),
+    "file": field_of(Rule("a path (without NUL characters) of a CSV file with columns time, force", PATH.ok)),
 }
 
 
-def controller_fields() -> dict[str, Field]:
-    """The type of each :class:`controller.ControllerConfig` field, from its default.
+def _controller_field(f: dataclasses.Field) -> Field:
+    """A :class:`controller.ControllerConfig` field's rule (``metadata["rule"]``), else its type, from its default.
 
-    Ranges are the config's own (:meth:`ControllerConfig.problems`).
+    A rule that only applies with some other setting (``shaped_only``) is left to
+    :meth:`ControllerConfig.problems`, as are the rules that tie fields together.
     """
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    rule = f.metadata.get("rule")
+    if rule is None or f.metadata.get("shaped_only"):
+        if isinstance(default, bool):
+            rule = FLAG
+        elif isinstance(default, str):
+            rule = TEXT
+        elif isinstance(default, (tuple, list)):
+            rule = NUMBERS
+        else:  # a number, or None: an optional number (e.g. mu_r, absent from TOML when unset)
+            rule = NUMBER
+    # a float setting is held as a float, also when the file gives an integer
+    return number(rule) if default is None or isinstance(default, float) else field_of(rule)
+
+
+def controller_fields() -> dict[str, Field]:
+    """Every :class:`controller.ControllerConfig` field as a :class:`Field`."""
     from controller import ControllerConfig
 
-    out = {}
-    for f in dataclasses.fields(ControllerConfig):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        if default is None:  # optional number, e.g. mu_r (absent from TOML when unset)
-            out[f.name] = num()
-        elif isinstance(default, bool):
-            out[f.name] = Field(bool)
-        elif isinstance(default, (int, float)):
-            out[f.name] = num()
-        elif isinstance(default, str):
-            out[f.name] = Field(str)
-        elif isinstance(default, (tuple, list)):
-            out[f.name] = Field(list)
-        else:  # pragma: no cover - a new field type
-            out[f.name] = Field(object)
-    return out
+    return {f.name: _controller_field(f) for f in dataclasses.fields(ControllerConfig)}
 
 
 def check_table(name: str, table, schema: dict, problems: list) -> dict | None:
-    """The checked, converted entries of ``table``; each bad one is appended to ``problems``."""
+    """The checked, converted entries of ``table``; each bad or missing one is appended to ``problems``.
+
+    ``None`` (and one problem) if ``table`` is not a table.
+    """
     if not isinstance(table, dict):
         problems.append(f"{name}: expected a table, got {table!r}")
         return None
     out = {}
+    for key, field in schema.items():
+        if isinstance(field, Field) and field.required and key not in table:  # (a sub-table is a dict)
+            problems.append(f"{name}.{key} must be {field.rule.want}, got nothing")
     for key, value in table.items():
         if key not in schema:
             problems.append(f"{name}.{key}: unknown key; allowed: {', '.join(schema)}")
             continue
-        err = schema[key].check(value)
-        if err:
-            problems.append(f"{name}.{key} must be {err}, got {value!r}")
+        found = schema[key].problems(f"{name}.{key}", value)
+        if found:
+            problems += found
             continue
         out[key] = schema[key].convert(value)
     return out
@@ -222,9 +237,7 @@ def _merge_disturbances(data, table, problems, base_dir):
         return
     for i, row in enumerate(table):
         d = check_table(f"disturbance[{i}]", row, DISTURBANCE_SCHEMA, problems)
-        if d is not None and "\x00" in d.get("file", ""):
-            problems.append(f"disturbance[{i}].file must be a path without NUL characters, got {d['file']!r}")
-        elif d is not None:
+        if d is not None:
             if "file" in d:
                 d["file"] = str((base_dir / d["file"]).resolve())
             data["disturbance"].append(d)

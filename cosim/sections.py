@@ -12,13 +12,19 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Simulation:
-    """The time grid ``t_n = start + n step`` up to ``stop`` [s], and how the plant is stepped."""
+    """The time grid ``t_n = start + n step`` up to ``stop`` [s], and how the plant is stepped.
+
+    ``input_delay = d`` steps: the plant holds ``u_applied[n] = u_act[n - d]`` over
+    ``[t_n, t_n+1)``, ``initial.u`` for ``n < d`` (:func:`cosim.master.run_loop`). ``None``
+    (not given) resolves to the backend's own delay (``BackendInfo.input_delay``).
+    """
 
     start: float = 0.0
     stop: float = 10.0
     step: float = 1e-3
     backend: str = "fmpy"
     open_loop: bool = False
+    input_delay: int | None = None
 
     @property
     def steps(self) -> int:
@@ -40,6 +46,22 @@ class Reference:
 
     F0: float = 6.0
     segments: tuple = ((1.0, 4.0, 2.0), (5.0, 8.0, 6.0))
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Between controller and plant: rate limit ``du_max`` [N/s], then saturation ``u_max`` [N].
+
+    ``inf`` (the default) is no limit; the formula is :class:`controller.Actuator`'s.
+    """
+
+    u_max: float = math.inf
+    du_max: float = math.inf
+
+    @property
+    def limits(self) -> bool:
+        """Whether any limit is finite."""
+        return math.isfinite(self.u_max) or math.isfinite(self.du_max)
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,10 @@ also replaces pythonfmu's time-and-MAC GUID by one derived from the content, set
 ``version`` and ``generationTool``, and adds ``documentation/index.html`` and
 ``model.png`` (:mod:`plant_fmu.docs_page`). The FMI cross-check files written beside
 the FMU come from :mod:`plant_fmu.cross_check`.
+
+The steps that are not the plant's own (:func:`pythonfmu_build`, :func:`finish_fmu`,
+:func:`complete_model_description` with the model's units and initial dependencies,
+:func:`content_guid`) also build the controller FMU (:mod:`controller_fmu.build`).
 """
 from __future__ import annotations
 
@@ -31,7 +35,7 @@ log = logging.getLogger(__name__)
 HERE = Path(__file__).parent
 MODEL_NAME = "CableFmu"
 # what the FMU's model imports (no numpy), and pythonfmu's entry module, which names its class
-SOURCES = ("cable_core.py", "cable_fmu.py", "cable_slave.py")
+SOURCES = ("cable_core.py", "cable_fmu.py", "fmi_modes.py", "cable_slave.py")
 
 # unit name -> SI base-unit exponents (FMI 2.0, section 2.2.2)
 UNITS = {
@@ -85,8 +89,6 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
     ``CableFmu_in.csv``, ``CableFmu_ref.csv``, ``CableFmu_ref.opt`` and
     ``ReadMe.txt`` are written beside it (:func:`plant_fmu.cross_check.write_cross_check`).
     """
-    from pythonfmu import FmuBuilder
-
     if not isinstance(n_masses, int) or n_masses < 1:
         raise ValueError(f"n_masses must be an integer >= 1, got {n_masses!r}")
     out_dir = Path(out_dir)
@@ -98,37 +100,62 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
         for name in SOURCES:
             shutil.copy2(HERE / name, src / name)
         (src / "cable_config.json").write_text(json.dumps({"n_masses": n_masses}))
-        saved_path = list(sys.path)
-        try:
-            raw = FmuBuilder.build_FMU(
-                src / "cable_slave.py", dest=tmp / "raw",
-                project_files=[src / "cable_fmu.py", src / "cable_core.py", src / "cable_config.json"],
-                canGetAndSetFMUstate=True, canSerializeFMUstate=True, needsExecutionTool=light,
-            )
-        finally:
-            # pythonfmu imports the sources from the temporary folder: forget them
-            sys.path[:] = saved_path
-            for name in SOURCES:
-                sys.modules.pop(name[:-3], None)
-        final = tmp / f"{MODEL_NAME}.fmu"
-        _rewrite(Path(raw), final, source_digest(n_masses, light), light)
-        dest = out_dir / f"{MODEL_NAME}.fmu"
-        part = out_dir / f".{MODEL_NAME}.fmu.part"
-        shutil.copy2(final, part)
-        os.replace(part, dest)
+        raw = pythonfmu_build(src / "cable_slave.py", tmp / "raw",
+                              [src / "cable_fmu.py", src / "cable_core.py", src / "fmi_modes.py",
+                               src / "cable_config.json"],
+                              [name[:-3] for name in SOURCES], canGetAndSetFMUstate=True,
+                              canSerializeFMUstate=True, needsExecutionTool=light)
+        dest = finish_fmu(raw, out_dir, MODEL_NAME, source_digest(n_masses, light), light,
+                          complete_model_description)
     if cross_check:
         write_cross_check(out_dir, n_masses, MODEL_NAME)
     return dest
 
 
-def _rewrite(raw: Path, dest: Path, sources: str, light: bool = False) -> None:
+def pythonfmu_build(script: Path, dest: Path, project_files: list, modules: list[str], **options) -> Path:
+    """pythonfmu's FMU of the entry module ``script`` with ``project_files`` (files or folders).
+
+    pythonfmu imports the sources from their temporary folder: ``sys.path`` is restored and the
+    ``modules`` it imported (top-level names) are forgotten afterwards.
+    """
+    from pythonfmu import FmuBuilder
+
+    saved_path = list(sys.path)
+    try:
+        return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files, **options))
+    finally:
+        sys.path[:] = saved_path
+        for name in modules:
+            sys.modules.pop(name, None)
+
+
+def finish_fmu(raw: Path, out_dir: Path, model_name: str, sources: str, light: bool, complete,
+               packages: tuple[str, ...] = (), documented: bool = True) -> Path:
+    """Turn pythonfmu's ``raw`` FMU into ``out_dir/<model_name>.fmu`` and return its path.
+
+    ``complete(xml, sources) -> xml`` completes the modelDescription; the launcher and the
+    runtime (with the third-party ``packages`` the model may import) go in, and, if
+    ``documented``, the documentation page. The FMU is written to a temporary name and renamed,
+    so that a reader never sees a half-written file.
+    """
+    final = Path(raw).parent / f".{model_name}.final.fmu"
+    _rewrite(Path(raw), final, sources, light, model_name, complete, packages, documented)
+    dest = Path(out_dir) / f"{model_name}.fmu"
+    part = Path(out_dir) / f".{model_name}.fmu.part"
+    shutil.copy2(final, part)
+    os.replace(part, dest)
+    return dest
+
+
+def _rewrite(raw: Path, dest: Path, sources: str, light: bool, model_name: str, complete,
+             packages: tuple[str, ...], documented: bool) -> None:
     from . import docs_page, launcher
 
     with zipfile.ZipFile(raw) as zin:
-        md = complete_model_description(zin.read("modelDescription.xml"), sources)
+        md = complete(zin.read("modelDescription.xml"), sources)
         entries = {i.filename: zin.read(i.filename) for i in zin.infolist() if not i.is_dir()}
     entries["modelDescription.xml"] = md
-    launcher.install(entries, MODEL_NAME, light=light)
+    launcher.install(entries, model_name, light=light, packages=packages)
     if not light and not launcher.is_self_contained(entries):
         # the runtime could not be bundled (install said why): the FMU needs an installed Python,
         # and gets the GUID of that modelDescription, in its record too
@@ -140,7 +167,8 @@ def _rewrite(raw: Path, dest: Path, sources: str, light: bool = False) -> None:
         record = f"resources/{launcher.RECORD_FILE}"
         entries[record] = entries[record].replace(f"guid={old}\n".encode(), f"guid={new}\n".encode())
     # documentation/index.html and model.png, from the final modelDescription
-    entries.update(docs_page.documentation(entries["modelDescription.xml"], launcher.host_requirements(entries)))
+    if documented:
+        entries.update(docs_page.documentation(entries["modelDescription.xml"], launcher.host_requirements(entries)))
     with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):
             zout.writestr(_zip_info(name), entries[name])
@@ -156,13 +184,22 @@ def _zip_info(name: str) -> zipfile.ZipInfo:
     return info
 
 
-def complete_model_description(xml: bytes, sources: str = "") -> bytes:
+def complete_model_description(xml: bytes, sources: str = "", units: dict | None = None, unit_of=None,
+                               initial_dependencies=None) -> bytes:
     """Complete pythonfmu's XML: units, output dependencies, InitialUnknowns, version and GUID.
 
     ``version`` is the package version and ``generationTool`` names this project and
     pythonfmu. The GUID is :func:`content_guid` of ``sources`` (:func:`source_digest`) and
-    of the completed XML, not pythonfmu's time-and-MAC ``uuid1``.
+    of the completed XML, not pythonfmu's time-and-MAC ``uuid1``. By default the units and
+    dependencies are the plant's: :data:`UNITS`, each Real variable's unit from its name, and
+    each output's initial value depending on its ``<name>_start``; another model passes
+    ``units`` (name -> SI exponents), ``unit_of(name)`` ('' for none) and
+    ``initial_dependencies(name)`` (the names an output's initial value depends on).
+    Infinite start values are written as ``INF`` (xs:double), not Python's ``inf``.
     """
+    units = UNITS if units is None else units
+    unit_of = unit_of or _unit_of
+    initial_dependencies = initial_dependencies or (lambda name: [name + "_start"])
     import pythonfmu
 
     root = ET.fromstring(xml)
@@ -173,15 +210,20 @@ def complete_model_description(xml: bytes, sources: str = "") -> bytes:
     index = {sv.get("name"): i + 1 for i, sv in enumerate(variables)}
 
     # UnitDefinitions go right after CoSimulation (schema order)
-    units = ET.Element("UnitDefinitions")
-    for name, exponents in UNITS.items():
-        unit = ET.SubElement(units, "Unit", name=name)
+    definitions = ET.Element("UnitDefinitions")
+    for name, exponents in units.items():
+        unit = ET.SubElement(definitions, "Unit", name=name)
         ET.SubElement(unit, "BaseUnit", {k: str(v) for k, v in exponents.items()})
-    root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
+    root.insert(list(root).index(root.find("CoSimulation")) + 1, definitions)
 
     for sv in variables:
         real = sv.find("Real")
-        real.set("unit", _unit_of(sv.get("name")))
+        if real is None:
+            continue
+        if unit_of(sv.get("name")):
+            real.set("unit", unit_of(sv.get("name")))
+        if real.get("start") in ("inf", "-inf"):
+            real.set("start", real.get("start").upper())
     structure = root.find("ModelStructure")
     for child in list(structure):
         structure.remove(child)
@@ -192,9 +234,9 @@ def complete_model_description(xml: bytes, sources: str = "") -> bytes:
             continue
         # co-simulation outputs depend on the state only: no direct feedthrough of u
         ET.SubElement(outputs, "Unknown", index=str(index[sv.get("name")]), dependencies="")
-        start = index[sv.get("name") + "_start"]
-        ET.SubElement(initial, "Unknown", index=str(index[sv.get("name")]),
-                      dependencies=str(start), dependenciesKind="dependent")
+        known = [str(index[name]) for name in initial_dependencies(sv.get("name"))]
+        ET.SubElement(initial, "Unknown", index=str(index[sv.get("name")]), dependencies=" ".join(known),
+                      dependenciesKind=" ".join(["dependent"] * len(known)))
     ET.indent(root)
     root.set("guid", content_guid(root, sources))
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)

@@ -280,14 +280,22 @@ def expm(M: list[list[float]]) -> list[list[float]]:
 
 
 def step_key(h: float) -> float:
-    """The step size a propagator is computed for: ``h`` rounded to 12 significant digits.
+    """The step size a propagator is computed for: the shortest decimal within ``5e-12`` of ``h``.
 
     Masters that compute ``h`` as a difference of times in seconds (libcosim counts
-    nanoseconds) pass values that differ from ``1e-3`` by an ulp or two, and each such
-    value would otherwise get its own, bitwise different, propagator. The rounding
-    moves the state by less than ``1e-12`` of one step's change.
+    nanoseconds) pass values that differ from ``1e-3`` by an ulp or two, either side, and
+    each such value would otherwise get its own, bitwise different, propagator. ``h``
+    rounded to 12 significant digits is always within ``5e-12`` of it (relative), so the
+    key is the first of the roundings to 1, 2, ..., 12 digits that is: ``1e-3 - 8.9e-16``
+    gives ``1e-3``, as ``1e-3 + 8.9e-16`` does (a plain 12-digit rounding gives
+    ``9.99999999999e-4`` for the first). The key moves the state by less than ``5e-12`` of
+    one step's change. It is computed once per new ``h`` (the callers cache per ``h``).
     """
-    return float(f"{h:.12g}")
+    for digits in range(1, 13):
+        key = float(f"{h:.{digits}g}")
+        if abs(key - h) <= 5e-12 * abs(h):
+            return key
+    return key  # not finite (nan, inf): as it is
 
 
 def propagator(p: CableParams, h: float) -> list[float]:

@@ -33,38 +33,13 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cable_core import CableParams, ROWS, WIDTH, equilibrium, propagator, step_into, step_key
+# the call-order table (FMI 2.0.4, section 4.2.4), shared with the controller FMU
+from fmi_modes import (ALL_MODES, ALLOWED, ERROR, INITIALIZATION, INPUT_MODES, INSTANTIATED,  # noqa: F401
+                       MODE_NAMES, PARAMETER_MODES, STEPPING, TERMINATED)
 
 CONFIG_FILE = "cable_config.json"
 # a master's t0 + n*h and our t + h may differ by rounding only
 TIME_TOLERANCE = 1e-9
-
-# -- the call-order table -------------------------------------------------------------------
-# state-machine modes (FMI 2.0 co-simulation, section 4.2.4); a refused call keeps the mode
-INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED, ERROR = range(5)
-MODE_NAMES = ("instantiated", "initialization mode", "step mode", "terminated", "error")
-ALL_MODES = frozenset(range(5))
-# where inputs and fixed parameters may be set (FMI 2.0.4, section 2.2.7: variability "fixed")
-INPUT_MODES = frozenset({INSTANTIATED, INITIALIZATION, STEPPING})
-PARAMETER_MODES = frozenset({INSTANTIATED, INITIALIZATION})
-# FMI call -> the modes in which it reaches the model. fmi2GetReal is also allowed when just
-# instantiated (the standard's table does not list it), so that start values can be read.
-ALLOWED = {
-    "fmi2SetupExperiment": frozenset({INSTANTIATED}),
-    "fmi2EnterInitializationMode": frozenset({INSTANTIATED}),
-    "fmi2ExitInitializationMode": frozenset({INITIALIZATION}),
-    "fmi2DoStep": frozenset({STEPPING}),
-    "fmi2Terminate": frozenset({STEPPING}),
-    "fmi2GetReal": ALL_MODES,
-    "fmi2GetInteger": ALL_MODES,
-    "fmi2GetBoolean": ALL_MODES,
-    "fmi2GetString": ALL_MODES,
-    "fmi2SetReal": INPUT_MODES,
-    "fmi2SetInteger": INPUT_MODES,
-    "fmi2SetBoolean": INPUT_MODES,
-    "fmi2SetString": INPUT_MODES,
-    "fmi2GetFMUstate": ALL_MODES,
-    "fmi2SetFMUstate": ALL_MODES,
-}
 
 # -- the descriptor: one bytearray, laid out as plant_fmu/launcher/launcher.h reads it ---------
 MAGIC, VERSION = 0x314C4243, 1  # "CBL1"

@@ -105,7 +105,7 @@ class ZohStepper:
     ``z = [x, u, d, 1]``.
 
     The cache is bounded, so that a master with changing steps cannot grow it without
-    limit. It is keyed by :func:`cable_core.step_key` (``h`` to 12 significant digits,
+    limit. It is keyed by :func:`cable_core.step_key` (the shortest decimal within 5e-12 of ``h``,
     see there why) and by ``h`` itself, so a repeated ``h`` costs one lookup.
     """
 

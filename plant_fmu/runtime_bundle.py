@@ -7,7 +7,12 @@ gets the interpreter from the FMU itself. :func:`add_runtime` puts into the FMU
 - the standard-library modules the model imports, compiled, in one stored zip:
   ``binaries/linux64/python3.11/stdlib.zip``;
 - the extension modules among them whose libraries are glibc's own:
-  ``binaries/linux64/python3.11/lib-dynload/``.
+  ``binaries/linux64/python3.11/lib-dynload/``;
+- only when the build names them (``packages``, e.g. the controller FMU's numpy): whole
+  third-party packages, compiled and pruned (no tests, f2py, headers, stubs), with the
+  libraries their wheel vendors (``numpy.libs``: OpenBLAS, libgfortran, libquadmath) and
+  those libraries' own needs beyond glibc and the C++ runtime (libz):
+  ``binaries/linux64/python3.11/site-packages/``.
 
 Which modules the model imports is measured, not guessed: :func:`import_closure` runs
 the FMU's own ``resources/`` in a child ``python -I -S`` that instantiates the slave and
@@ -35,7 +40,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["BundleError", "Runtime", "add_runtime", "import_closure", "check_bundle", "shared_libpython",
+__all__ = ["BundleError", "Runtime", "add_runtime", "package_dir", "import_closure", "check_bundle", "shared_libpython",
            "runtime_layout", "needed_libraries", "needed_versions", "host_floor", "describe_floor",
            "unshippable_extensions", "PLATFORM_DIR"]
 
@@ -51,6 +56,12 @@ CHILD_MODULES = frozenset({"__main__"})
 # Fmi2Slave calls uuid.uuid1(), whose getnode() would run `ip link`; without subprocess it
 # takes a random node, as RFC 4122 allows.)
 NOT_SHIPPED = {"subprocess": "an FMU does not start programs in its host's process"}
+# libraries a host has wherever pythonfmu's wrapper loads (it needs them itself): a shipped
+# third-party package may need them too
+CXX_RUNTIME = frozenset({"libstdc++.so.6", "libgcc_s.so.1"})
+# parts of a shipped third-party package that its model never imports
+PACKAGE_DROPPED_DIRS = frozenset({"tests", "testing", "f2py", "distutils", "include", "_pyinstaller",
+                                  "__pycache__"})
 
 
 class BundleError(RuntimeError):
@@ -68,6 +79,8 @@ class Runtime:
     modules: tuple[str, ...]
     extensions: tuple[str, ...]
     left_out: tuple[tuple[str, str], ...]
+    site: str = ""
+    packages: tuple[str, ...] = ()
 
 
 def shared_libpython() -> str:
@@ -96,25 +109,28 @@ def runtime_layout(libpython_name: str) -> dict[str, str]:
     """Zip paths of the bundled runtime: ``libpython``, ``home``, ``stdlib`` (the zip), ``dynload``."""
     home = f"{PLATFORM_DIR}/python{sys.version_info.major}.{sys.version_info.minor}"
     return {"libpython": f"{PLATFORM_DIR}/{libpython_name}", "home": home,
-            "stdlib": f"{home}/stdlib.zip", "dynload": f"{home}/lib-dynload"}
+            "stdlib": f"{home}/stdlib.zip", "dynload": f"{home}/lib-dynload", "site": f"{home}/site-packages"}
 
 
 # -- the import closure ------------------------------------------------------------------------
 
-# Run as `python -I -S -c DRIVER resources out blocked [path ...]`: instantiate the FMU's slave
-# as pythonfmu's wrapper does and make every kind of call, then write "name<TAB>file" per
+# Run as `python -I -S -c DRIVER resources out blocked only [path ...]`: instantiate the FMU's
+# slave as pythonfmu's wrapper does and make every kind of call, then write "name<TAB>file" per
 # module. `blocked` (comma-separated) are extension modules the FMU will not carry: they fail
-# to import here too, so the model takes the same fallbacks as inside the FMU. With paths,
-# sys.path is only resources and those paths (check_bundle). The driver imports nothing itself
-# beyond what interpreter start-up already holds.
+# to import here too, so the model takes the same fallbacks as inside the FMU. With `only` = 1,
+# sys.path is only resources and the paths (check_bundle); else the paths (the folders of the
+# third-party packages the build allows) come after the standard library. The driver imports
+# nothing itself beyond what interpreter start-up already holds.
 DRIVER = r'''
 import sys
-resources, out, blocked, paths = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+resources, out, blocked, only, paths = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4] == "1", sys.argv[5:]
 for name in filter(None, blocked.split(",")):
     sys.modules[name] = None
-if paths:
+if only:
     sys.path[:] = paths
     sys.path_importer_cache.clear()
+else:
+    sys.path.extend(paths)
 sys.path.insert(0, resources)
 with open(resources + "/slavemodule.txt") as f:
     module_name = f.readline().strip()
@@ -165,12 +181,16 @@ with open(out, "w") as f:
 '''
 
 
-def _run_driver(resources: Path, paths: list[str] | None = None) -> dict[str, str]:
-    """Module name -> file ('' for built-in ones) after the driver ran in a child interpreter."""
+def _run_driver(resources: Path, paths: list[str] | None = None, extra: list[str] | None = None) -> dict[str, str]:
+    """Module name -> file ('' for built-in ones) after the driver ran in a child interpreter.
+
+    ``paths``: sys.path is only these (and ``resources``); ``extra``: these follow the standard library.
+    """
     blocked = ",".join(sorted({**unshippable_extensions(), **NOT_SHIPPED}))
     with tempfile.TemporaryDirectory(prefix="fmu_closure_") as tmp:
         out = Path(tmp) / "modules.txt"
-        cmd = [sys.executable, "-I", "-S", "-c", DRIVER, str(resources), str(out), blocked, *(paths or [])]
+        cmd = [sys.executable, "-I", "-S", "-c", DRIVER, str(resources), str(out), blocked,
+               "1" if paths else "0", *(paths or extra or [])]
         try:
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp)
         except (OSError, subprocess.TimeoutExpired) as e:
@@ -209,22 +229,36 @@ def _needs_beyond(path: Path, allowed: frozenset[str]) -> str:
     return f"needs {', '.join(foreign)}" if foreign else ""
 
 
-def import_closure(resources: Path) -> dict[str, str]:
+def package_dir(name: str) -> Path:
+    """The folder of the build's third-party package ``name`` (e.g. numpy); :class:`BundleError` if absent."""
+    import importlib.util
+
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.submodule_search_locations:
+        raise BundleError(f"the FMU's model needs the package {name}, which the build's Python does not have")
+    return Path(list(spec.submodule_search_locations)[0]).resolve()
+
+
+def import_closure(resources: Path, packages: tuple[str, ...] = ()) -> dict[str, str]:
     """Module name -> file of every module the FMU's model (in ``resources``) needs.
 
     The slave runs in a child ``python -I -S`` (no site-packages, no user site, no
     environment), so a model that needs a package outside the standard library fails
-    here with its ``ImportError``.
+    here with its ``ImportError``; the folders of ``packages`` (third-party packages the
+    build allows) follow the standard library there, and with them everything else installed
+    beside them, which :func:`add_runtime` then refuses by name.
     """
-    return {name: file for name, file in _run_driver(Path(resources)).items() if name not in CHILD_MODULES}
+    extra = sorted({str(package_dir(p).parent) for p in packages})
+    return {name: file for name, file in _run_driver(Path(resources), extra=extra).items()
+            if name not in CHILD_MODULES}
 
 
-def check_bundle(resources: Path, stdlib_zip: Path, dynload: Path) -> None:
-    """Drive the slave again with only ``resources``, the stdlib zip and the extension folder on ``sys.path``.
+def check_bundle(resources: Path, stdlib_zip: Path, dynload: Path, site: Path | None = None) -> None:
+    """Drive the slave again with only ``resources``, the stdlib zip, the extension folder (and ``site``) on ``sys.path``.
 
     Raises :class:`BundleError` naming the first module that cannot be imported.
     """
-    _run_driver(Path(resources), [str(stdlib_zip), str(dynload)])
+    _run_driver(Path(resources), [str(stdlib_zip), str(dynload), *([str(site)] if site else [])])
 
 
 # -- what goes into the zip --------------------------------------------------------------------
@@ -234,21 +268,24 @@ def _stdlib_dirs() -> tuple[Path, Path]:
     return Path(paths["stdlib"]).resolve(), Path(paths["platstdlib"]).resolve() / "lib-dynload"
 
 
-def _classify(modules: dict[str, str], resources: Path) -> tuple[dict[str, Path], dict[str, Path]]:
+def _classify(modules: dict[str, str], resources: Path,
+              packages: tuple[str, ...] = ()) -> tuple[dict[str, Path], dict[str, Path]]:
     """Split the closure into pure-Python stdlib modules and extension modules (name -> file).
 
-    Built-in modules need nothing; the model's own files are in ``resources``. Anything
-    else outside the standard library is an error: the FMU ships only the standard library.
+    Built-in modules need nothing; the model's own files are in ``resources``, those of the
+    allowed third-party ``packages`` in their folders (shipped whole). Anything else outside the
+    standard library is an error: the FMU ships only the standard library and those packages.
     """
     stdlib, dynload = _stdlib_dirs()
     resources = resources.resolve()
+    allowed = [package_dir(p) for p in packages]
     pure, ext = {}, {}
     outside = []
     for name, file in sorted(modules.items()):
         if not file:
             continue
         path = Path(file).resolve()
-        if path.is_relative_to(resources):
+        if path.is_relative_to(resources) or any(path.is_relative_to(d) for d in allowed):
             continue
         if path.name.split(".")[0] not in (name.rpartition(".")[2], "__init__") or name.startswith("_frozen_importlib"):
             continue  # a module known under another name too (_frozen_importlib_external)
@@ -327,12 +364,15 @@ def __getattr__(name):
 """
 
 
-def add_runtime(entries: dict[str, bytes]) -> Runtime:
+def add_runtime(entries: dict[str, bytes], packages: tuple[str, ...] = ()) -> Runtime:
     """Put the Python runtime that the FMU's model needs into ``entries`` (zip path -> bytes).
 
+    ``packages`` are the third-party packages the model may import (e.g. ``("numpy",)``),
+    shipped whole (:func:`_package_files`); by default only the standard library.
+
     Raises :class:`BundleError` (and changes nothing) when the build's Python has no
-    shared libpython, when the model needs modules outside the standard library, or
-    when the bundle does not run the model.
+    shared libpython, when the model needs modules outside the standard library and
+    ``packages``, or when the bundle does not run the model.
     """
     libpython = shared_libpython()
     if not libpython:
@@ -349,7 +389,8 @@ def add_runtime(entries: dict[str, bytes]) -> Runtime:
             if name.startswith("resources/"):
                 (tmp / name).parent.mkdir(parents=True, exist_ok=True)
                 (tmp / name).write_bytes(data)
-        pure, ext = _classify(import_closure(resources), resources)
+        closure = import_closure(resources, packages)
+        pure, ext = _classify(closure, resources, packages)
         pure.update(_all_encodings())
         ext.update(_encoding_extensions())
         # the stdlib, compiled
@@ -367,6 +408,10 @@ def add_runtime(entries: dict[str, bytes]) -> Runtime:
             shipped.append(name)
         _strip(Path(libpython), tmp / soname)
         added[layout["libpython"]] = (tmp / soname).read_bytes()
+        # third-party packages, whole, with their wheels' libraries
+        for package in packages:
+            for rel, data in _package_files(package, allowed, tmp, closure).items():
+                added[f"{layout['site']}/{rel}"] = data
         # the model runs with nothing else
         (tmp / "stdlib.zip").write_bytes(added[layout["stdlib"]])
         dynload = tmp / "lib-dynload"
@@ -374,11 +419,78 @@ def add_runtime(entries: dict[str, bytes]) -> Runtime:
         for name, data in added.items():
             if name.startswith(layout["dynload"] + "/"):
                 (dynload / Path(name).name).write_bytes(data)
-        check_bundle(resources, tmp / "stdlib.zip", dynload)
+            elif name.startswith(layout["site"] + "/"):
+                (tmp / "site" / name[len(layout["site"]) + 1:]).parent.mkdir(parents=True, exist_ok=True)
+                (tmp / "site" / name[len(layout["site"]) + 1:]).write_bytes(data)
+        check_bundle(resources, tmp / "stdlib.zip", dynload, tmp / "site" if packages else None)
     entries.update(added)
     return Runtime(libpython=layout["libpython"], home=layout["home"], stdlib=layout["stdlib"],
                    dynload=layout["dynload"], modules=tuple(sorted(pure)), extensions=tuple(shipped),
-                   left_out=tuple(left_out))
+                   left_out=tuple(left_out), site=layout["site"] if packages else "", packages=tuple(packages))
+
+
+def _package_files(package: str, allowed: frozenset[str], tmp: Path, closure: dict[str, str]) -> dict[str, bytes]:
+    """The files of the third-party ``package`` the FMU carries (path below ``site-packages`` -> bytes).
+
+    Its top-level modules and the subpackages the model imports (``closure``: measured, as for
+    the standard library; numpy's ``random``, ``fft``, ``ma`` ... stay out when unused), whole,
+    but of the extension modules only those imported (not numpy's ``_simd`` or test modules).
+    Its modules compiled (sourceless ``.pyc`` beside where the ``.py`` was: the folder may be
+    read-only, nothing is compiled at run time), its extension modules and the libraries its
+    wheel vendors in ``<package>.libs`` as they are (a wheel's libraries are stripped already,
+    and stripping what auditwheel patched breaks its load commands); not its tests, f2py, headers, stubs (``.pyi``)
+    or anything else that is not code. A library one of those needs beyond glibc, libpython
+    and the C++ runtime is copied from the build machine into ``<package>.libs`` (found by
+    ``$ORIGIN``); anything still missing is a :class:`BundleError`.
+    """
+    root = package_dir(package)
+    libs = root.parent / f"{package}.libs"
+    used = {name.split(".")[1] for name in closure if name.startswith(package + ".")}
+    out: dict[str, bytes] = {}
+    vendored = {p.name: p for p in sorted(libs.iterdir())} if libs.is_dir() else {}
+    for path in sorted(root.rglob("*")):
+        rel = path.relative_to(root.parent)
+        if not path.is_file() or PACKAGE_DROPPED_DIRS & set(rel.parts[1:-1]) or (len(rel.parts) > 2
+                                                                                and rel.parts[1] not in used):
+            continue
+        if path.suffix == ".py":
+            name = ".".join(rel.with_suffix("").parts)
+            name = name[: -len(".__init__")] if name.endswith(".__init__") else name
+            compiled = tmp / "pkg" / rel.with_suffix(".pyc")
+            py_compile.compile(str(path), cfile=str(compiled), dfile=rel.as_posix(), doraise=True, optimize=0,
+                               invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH)
+            out[rel.with_suffix(".pyc").as_posix()] = compiled.read_bytes()
+        elif path.suffix == ".so" and ".".join([*rel.parts[:-1], path.name.split(".")[0]]) in closure:
+            out[rel.as_posix()] = path.read_bytes()
+    # the vendored libraries the shipped modules need, and what those need beyond glibc and the C++ runtime
+    base = allowed | CXX_RUNTIME
+    queue = sorted({lib for rel in out if rel.endswith(".so") for lib in needed_libraries(root.parent / rel)})
+    shipped: dict[str, Path] = {}
+    while queue:
+        lib = queue.pop()
+        if lib in base or lib in shipped:
+            continue
+        found = vendored.get(lib) or _system_library(lib)
+        if found is None:
+            raise BundleError(f"the package {package} needs {lib}, which is neither in {libs.name} nor on this machine")
+        shipped[lib] = found
+        queue += needed_libraries(found)
+    for lib, path in sorted(shipped.items()):
+        out[f"{libs.name}/{lib}"] = path.read_bytes()
+    return out
+
+
+def _system_library(name: str) -> Path | None:
+    """The build machine's shared library ``name`` (as ``ldconfig -p`` lists it), or None."""
+    try:
+        listing = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        listing = ""
+    for line in listing.splitlines():
+        head, _, target = line.partition("=>")
+        if head.split() and head.split()[0] == name and "x86-64" in head and Path(target.strip()).is_file():
+            return Path(target.strip()).resolve()
+    return None
 
 
 # -- ELF: what a shared library needs ------------------------------------------------------------

@@ -107,11 +107,12 @@ def test_general_n_closed_loop(n, estimator):
     assert abs(e[-1]) < 1e-6  # measured <= 2.6e-7
 
 
-def stages_in_turn(ctl, ref, y0, ys):
+def stages_in_turn(ctl, ref, y0, ys, held=None):
     """``(u, sigma)`` per step, from rest at ``y0``, of new stage objects called one after the other (no composition).
 
     Estimator, flatness maps (15)-(20), surface (24), equivalent control (26), law: each with
-    its own step method, as the controller's stages are defined.
+    its own step method, as the controller's stages are defined. ``held[k]``, if given, is the
+    input held after step ``k`` (an actuator's output) in place of the law's ``u``.
     """
     cfg, model = ctl.config, ctl.model
     if cfg.estimator == "observer":
@@ -127,6 +128,8 @@ def stages_in_turn(ctl, ref, y0, ys):
         sigma = surface.sigma(F, ref[k])
         u_prev = law(sigma, equivalent_control(flat, surface, F, ref[k]), flat.b)
         out.append((u_prev, sigma))
+        if held is not None:
+            u_prev = float(held[k])
     return out
 
 

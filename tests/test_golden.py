@@ -10,6 +10,15 @@ A run is bit-identical to its recording, except the variants listed in ``MOVED``
 evaluate the same equations with other roundings: their positions stay within ``1e-12``
 and their ``u`` and ``sigma`` within ``1e-9`` of the recording, relative to each column's
 largest value (at least 1), at every stored step.
+
+The observer variants (``*-observer`` and ``robustness``) were re-recorded, alone, when the
+observer's Riccati equation moved from ``scipy.linalg.solve_discrete_are`` to the numpy
+doubling algorithm of :func:`controller.estimators.solve_discrete_are` (issue 14: no scipy
+inside the controller FMU). The gain ``K`` moved by about 1e-12 relative. Before
+re-recording, four of them were within 1.2e-11 of the old recording;
+``boundary_layer-observer``, whose law (28) chatters, moved by 2.3e-4 m in the positions and
+2 N in u, with the same tracking (max |e| after 2 s 2.764e-3 m against 2.768e-3 m,
+TV(u) on [8.5, 10] s 1.465e4 N against 1.464e4 N). The other variants were not re-recorded.
 """
 from __future__ import annotations
 
@@ -77,10 +86,16 @@ def digest(rows: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(rows, dtype="<f8").tobytes()).hexdigest()
 
 
-def record(out_root: Path) -> None:
-    """Run every variant and write :data:`GOLDEN` (only when a change is meant to move them)."""
+def record(out_root: Path, names=None) -> None:
+    """Run the variants ``names`` (all by default) and write them into :data:`GOLDEN`.
+
+    Only when a change is meant to move them; the other variants' recordings are kept.
+    """
     data = {}
-    for name in VARIANTS:
+    if names and GOLDEN.exists():
+        with np.load(GOLDEN) as z:
+            data = {k: z[k] for k in z.files}
+    for name in names or VARIANTS:
         rows = run_variant(name, out_root / name)
         data[f"{name}.digest"] = np.array(digest(rows))
         data[f"{name}.samples"] = rows[::EVERY]
@@ -117,11 +132,12 @@ def _moved(new: np.ndarray, old: np.ndarray) -> np.ndarray:
     return np.max(np.abs(new - old), axis=0) / scale
 
 
-if __name__ == "__main__":  # python tests/test_golden.py --record
+if __name__ == "__main__":  # python tests/test_golden.py --record [VARIANT ...]
     import tempfile
 
-    if sys.argv[1:] != ["--record"]:
-        sys.exit("usage: python tests/test_golden.py --record")
+    names = sys.argv[2:]
+    if sys.argv[1:2] != ["--record"] or not set(names) <= set(VARIANTS):
+        sys.exit("usage: python tests/test_golden.py --record [VARIANT ...]")
     with tempfile.TemporaryDirectory() as tmp:
-        record(Path(tmp))
+        record(Path(tmp), names)
     print(f"wrote {GOLDEN} ({GOLDEN.stat().st_size} bytes)")

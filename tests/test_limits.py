@@ -143,7 +143,7 @@ def test_the_estimate_bounds_the_arrays_a_run_allocates(tmp_path):
     ("stop = 0.5\nstep = 5e-324\n", ["simulation.step = 5e-324", "infinite"]),
     ("start = 1e16\nstop = 10000000000000010.0\nstep = 1e-3\n", ["float64 resolution", "would not increase"]),
     ("stop = nan\n", ["simulation.stop must be a finite number"]),
-    ("step = -0.0\n", ["simulation.step must be > 0"]),
+    ("step = -0.0\n", ["simulation.step must be finite and > 0"]),
     ("step = 20.0\n", ["simulation.step must be <= stop - start"]),
 ])
 def test_a_step_count_that_overflows_is_one_line(capsys, tmp_path, text, words):

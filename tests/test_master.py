@@ -139,7 +139,7 @@ def test_long_runs_show_a_progress_bar_short_ones_do_not(capsys):
 def test_every_metric_a_sweep_can_collect_is_a_scalar_of_metrics():
     """cosim.master.SCALAR_METRICS is the one list: sweep specs check their names against it."""
     from cosim.master import SCALAR_METRICS
-    from cosim.sweep import METRICS
+    from cosim.study import METRICS
 
     m = metrics(run_loop(load_scenario(backend="inprocess"), make_backend("inprocess")))
     assert METRICS == SCALAR_METRICS

@@ -45,20 +45,20 @@ def test_resolved_scenario_round_trips(tmp_path):
 
 @pytest.mark.parametrize("text, expected", [
     ("[plant]\nmass = 1.0\n", "plant.mass: unknown key; allowed: n, m_c, k, g, c"),
-    ("[plant]\nk = \"stiff\"\n", "plant.k must be a number, > 0, got 'stiff'"),
-    ("[plant]\nk = -1.0\n", "plant.k must be > 0, got -1.0"),
-    ("[plant]\nn = 2.5\n", "plant.n must be an integer, >= 1 and <= 40, got 2.5"),
+    ("[plant]\nk = \"stiff\"\n", "plant.k must be finite and > 0, got 'stiff'"),
+    ("[plant]\nk = -1.0\n", "plant.k must be finite and > 0, got -1.0"),
+    ("[plant]\nn = 2.5\n", "plant.n must be an integer >= 1 and <= 40, got 2.5"),
     ("[controller]\nW = -5.0\n", "controller.W must be finite and > 0, got -5.0"),
-    ("[controller]\nlaw = \"pid\"\n", "controller.law must be one of ('sign', 'boundary_layer', 'equivalent'"),
-    ("[simulation]\nbackend = \"simulink\"\n", 'simulation.backend must be one of "fmpy", "libcosim", "inprocess"'),
-    ("[simulation]\nstep = 0.0\n", "simulation.step must be > 0, got 0.0"),
+    ("[controller]\nlaw = \"pid\"\n", "controller.law must be one of 'sign', 'boundary_layer', 'equivalent', got 'pid'"),
+    ("[simulation]\nbackend = \"simulink\"\n", "simulation.backend must be one of 'fmpy', 'libcosim', 'inprocess'"),
+    ("[simulation]\nstep = 0.0\n", "simulation.step must be finite and > 0, got 0.0"),
     ("[simulation]\nstop = -1.0\n", "simulation.stop must be > simulation.start"),
     ("[solver]\nx = 1\n", "solver: unknown section"),
     ("[initial]\ny = [1.0, 2.0]\n", "initial.y must hold plant.n = 3 values"),
     ("[reference]\nsegments = [[4.0, 1.0, 2.0]]\n", "reference.segments must be a list of [t_start, t_end, F_end]"),
     ("[[disturbance]]\nkind = \"step\"\nmass = 4\n", "disturbance[0].mass must be >= 1 and <= plant.n = 3, got 4"),
     ("[[disturbance]]\nkind = \"csv\"\nfile = \"missing.csv\"\n", "disturbance[0].file must be an existing CSV"),
-    ("[noise]\nstd = -1e-3\n", "noise.std must be >= 0 [m], got -0.001"),
+    ("[noise]\nstd = -1e-3\n", "noise.std must be finite and >= 0 [m], got -0.001"),
     ("plant = 3\n", "plant: expected a table, got 3"),
 ])
 def test_bad_scenarios_name_the_key_value_and_what_is_allowed(tmp_path, text, expected):
@@ -69,6 +69,15 @@ def test_bad_scenarios_name_the_key_value_and_what_is_allowed(tmp_path, text, ex
     assert len(info.value.problems) == 1
     assert expected in info.value.problems[0]
     assert "\n" not in info.value.problems[0]
+
+
+@pytest.mark.parametrize("key", ["plant.k", "simulation.step", "controller.W", "controller.model.k"])
+def test_a_scenario_key_and_a_controller_setting_break_the_same_rule_in_the_same_words(key):
+    from controller.checks import POSITIVE
+
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(overrides={key: -1.0})
+    assert info.value.problems == [POSITIVE.problem(key, -1.0)]
 
 
 def test_every_problem_is_reported_not_just_the_first(tmp_path):

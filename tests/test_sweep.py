@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from cosim.errors import ScenarioError
-from cosim.sweep import expand, parse_spec
-from cosim.sweep.expand import samples
+from cosim.study import expand, parse_spec
+from cosim.study.expand import samples
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "scenarios" / "sweep-smoke.toml"
@@ -79,23 +79,28 @@ def minimal(**extra):
     ({"grid": [{"key": "plant.m_c", "values": [0.1, 0.1]}]}, "grid[0] (plant.m_c).values lists 0.1 more than once"),
     ({"grid": [{"key": "noise.std", "start": 0.0, "stop": 1e-3, "num": 5, "scale": "log"}]},
      "start and stop must be > 0 with scale = \"log\""),
-    ({"grid": [{"key": "plant.m_c", "values": [0.1], "step": 2}]}, "grid[0].step: unknown key"),
+    ({"grid": [{"key": "plant.m_c", "values": [0.1], "step": 2}]}, "grid[0] (plant.m_c).step: unknown key"),
     ({"monte_carlo": {"samples": 0, "seed": 1, "param": [{"key": "noise.std", "dist": "uniform", "low": 0.0,
                                                           "high": 1.0}]}},
      "monte_carlo.samples must be an integer >= 1, got 0"),
     ({"monte_carlo": {"samples": 4, "param": [{"key": "noise.std", "dist": "uniform", "low": 0.0, "high": 1.0}]}},
      "monte_carlo.seed must be an integer >= 0"),
     ({"monte_carlo": {"samples": 4, "seed": 1, "param": [{"key": "noise.std", "dist": "gamma"}]}},
-     "monte_carlo.param[0] (noise.std).dist must be one of uniform, normal, loguniform, got 'gamma'"),
+     "monte_carlo.param[0] (noise.std).dist must be one of 'uniform', 'normal', 'loguniform', got 'gamma'"),
     ({"monte_carlo": {"samples": 4, "seed": 1, "param": [{"key": "noise.std", "dist": "loguniform", "low": 0.0,
                                                           "high": 1.0}]}},
      "low must be > 0 for dist = \"loguniform\""),
     ({"monte_carlo": {"samples": 4, "seed": 1, "param": [{"key": "plant.k", "dist": "normal", "mean": 1.0}]}},
      "dist = \"normal\" takes mean and std (missing std)"),
-    ({"sweep": {"name": "t", "metrics": ["tracking"]}}, "sweep.metrics: unknown metric 'tracking'"),
+    ({"sweep": {"name": "t", "metrics": ["tracking"]}}, "sweep.metrics[0] must be one of 'max_abs_error_after_transient'"),
     ({"sweep": {"name": "t", "base": "nowhere.toml"}}, "sweep.base must be an existing scenario file"),
     ({"figures": {"heatmap": ["plant.m_c", "plant.k"]}}, "figures.heatmap: 'plant.k' is not varied by this spec"),
     ({"grids": []}, "grids: unknown table"),
+    ({"grid": {"key": "plant.m_c"}}, "grid must be an array of tables ([[grid]]), got {'key': 'plant.m_c'}"),
+    ({"case": [{"set": {"controller.W": 1.0}}]}, "case[0].label must be a non-empty string, got nothing"),
+    ({"sweep": {"name": "t", "metrics": ["steps", "steps"]}}, "sweep.metrics must list each name once, got"),
+    ({"monte_carlo": {"samples": 4, "seed": 1}},
+     "monte_carlo.param must be a non-empty array of tables ([[monte_carlo.param]]), got nothing"),
     ({"grid": []}, "varies nothing"),
 ])
 def test_a_bad_spec_names_the_item_the_value_and_what_is_expected(change, expected):
@@ -125,7 +130,7 @@ def test_cli_bad_spec_is_one_line_per_problem_exit_2_and_writes_nothing(tmp_path
     lines = r.stderr.strip().splitlines()
     assert lines == [line for line in lines if line.startswith("cosim sweep: error: ")]
     assert "Traceback" not in r.stderr
-    assert any("sweep.metrics: unknown metric 'nope'" in line for line in lines)
+    assert any("sweep.metrics[0] must be one of" in line and "got 'nope'" in line for line in lines)
     r = cosim("sweep", spec.with_name("bad2.toml"), "--out", out)
     assert r.returncode == 2 and "cannot be read" in r.stderr
     spec.write_text(spec_text(**minimal(grid=[{"key": "plant.spring", "values": [1.0, 2.0]},
@@ -133,7 +138,7 @@ def test_cli_bad_spec_is_one_line_per_problem_exit_2_and_writes_nothing(tmp_path
     r = cosim("sweep", spec, "--out", out)
     assert r.returncode == 2
     assert "grid[0] plant.spring = 1.0: plant.spring: unknown key" in r.stderr
-    assert "grid[1] plant.k = -1.0: plant.k must be > 0, got -1.0" in r.stderr
+    assert "grid[1] plant.k = -1.0: plant.k must be finite and > 0, got -1.0" in r.stderr
     assert not out.exists()
     r = cosim("sweep", SMOKE, "--out", out, "--workers", "0")
     assert r.returncode == 2 and "--workers must be an integer >= 1, got 0" in r.stderr
@@ -173,11 +178,11 @@ def test_expansion_is_deterministic_and_complete():
 
 
 def test_run_ids_do_not_depend_on_the_process():
-    code = ("from cosim.sweep import load_spec, expand; "
+    code = ("from cosim.study import load_spec, expand; "
             f"print(' '.join(r.run_id for r in expand(load_spec({str(SMOKE)!r}))))")
     env = dict(os.environ, PYTHONHASHSEED="123")
     other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
-    from cosim.sweep import load_spec
+    from cosim.study import load_spec
 
     assert other.stdout.split() == [r.run_id for r in expand(load_spec(SMOKE))]
 

@@ -209,8 +209,8 @@ def test_a_second_resume_finds_nothing_to_repair_and_nothing_to_run(base, tmp_pa
 
 
 def test_figures_are_drawn_from_every_good_row(base, tmp_path, monkeypatch):
-    from cosim.sweep import LocalPool, execute, plan
-    from cosim.sweep import figures
+    from cosim.study import LocalPool, execute, plan
+    from cosim.study import figures
 
     spec = base[0]
     copy = damaged_copy(base, tmp_path, stray_quote)[0]
@@ -220,6 +220,20 @@ def test_figures_are_drawn_from_every_good_row(base, tmp_path, monkeypatch):
     assert report.missing == 0 and report.before == RUNS - 1 and report.ok == 1
     assert "1 damaged row (line 5)" in report.repaired
     assert len(drawn) == 1 and sorted(r["run_id"] for r in drawn[0]) == sorted(run_id(x) for x in base[2][1:])
+
+
+def test_a_resume_reads_the_summary_whole_once_before_it_runs(base, tmp_path, monkeypatch):
+    """The folder checks of plan() and open() read only the header line; the one scan finds the rows."""
+    from cosim.study import LocalPool, execute, plan
+    from cosim.study.summary import SummaryCsv
+
+    spec = base[0]
+    copy = damaged_copy(base, tmp_path, stray_quote)[0]
+    scans, scan = [], SummaryCsv.scan
+    monkeypatch.setattr(SummaryCsv, "scan", lambda self: scans.append(self.path) or scan(self))
+    report = execute(plan(spec, copy), LocalPool(1), progress=False, figures=False)
+    assert report.before == RUNS - 1 and report.ok == 1 and "1 damaged row (line 5)" in report.repaired
+    assert scans == [copy / "summary.csv"]
 
 
 @pytest.mark.parametrize("header", [

@@ -158,7 +158,7 @@ def test_usage_errors_are_one_line_and_status_2(fmu3, tmp_path, capsys):
     fmi3 = _copy(fmu3, tmp_path / "Fmi3.fmu", xml=lambda t: _sub('fmiVersion="2.0"', 'fmiVersion="3.0"', t))
     for argv, says in ([str(tmp_path / "missing.fmu")], "no such file"), ([str(not_zip)], "not a zip archive"), \
             ([str(fmi3)], "is an FMI 3.0 FMU"), ([str(fmu3), "--input", str(tmp_path / "x.csv")], "no such file"), \
-            ([str(fmu3), "--timeout", "0"], "--timeout must be > 0"):
+            ([str(fmu3), "--timeout", "0"], "--timeout must be finite and > 0 [s], got 0.0"):
         assert main(["validate", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and says in err and "Traceback" not in err, err

@@ -77,7 +77,12 @@ def to_text(report: Report) -> str:
 
 
 def to_json(report: Report) -> str:
-    doc = {
+    return json.dumps(to_dict(report), indent=2) + "\n"
+
+
+def to_dict(report: Report) -> dict:
+    """The report as plain data: what ``--report FILE.json`` holds."""
+    return {
         "fmu": report.fmu,
         "compliant": report.compliant,
         "summary": report.counts(),
@@ -85,7 +90,6 @@ def to_json(report: Report) -> str:
                     "problems": [asdict(p) for p in r.problems]} for r in report.results],
         "problems": [asdict(p) for p in report.problems],
     }
-    return json.dumps(doc, indent=2) + "\n"
 
 
 def render(report: Report, path) -> str:

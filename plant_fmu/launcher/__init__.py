@@ -159,6 +159,7 @@ def bundled_record(model_identifier: str, guid: str, runtime, requires: str) -> 
         f"home={runtime.home}",
         f"stdlib={runtime.stdlib}",
         f"path={runtime.dynload}",
+        *([f"path={runtime.site}"] if runtime.site else []),
         f"requires={requires}",
         f"built_with={sys.executable}",
     ]
@@ -194,13 +195,14 @@ def _guid(entries: dict) -> str:
     return ET.fromstring(md).get("guid", "") if md else ""
 
 
-def install(entries: dict, model_identifier: str, light: bool = False) -> str | None:
+def install(entries: dict, model_identifier: str, light: bool = False, packages: tuple[str, ...] = ()) -> str | None:
     """Put the launcher into the FMU about to be written (``entries``: zip path -> bytes).
 
     Moves pythonfmu's Linux binary to ``binaries/linux64/libpythonfmu-export.so`` and
     puts the compiled launcher in its place. By default the FMU then carries the Python
-    runtime its model needs (:func:`plant_fmu.runtime_bundle.add_runtime`); with
-    ``light`` it relies on the installed Python it was built with. Either way
+    runtime its model needs (:func:`plant_fmu.runtime_bundle.add_runtime`; the standard
+    library, and the third-party ``packages`` the build allows, e.g. the controller FMU's
+    numpy); with ``light`` it relies on the installed Python it was built with. Either way
     ``resources/python_runtime.txt`` records which Python a host without one gets.
 
     When that cannot be done, the FMU falls back, and the reason is logged as one
@@ -233,17 +235,18 @@ def install(entries: dict, model_identifier: str, light: bool = False) -> str | 
         launcher = out.read_bytes()
     entries[f"{PLATFORM_DIR}/{INNER_LIBRARY}"] = entries[binary]
     entries[binary] = launcher
-    return None if light else _bundle(entries, model_identifier, guid)
+    return None if light else _bundle(entries, model_identifier, guid, packages)
 
 
-def _bundle(entries: dict, model_identifier: str, guid: str) -> str | None:
+def _bundle(entries: dict, model_identifier: str, guid: str, packages: tuple[str, ...] = ()) -> str | None:
     """Add the Python runtime and its record; on failure keep the light launcher, with one warning."""
     from .. import runtime_bundle
 
     if not python_include_flags():
         return _light_fallback(f"Python's headers (Python.h) are not in {sysconfig.get_paths()['include']}")
     try:
-        runtime = runtime_bundle.add_runtime(entries)
+        # the standard library only, unless the model brings third-party packages
+        runtime = runtime_bundle.add_runtime(entries, packages) if packages else runtime_bundle.add_runtime(entries)
     except runtime_bundle.BundleError as e:
         return _light_fallback(str(e))
     with tempfile.TemporaryDirectory(prefix="fmu_floor_") as tmp:

@@ -40,16 +40,57 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from controller.checks import COUNT, NAME, TEXT, Rule, integer
+
 from ..errors import ScenarioError
 from ..master import SCALAR_METRICS
-from .axes import (Axis, Distribution, FigureSpec, fill_axis, only_keys, parse_axis, parse_distribution,
-                   parse_figures, round_sig)
+from ..schema import PATH, check_table, field_of, names
+from .axes import Axis, Distribution, FigureSpec, fill_axis, parse_axis, parse_distribution, parse_figures, round_sig
 
 # scalar entries of cosim.master.metrics() a sweep can collect
 METRICS = SCALAR_METRICS
 DEFAULT_METRICS = ("max_abs_error_after_transient", "final_abs_error", "rms_error_after_transient",
                    "peak_abs_u", "u_total_variation_late", "loop_seconds")
-_TABLES = ("sweep", "set", "case", "grid", "monte_carlo", "figures")
+
+
+def _table(name: str):
+    """A ``[name]`` table."""
+    return field_of(Rule(f"a table ([{name}])", lambda v: isinstance(v, dict)))
+
+
+def _array(name: str):
+    """A ``[[name]]`` array of tables."""
+    return field_of(Rule(f"an array of tables ([[{name}]])", lambda v: isinstance(v, list)))
+
+
+def dotted(table: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    """``{"controller": {"model": {"m_c": 0.1}}}`` and ``{"controller.model.m_c": 0.1}`` -> dotted pairs."""
+    out = []
+    for k, v in table.items():
+        out += dotted(v, f"{prefix}{k}.") if isinstance(v, dict) else [(f"{prefix}{k}", v)]
+    return out
+
+
+# the spec's tables, then the keys of each
+TABLES = {"sweep": _table("sweep"), "set": _table("set"), "case": _array("case"), "grid": _array("grid"),
+          "monte_carlo": _table("monte_carlo"), "figures": _table("figures")}
+SWEEP = {
+    "name": field_of(NAME),
+    "description": field_of(TEXT),
+    "base": field_of(Rule("a path to a scenario file (a string without NUL characters)", PATH.ok)),
+    "metrics": names(METRICS, "metric names"),
+}
+CASE = {
+    "label": field_of(NAME, required=True),
+    "set": field_of(Rule("a non-empty table of scenario key = value", lambda v: isinstance(v, dict) and bool(dotted(v))),
+                    required=True),
+}
+MONTE_CARLO = {
+    "samples": field_of(integer(1), required=True),
+    "seed": field_of(COUNT, required=True),
+    "param": field_of(Rule("a non-empty array of tables ([[monte_carlo.param]])",
+                           lambda v: isinstance(v, list) and len(v) > 0), required=True),
+}
 
 
 @dataclass(frozen=True)
@@ -119,103 +160,60 @@ def load_spec(path: str | Path, budget: int | None = None) -> SweepSpec:
 def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path("."), budget: int | None = None) -> SweepSpec:
     """Build a :class:`SweepSpec` from TOML tables; collect every problem before raising.
 
-    The number of runs (cases x grid points x samples) is checked against the memory
-    ``budget`` (:func:`cosim.budget.default_budget` if ``None``) before any ranged axis is
-    filled in, so a spec of 10^9 runs is refused before it is expanded.
+    Each table is checked against its schema (:func:`cosim.schema.check_table`), then what
+    ties tables together. The number of runs (cases x grid points x samples) is checked
+    against the memory ``budget`` (:func:`cosim.budget.default_budget` if ``None``) before any
+    ranged axis is filled in, so a spec of 10^9 runs is refused before it is expanded.
     """
     problems: list[str] = []
-    for name in data:
-        if name not in _TABLES:
-            problems.append(f"{name}: unknown table; allowed: {', '.join(_TABLES)}")
+    top = {}
+    for name, value in data.items():
+        if name not in TABLES:
+            problems.append(f"{name}: unknown table; allowed: {', '.join(TABLES)}")
+            continue
+        found = TABLES[name].problems(name, value)
+        problems += found
+        if not found:
+            top[name] = value
 
-    head = _table(data, "sweep", problems)
-    only_keys(head, "sweep", ("name", "description", "base", "metrics"), problems)
+    head = check_table("sweep", top.get("sweep", {}), SWEEP, problems)
     name = head.get("name", Path(source).stem)
-    if not isinstance(name, str) or not name:
-        problems.append(f"sweep.name must be a non-empty string, got {name!r}")
-        name = "sweep"
-    description = head.get("description", "")
-    if not isinstance(description, str):
-        problems.append(f"sweep.description must be a string, got {description!r}")
-        description = ""
     base = head.get("base")
     if base is not None:
-        if not isinstance(base, str):
-            problems.append(f"sweep.base must be a path to a scenario file, got {base!r}")
-            base = None
-        elif "\x00" in base:
-            problems.append(f"sweep.base must be a path without NUL characters, got {base!r}")
+        p = (base_dir / base).resolve()
+        if not p.is_file():
+            problems.append(f"sweep.base must be an existing scenario file, got {base!r} (looked for {p})")
             base = None
         else:
-            p = (base_dir / base).resolve()
-            if not p.is_file():
-                problems.append(f"sweep.base must be an existing scenario file, got {base!r} (looked for {p})")
-                base = None
-            else:
-                base = str(p)
-    metrics = head.get("metrics", list(DEFAULT_METRICS))
-    if not (isinstance(metrics, list) and metrics and all(isinstance(m, str) for m in metrics)):
-        problems.append(f"sweep.metrics must be a non-empty list of metric names, got {metrics!r}")
-        metrics = list(DEFAULT_METRICS)
-    for m in metrics:
-        if m not in METRICS:
-            problems.append(f"sweep.metrics: unknown metric {m!r}; allowed: {', '.join(METRICS)}")
-    if len(set(metrics)) != len(metrics):
-        problems.append(f"sweep.metrics lists a metric twice: {metrics!r}")
-    metrics = tuple(m for m in dict.fromkeys(metrics) if m in METRICS)
+            base = str(p)
+    metrics = head.get("metrics", DEFAULT_METRICS)
 
-    fixed = tuple(flatten(_table(data, "set", problems), "set", problems))
+    fixed = tuple(dotted(top.get("set", {})))
 
     cases = []
-    raw_cases = _array(data, "case", problems)
+    raw_cases = top.get("case", [])
     for i, c in enumerate(raw_cases):
-        where = f"case[{i}]"
-        if not isinstance(c, dict):
-            problems.append(f"{where}: expected a table, got {c!r}")
-            continue
-        only_keys(c, where, ("label", "set"), problems)
-        label = c.get("label")
-        if not isinstance(label, str) or not label:
-            problems.append(f"{where}.label must be a non-empty string, got {label!r}")
-            label = f"case{i}"
-        items = tuple(flatten(c.get("set", {}), f"{where}.set", problems))
-        if not items:
-            problems.append(f"{where}.set must hold at least one scenario key = value")
-        cases.append(Case(label, items))
+        before = len(problems)
+        c = check_table(f"case[{i}]", c, CASE, problems)
+        if len(problems) == before:
+            cases.append(Case(c["label"], tuple(dotted(c["set"]))))
     labels = [c.label for c in cases]
     for lab in sorted({x for x in labels if labels.count(x) > 1}):
         problems.append(f"case.label {lab!r} is used by {labels.count(lab)} cases; labels must be unique")
 
-    pending = []
-    raw_grid = _array(data, "grid", problems)
-    for i, g in enumerate(raw_grid):
-        axis = parse_axis(g, f"grid[{i}]", problems)
-        if axis is not None:
-            pending.append(axis)
+    raw_grid = top.get("grid", [])
+    pending = [a for a in (parse_axis(g, f"grid[{i}]", problems) for i, g in enumerate(raw_grid)) if a is not None]
 
-    mc = _table(data, "monte_carlo", problems)
-    only_keys(mc, "monte_carlo", ("samples", "seed", "param"), problems)
+    mc = top.get("monte_carlo", {})
     samples, seed, random = 0, 0, []
     if mc:
-        samples = mc.get("samples")
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            problems.append(f"monte_carlo.samples must be an integer >= 1, got {samples!r}")
-            samples = 0
-        seed = mc.get("seed")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            problems.append(f"monte_carlo.seed must be an integer >= 0 (the samples are seeded), got {seed!r}")
-            seed = 0
-        params = mc.get("param", [])
-        if not isinstance(params, list) or not params:
-            problems.append("monte_carlo.param must be a non-empty array of tables ([[monte_carlo.param]])")
-            params = []
-        for i, d in enumerate(params):
-            dist = parse_distribution(d, f"monte_carlo.param[{i}]", problems)
-            if dist is not None:
-                random.append(dist)
+        checked = check_table("monte_carlo", mc, MONTE_CARLO, problems)
+        samples, seed = checked.get("samples", 0), checked.get("seed", 0)
+        random = [d for d in (parse_distribution(d, f"monte_carlo.param[{i}]", problems)
+                              for i, d in enumerate(checked.get("param", []))) if d is not None]
 
     # the run count, before a ranged axis is filled in: refuse what would not fit in memory
-    problem = _size_problem(len(cases), [a.length for a in pending], samples if mc else 0, base, fixed, budget)
+    problem = _size_problem(len(cases), [a.length for a in pending], samples, base, fixed, budget)
     if problem:
         raise ScenarioError(problems + [problem])
     grid = [a for a in (fill_axis(a, problems) for a in pending) if a is not None]
@@ -225,7 +223,7 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path("."), b
     if not (raw_cases or raw_grid or mc):
         problems.append(f"sweep spec {source}: varies nothing; add a [[grid]], [monte_carlo] or [[case]]")
 
-    figures = parse_figures(_table(data, "figures", problems), metrics, problems)
+    figures = parse_figures(top.get("figures", {}), metrics, problems)
     varied = [k for c in cases for k, _ in c.set] + keys
     for fig in ("heatmap", "pareto"):
         for k in getattr(figures, fig) or ():
@@ -233,40 +231,9 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path("."), b
                 problems.append(f"figures.{fig}: {k!r} is not varied by this spec; varied: {', '.join(dict.fromkeys(varied))}")
     if problems:
         raise ScenarioError(problems)
-    return SweepSpec(name=name, description=description, base=base, set=fixed, cases=tuple(cases),
+    return SweepSpec(name=name, description=head.get("description", ""), base=base, set=fixed, cases=tuple(cases),
                      grid=tuple(grid), samples=samples, seed=seed, random=tuple(random), metrics=metrics,
                      figures=figures, source=source)
-
-
-def flatten(table: Any, where: str, problems: list[str], prefix: str = "") -> list[tuple[str, Any]]:
-    """``{"controller": {"model": {"m_c": 0.1}}}`` and ``{"controller.model.m_c": 0.1}`` -> dotted pairs."""
-    if not isinstance(table, dict):
-        problems.append(f"{where}: expected a table of scenario key = value, got {table!r}")
-        return []
-    out = []
-    for k, v in table.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out += flatten(v, where, problems, prefix=key + ".")
-        else:
-            out.append((key, v))
-    return out
-
-
-def _table(data, name, problems) -> dict:
-    value = data.get(name, {})
-    if not isinstance(value, dict):
-        problems.append(f"{name}: expected a table ([{name}]), got {value!r}")
-        return {}
-    return value
-
-
-def _array(data, name, problems) -> list:
-    value = data.get(name, [])
-    if not isinstance(value, list):
-        problems.append(f"{name}: expected an array of tables ([[{name}]])")
-        return []
-    return value
 
 
 def run_count(cases: int, lengths: list, samples: int) -> int:

@@ -14,7 +14,7 @@ Only the parent process writes here, so rows never interleave. Layout of ``DIR``
     One row per finished run, appended, flushed and fsynced as each run finishes. A row is
     always one physical line (line breaks and NULs in a cell are written as spaces), so the
     file is read line by line and each line is checked on its own (:meth:`SweepFolder.read_rows`,
-    :mod:`cosim.sweep.summary`).
+    :mod:`cosim.study.summary`).
 ``summary.damaged.csv``
     The damaged lines a resume moved out of ``summary.csv``, verbatim, each after a
     ``# line N: why`` note; appended to, never read.
@@ -33,7 +33,8 @@ from pathlib import Path
 from plant_fmu.build import package_version
 
 from ..errors import ScenarioError
-from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken, write_atomic
+from ..output import write_file
+from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
 MANIFEST = "sweep.json"
 SPEC_COPY = "spec.toml"
@@ -130,7 +131,7 @@ class SweepFolder:
                                 f"{what}. Resume with the original (copied to {out / SPEC_COPY}) "
                                 "or choose a new --out")
         if (out / SUMMARY).exists():
-            self.summary.scan()  # a header that is not this sweep's is refused before anything runs
+            self.summary.check_header()  # another sweep's rows are refused before anything runs; read in open()
         return False
 
     # -- writing -----------------------------------------------------------------------
@@ -140,17 +141,17 @@ class SweepFolder:
         self.out.mkdir(parents=True, exist_ok=True)
         self._lock()
         if new or not (self.out / MANIFEST).is_file():
-            write_atomic(self.out / SPEC_COPY, self.spec_text)
-            write_atomic(self.out / PLAN, self._plan_csv())
+            write_file(self.out / SPEC_COPY, self.spec_text)
+            write_file(self.out / PLAN, self._plan_csv())
             manifest = {"format": FORMAT, "name": self.spec.name, "description": self.spec.description,
                         "fingerprint": self.fp, "project_version": package_version(),
                         "spec_file": self.spec.source, "spec": self.spec.to_dict(), "runs": len(self.runs),
                         "columns": self.header, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                         "command": command}
-            write_atomic(self.out / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
+            write_file(self.out / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
         path = self.out / SUMMARY
         if not path.is_file():
-            write_atomic(path, header_line(self.header))
+            write_file(path, header_line(self.header))
         rows = self.read_rows(repair=True)
         self._summary = open(path, "a", newline="", encoding="utf-8")
         return rows

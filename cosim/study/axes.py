@@ -1,7 +1,9 @@
 """The varied parts of a sweep spec: grid axes, Monte Carlo distributions, figure options.
 
-Each parser appends its problems (one line each, naming the item) and returns ``None``
-for an item it cannot use, so that :func:`cosim.sweep.spec.parse_spec` reports them all.
+Each table is checked against its schema by :func:`cosim.schema.check_table` (one line per
+problem, naming the item, the value and what is allowed); what ties its keys together is
+checked here. A parser returns ``None`` for an item it cannot use, so that
+:func:`cosim.study.spec.parse_spec` reports every problem at once.
 """
 from __future__ import annotations
 
@@ -10,7 +12,9 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from ..schema import is_finite as _is_num
+from controller.checks import NUMBER, POSITIVE, Rule, integer, is_finite, one_of
+
+from ..schema import check_table, field_of, number
 
 DISTRIBUTIONS = ("uniform", "normal", "loguniform")
 SCALES = ("linear", "log")
@@ -57,23 +61,42 @@ class FigureSpec:
     chattering: str = "u_total_variation_late"
 
 
-def only_keys(table, where, allowed, problems):
-    for k in table:
-        if k not in allowed:
-            problems.append(f"{where}.{k}: unknown key; allowed: {', '.join(allowed)}")
+def scenario_key(example: str) -> Rule:
+    """A dotted scenario key such as ``example``."""
+    return Rule(f'a dotted scenario key such as "{example}"',
+                lambda v: isinstance(v, str) and v != "" and all(v.split(".")))
 
 
-def _keyed_table(t, where, allowed, other, example, problems) -> str | None:
-    """Check a table that names a dotted scenario ``key`` and return the key (``None`` if unusable)."""
-    if not isinstance(t, dict):
-        problems.append(f"{where}: expected a table with key and {other}, got {t!r}")
-        return None
-    only_keys(t, where, allowed, problems)
-    key = t.get("key")
-    if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
-        problems.append(f"{where}.key must be a dotted scenario key such as \"{example}\", got {key!r}")
-        return None
-    return key
+def _scalars(v) -> bool:
+    return isinstance(v, list) and len(v) > 0 and not any(isinstance(x, (dict, list)) for x in v)
+
+
+def _pair(v) -> bool:
+    return v == [] or (isinstance(v, list) and len(v) == 2 and all(isinstance(k, str) for k in v) and v[0] != v[1])
+
+
+AXIS = {
+    "key": field_of(scenario_key("plant.m_c"), required=True),
+    "values": field_of(Rule("a non-empty list of numbers, strings or booleans", _scalars)),
+    "start": number(), "stop": number(), "num": field_of(integer(1)),
+    "scale": field_of(one_of(SCALES)),
+}
+DISTRIBUTION = {
+    "key": field_of(scenario_key("noise.std"), required=True),
+    "dist": field_of(one_of(DISTRIBUTIONS), required=True),
+    **{k: number(NUMBER) for k in ("low", "high", "mean", "std")},
+}
+PAIR = field_of(Rule("two different scenario keys (or [] for none)", _pair))
+
+
+def _checked(t, where: str, schema: dict, problems: list) -> tuple[dict | None, str]:
+    """``t`` checked against ``schema`` under ``where (key)``: its entries, or ``None`` if any is bad."""
+    key = t.get("key") if isinstance(t, dict) else None
+    if schema["key"].rule.ok(key):
+        where = f"{where} ({key})"
+    before = len(problems)
+    checked = check_table(where, t, schema, problems)
+    return (checked if len(problems) == before else None), where
 
 
 class _Pending(NamedTuple):
@@ -91,43 +114,25 @@ class _Pending(NamedTuple):
 
 
 def parse_axis(g, where, problems) -> _Pending | None:
-    key = _keyed_table(g, where, ("key", "values", "start", "stop", "num", "scale"), "values", "plant.m_c",
-                       problems)
-    if key is None:
+    g, where = _checked(g, where, AXIS, problems)
+    if g is None:
         return None
-    where = f"{where} ({key})"
-    scale = g.get("scale", "linear")
-    if scale not in SCALES:
-        problems.append(f"{where}.scale must be one of {', '.join(SCALES)}, got {scale!r}")
-        scale = "linear"
+    key, scale = g["key"], g.get("scale", "linear")
     ranged = [k for k in ("start", "stop", "num") if k in g]
     if "values" in g:
         if ranged:
             problems.append(f"{where}: give either values or start/stop/num, not both")
             return None
         values = g["values"]
-        if not isinstance(values, list) or not values:
-            problems.append(f"{where}.values must be a non-empty list, got {values!r}")
-            return None
-        if any(isinstance(v, (dict, list)) for v in values):
-            problems.append(f"{where}.values must hold numbers, strings or booleans, got {values!r}")
-            return None
-        if scale == "log" and not all(_is_num(v) and v > 0 for v in values):
+        if scale == "log" and not all(is_finite(v) and v > 0 for v in values):
             problems.append(f"{where}.values must all be numbers > 0 with scale = \"log\", got {values!r}")
         return _Pending(key, where, scale, values, None)
     if len(ranged) == 3:
         start, stop, num = g["start"], g["stop"], g["num"]
-        bad = False
-        if not (_is_num(start) and _is_num(stop)):
-            problems.append(f"{where}: start and stop must be finite numbers, got {start!r} and {stop!r}")
-            bad = True
-        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-            problems.append(f"{where}.num must be an integer >= 1, got {num!r}")
-            bad = True
-        if not bad and scale == "log" and not (start > 0 and stop > 0):
+        if scale == "log" and not (start > 0 and stop > 0):
             problems.append(f"{where}: start and stop must be > 0 with scale = \"log\", got {start!r} and {stop!r}")
-            bad = True
-        return None if bad else _Pending(key, where, scale, None, (float(start), float(stop), num))
+            return None
+        return _Pending(key, where, scale, None, (start, stop, num))
     problems.append(f"{where}: give values = [...], or start, stop and num (missing "
                     + ", ".join(k for k in ("start", "stop", "num") if k not in g) + ")")
     return None
@@ -155,21 +160,11 @@ def round_sig(v: float, digits: int = 12) -> float:
 
 
 def parse_distribution(d, where, problems) -> Distribution | None:
-    key = _keyed_table(d, where, ("key", "dist", "low", "high", "mean", "std"), "dist", "noise.std", problems)
-    if key is None:
+    d, where = _checked(d, where, DISTRIBUTION, problems)
+    if d is None:
         return None
-    where = f"{where} ({key})"
-    dist = d.get("dist")
-    if dist not in DISTRIBUTIONS:
-        problems.append(f"{where}.dist must be one of {', '.join(DISTRIBUTIONS)}, got {dist!r}")
-        return None
-    nums = {}
-    for k in ("low", "high", "mean", "std"):
-        if k in d:
-            if not _is_num(d[k]):
-                problems.append(f"{where}.{k} must be a finite number, got {d[k]!r}")
-                return None
-            nums[k] = float(d[k])
+    dist = d["dist"]
+    nums = {k: d[k] for k in ("low", "high", "mean", "std") if k in d}
     if dist in ("uniform", "loguniform"):
         missing = [k for k in ("low", "high") if k not in nums]
         extra = [k for k in ("mean", "std") if k in nums]
@@ -189,8 +184,8 @@ def parse_distribution(d, where, problems) -> Distribution | None:
         if missing:
             problems.append(f"{where}: dist = \"normal\" takes mean and std (missing {', '.join(missing)})")
             return None
-        if nums["std"] <= 0:
-            problems.append(f"{where}.std must be > 0, got {nums['std']!r}")
+        if (msg := POSITIVE.problem(f"{where}.std", nums["std"])) is not None:
+            problems.append(msg)
             return None
         lo, hi = nums.get("low", -math.inf), nums.get("high", math.inf)
         if not lo < hi:
@@ -199,28 +194,15 @@ def parse_distribution(d, where, problems) -> Distribution | None:
         if not lo <= nums["mean"] <= hi:
             problems.append(f"{where}.mean must lie in [low, high] = [{lo!r}, {hi!r}], got {nums['mean']!r}")
             return None
-    return Distribution(key=key, dist=dist, **nums)
+    return Distribution(key=d["key"], dist=dist, **nums)
 
 
 def parse_figures(f, metrics, problems) -> FigureSpec:
-    only_keys(f, "figures", ("heatmap", "pareto", "error", "chattering"), problems)
-    out = {}
-    for name in ("heatmap", "pareto"):
-        if name in f:
-            v = f[name]
-            if v == []:  # no such figure
-                out[name] = ()
-            elif not (isinstance(v, list) and len(v) == 2 and all(isinstance(k, str) for k in v) and v[0] != v[1]):
-                problems.append(f"figures.{name} must be two different scenario keys (or [] for none), got {v!r}")
-            else:
-                out[name] = tuple(v)
-    for name in ("error", "chattering"):
-        if name in f:
-            v = f[name]
-            if v not in metrics:
-                problems.append(f"figures.{name} must be one of sweep.metrics ({', '.join(metrics)}), got {v!r}")
-            else:
-                out[name] = v
+    """The figure options; ``error`` and ``chattering`` are metrics the sweep collects."""
+    pick = field_of(one_of(tuple(metrics), f"one of sweep.metrics ({', '.join(metrics)})"))
+    out = check_table("figures", f, {"heatmap": PAIR, "pareto": PAIR, "error": pick, "chattering": pick},
+                      problems) or {}
+    out.update({k: tuple(out[k]) for k in ("heatmap", "pareto") if k in out})
     defaults = FigureSpec()
     for name in ("error", "chattering"):
         if name not in out and getattr(defaults, name) not in metrics:

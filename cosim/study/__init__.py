@@ -1,10 +1,12 @@
-"""``cosim sweep``: robustness studies over many closed-loop runs, resumable, nothing lost.
+"""Robustness studies over many closed-loop runs, resumable, nothing lost.
 
-:mod:`~cosim.sweep.spec` parses a spec into frozen dataclasses, :mod:`~cosim.sweep.expand`
-turns it into a deterministic list of runs with stable ids, :mod:`~cosim.sweep.pools`
+The machinery of ``cosim sweep`` and of :func:`cosim.sweep` (so named apart from that function).
+
+:mod:`~cosim.study.spec` parses a spec into frozen dataclasses, :mod:`~cosim.study.expand`
+turns it into a deterministic list of runs with stable ids, :mod:`~cosim.study.pools`
 runs them in a local process pool or on a dask.distributed cluster,
-:mod:`~cosim.sweep.store` records each finished run durably in ``DIR/summary.csv`` and
-:mod:`~cosim.sweep.figures` draws the results.
+:mod:`~cosim.study.store` records each finished run durably in ``DIR/summary.csv`` and
+:mod:`~cosim.study.figures` draws the results.
 """
 from .driver import Plan, Report, execute, plan
 from .pools import DaskPool, LocalPool, Task, run_one

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
-log = logging.getLogger("cosim.sweep")
+log = logging.getLogger("cosim.study")
 
 MAX_POOL_RESTARTS = 3
 
@@ -137,7 +137,7 @@ class LocalPool:
 
         try:
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["cosim.sweep.pools", "cosim.runner", "cosim.master", "controller",
+            ctx.set_forkserver_preload(["cosim.study.pools", "cosim.runner", "cosim.master", "controller",
                                         "fmpy"])
         except ValueError:  # pragma: no cover - no forkserver on this platform
             ctx = mp.get_context("spawn")

@@ -3,7 +3,7 @@
 A row is always one physical line (line breaks and NULs in a cell are written as
 spaces), so the file is read line by line and each line is checked on its own
 (:meth:`SummaryCsv.scan`); a resume moves the damaged lines to ``summary.damaged.csv``
-(:meth:`SummaryCsv.repair`). The folder around it: :mod:`cosim.sweep.store`.
+(:meth:`SummaryCsv.repair`). The folder around it: :mod:`cosim.study.store`.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ScenarioError
+from ..output import fsync_dir, write_file
 
 SUMMARY = "summary.csv"
 DAMAGED = "summary.damaged.csv"
@@ -61,30 +62,6 @@ def _is_number(text: str) -> bool:
         return False
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a fsynced temporary file and a rename."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - e.g. Windows
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
 @dataclass
 class Scan:
     """``summary.csv`` read line by line."""
@@ -117,24 +94,37 @@ class SummaryCsv:
         self.folder, self.header, self.planned, self.metrics = Path(folder), header, planned, tuple(metrics)
         self.path = self.folder / SUMMARY
 
+    def _read(self, first_line: bool = False) -> bytes:
+        """The bytes of ``summary.csv`` (only its first line with ``first_line``)."""
+        try:
+            with open(self.path, "rb") as f:
+                return f.readline() if first_line else f.read()
+        except OSError as e:
+            raise ScenarioError(f"{self.path}: cannot be read ({e.strerror or e}); choose a new --out") from None
+
+    def check_header(self, first: bytes | None = None) -> None:
+        """Refuse a ``summary.csv`` whose first line is not this sweep's header (an empty file passes).
+
+        ``first`` is the first line, with its newline; read from the file if ``None``.
+        """
+        first = self._read(first_line=True) if first is None else first
+        expected = header_line(self.header)
+        if first and first != expected.encode() and _fields(first.rstrip(b"\n")) != self.header:
+            got = first[:60].decode("utf-8", "replace").rstrip("\n")
+            raise ScenarioError(f"{self.path}, line 1: expected the header of this sweep's {len(self.header)} columns "
+                                f"({expected[:50].rstrip()}...), got {got!r}; refusing to guess which rows are "
+                                f"whose: move the file away to re-run every run, or choose a new --out")
+
     def scan(self) -> Scan:
         """Read ``summary.csv`` line by line and sort its lines into good and damaged."""
-        path = self.path
-        try:
-            data = path.read_bytes()
-        except OSError as e:
-            raise ScenarioError(f"{path}: cannot be read ({e.strerror or e}); choose a new --out") from None
+        data = self._read()
         expected = header_line(self.header)
         # physical lines, each with its newline; a torn last line has none
         parts = data.split(b"\n")
         lines = [x + b"\n" for x in parts[:-1]] + ([parts[-1]] if parts[-1] else [])
         if not lines:  # an empty file: nothing to lose, the header is written again
             return Scan({}, [], [], canonical=False)
-        if lines[0] != expected.encode() and _fields(lines[0].rstrip(b"\n")) != self.header:
-            got = lines[0][:60].decode("utf-8", "replace").rstrip("\n")
-            raise ScenarioError(f"{path}, line 1: expected the header of this sweep's {len(self.header)} columns "
-                                f"({expected[:50].rstrip()}...), got {got!r}; refusing to guess which rows are "
-                                f"whose: move the file away to re-run every run, or choose a new --out")
+        self.check_header(lines[0])
         rows, good, damaged, first = {}, [], [], {}
         for number, raw in enumerate(lines[1:], start=2):
             row, why = self.row(raw)
@@ -189,8 +179,8 @@ class SummaryCsv:
                     f.write(f"# line {number}: {why}\n".encode() + raw + (b"" if raw.endswith(b"\n") else b"\n"))
                 f.flush()
                 os.fsync(f.fileno())
-            _fsync_dir(self.folder)
-        write_atomic(path, header_line(self.header) + "".join(scan.good))
+            fsync_dir(self.folder)
+        write_file(path, header_line(self.header) + "".join(scan.good))
         if not scan.damaged:  # only the header's spelling or an empty file: nothing was lost
             return ""
         n = len(scan.damaged)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..backends import needs_fmu
 from .expand import Run, expand, resolve
-from .spec import SweepSpec, load_spec
+from .spec import SweepSpec, load_spec, parse_spec
 from .store import SweepFolder, fingerprint
 
 
@@ -38,18 +38,25 @@ class Report:
         return self.total - self.before - self.ok - self.failed
 
 
-def plan(spec_path: str | Path, out: str | Path, budget: int | None = None) -> Plan:
+def plan(spec_path: str | Path | None, out: str | Path, budget: int | None = None, tables: dict | None = None,
+         text: str = "") -> Plan:
     """Parse, expand and resolve the spec, and check ``out`` against it (read-only).
 
+    ``tables`` (TOML tables, with their ``text`` for ``spec.toml``) is a spec given in place
+    of the file at ``spec_path`` (:func:`cosim.sweep`); its ``base`` is relative to the current folder.
     Raises :class:`~cosim.errors.ScenarioError` for a bad spec, a spec whose runs would not
     fit in the memory ``budget`` (:func:`cosim.budget.default_budget` if ``None``; checked
     before it is expanded), or an ``out`` that holds another sweep.
     """
-    spec_path = Path(spec_path)
-    spec = load_spec(spec_path, budget=budget)
+    if tables is None:
+        spec_path = Path(spec_path)
+        spec = load_spec(spec_path, budget=budget)
+        text = spec_path.read_text()
+    else:
+        spec = parse_spec(tables, source="spec tables", base_dir=Path.cwd(), budget=budget)
     runs = expand(spec)
     scenarios = resolve(spec, runs)
-    folder = SweepFolder(out, spec, spec_path.read_text(), runs, fingerprint(spec, runs, scenarios))
+    folder = SweepFolder(out, spec, text, runs, fingerprint(spec, runs, scenarios))
     fresh = folder.check()
     return Plan(spec, runs, scenarios, folder, fresh)
 

@@ -134,7 +134,7 @@ def _versus(spec, rows, failed, key, keys, metrics, out: Path) -> Path | None:
                 lab = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(others, gkey)) or None
                 pos = px if numeric else [cats.index(x) + (gi - len(groups) / 2) * 0.06 for x in px]
                 ax.plot(pos, py, "o-" if numeric else "o", ms=4, lw=1.2, label=lab)
-            if len(groups) > 1:
+            if len(groups) > 1 and ax.get_legend_handles_labels()[0]:  # groups with no value draw nothing
                 ax.legend(fontsize=7, loc="best")
         else:
             px = [x if numeric else cats.index(x) for x in xs]

@@ -1,0 +1,153 @@
+"""A transition from the state the cable is in onto the reference, planned once on the flat output.
+
+The paper starts the cable at rest at positions that are close to the nominal model's
+equilibrium, not to the plant's: with ``m_c`` 30 % heavier and ``k`` 30 % softer, ``y_1`` is
+2.4 m from where that plant would rest. A feedback that removes this error along the
+surface's dynamics (25) spends 20 N to 150 N in the first second (docs/robustness.md).
+Flatness gives the alternative: every trajectory of the plant is a trajectory of ``F``, so
+from the estimated flat state at ``t_s`` a new reference ``F* + epsilon`` is planned that
+starts exactly where the plant is and joins ``F*``, choosing among all such ``epsilon`` the
+one whose input has the smallest peak.
+
+With ``s = t - t_s`` on ``[0, T]`` and ``epsilon = sum_j c_j T_j(2 s / T - 1)`` (Chebyshev
+polynomials of degree ``<= D``), the input along ``F* + epsilon`` is affine in ``c``
+(eq. (21) at the estimate):
+
+.. math::
+
+    u(s) = u^*(s) + \\frac{1}{\\hat b}\\Big(\\epsilon^{(2N)}(s) - \\sum_{j=0}^{N-1} \\hat a_j\\,
+        \\epsilon^{(2j)}(s)\\Big),
+    \\tag{T1}
+
+``u*`` the flat feedforward of ``F*`` at the estimate. The plan solves
+
+.. math::
+
+    \\min_c\\ \\max_s |u(s)| + \\rho \\int_{s \\ge t_b - t_s} \\epsilon^2 \\,ds
+    \\quad \\text{s.t.} \\quad \\epsilon^{(i)}(0) = e_i,\\ \\epsilon^{(i)}(T) = 0,\\ i = 0..2N,
+    \\tag{T2}
+
+``e_i = \\hat F^{(i)}(t_s) - F^{*(i)}(t_s)`` (``e_{2N}`` makes ``u`` continuous at ``t_s``) and
+``t_b`` the time from which ``F`` must follow ``F*``. The max-norm is reached by Lawson's
+iteration: weighted least squares with the equality constraints (a KKT system), each
+weight multiplied by its ``|u|`` and renormalised,
+
+.. math::
+
+    c_{k+1} = \\arg\\min_c \\sum_m \\omega_{k,m} u_m(c)^2 + \\rho\\, \\Delta s \\sum_{m \\in \\text{band}}
+        \\epsilon_m(c)^2, \\qquad
+    \\omega_{k+1,m} = \\frac{\\omega_{k,m} |u_m(c_{k+1})|}{\\sum_l \\omega_{k,l} |u_l(c_{k+1})|},
+    \\tag{T3}
+
+on ``M`` points of ``[0, T]``. It is solved once, at the end of the warm-up, in numpy.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.polynomial import chebyshev
+
+from .adaptive import AdaptiveFlatness
+from .checks import COUNT, POSITIVE, require
+
+__all__ = ["plan_transition"]
+
+
+def _chebyshev_derivative_matrix(degree: int) -> np.ndarray:
+    """``D`` with ``chebder(c) = D @ c`` on ``[-1, 1]`` (padded to ``degree + 1`` coefficients)."""
+    out = np.zeros((degree + 1, degree + 1))
+    for j in range(1, degree + 1):
+        unit = np.zeros(degree + 1)
+        unit[j] = 1.0
+        out[:degree, j] = chebyshev.chebder(unit)
+    return out
+
+
+def _bases(x: np.ndarray, degree: int, order: int, T: float) -> list:
+    """``[B_0 .. B_order]``: ``B_i c`` are the ``i``-th ``s``-derivatives of ``epsilon`` at ``s = (x + 1) T / 2``."""
+    V = chebyshev.chebvander(x, degree)
+    D = _chebyshev_derivative_matrix(degree) * (2.0 / T)
+    out, Di = [V], np.eye(degree + 1)
+    for _ in range(order):
+        Di = D @ Di
+        out.append(V @ Di)
+    return out
+
+
+def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error, reference: np.ndarray,
+                    h: float, settle_steps: int, iterations: int = 40, points: int = 800,
+                    band_weight: float = 1e8) -> np.ndarray:
+    """``epsilon, epsilon', ..., epsilon^(2N)`` on the samples of the transition, eqs. (T1)-(T3).
+
+    Parameters
+    ----------
+    maps : AdaptiveFlatness
+        The maps (15)-(21), evaluated at the estimate ``(w, theta, accel)``.
+    w, theta : float
+        Estimates of ``k/m_c`` and ``1/m_c``.
+    accel : sequence of float
+        Estimated constant acceleration of each mass (gravity plus disturbance).
+    error : sequence of float, length 2N + 1
+        ``e_i``, the estimated flat state minus the reference's at ``t_s``.
+    reference : ndarray, shape (K + 1, 2N + 1)
+        ``F*, ..., F*^(2N)`` on the ``K + 1`` samples ``t_s, t_s + h, ...`` of the transition
+        (``T = K h``).
+    h : float
+        Sampling period.
+    settle_steps : int
+        ``(t_b - t_s) / h``: from this sample on, ``epsilon`` is penalised by ``rho``.
+    iterations, points, band_weight : int, int, float
+        Lawson's iterations, ``M`` and ``rho`` [N^2/m^2] of (T3).
+
+    Returns
+    -------
+    ndarray, shape (K + 1, 2N + 1)
+        Add it to ``reference``: the planned ``F* + epsilon``; its last row is zero.
+    """
+    require([("h", h, POSITIVE), ("settle_steps", settle_steps, COUNT), ("iterations", iterations, COUNT),
+             ("band_weight", band_weight, POSITIVE)], prefix="transition ")
+    n = maps.n
+    order = 2 * n
+    reference = np.asarray(reference, dtype=float)
+    K = reference.shape[0] - 1
+    error = np.asarray(error, dtype=float)
+    if K < 1 or reference.shape[1] != order + 1 or error.shape != (order + 1,):
+        raise ValueError(f"transition: expected a reference of shape (>= 2, {order + 1}) and {order + 1} "
+                         f"errors, got {reference.shape} and {error.shape}")
+    T = K * h
+    degree = 2 * (order + 1) + 10
+    # the collocation points and the reference's rows nearest to them
+    s = np.linspace(0.0, T, points)
+    rows = reference[np.minimum(np.rint(s / h).astype(int), K)]
+    B = _bases(2.0 * s / T - 1.0, degree, order, T)
+    b = maps.input_gain(w, theta)
+    # eq. (T1): u = u* + du @ c; the linear part of eq. (21) is delta at zero acceleration
+    no_accel = [0.0] * n
+    du = (B[order] - maps.delta(w, B[0:order:2], no_accel)) / b
+    u_ref = (rows[:, order] - maps.delta(w, [rows[:, 2 * j] for j in range(n)], accel)) / b
+    band = s >= settle_steps * h
+    ds = s[1] - s[0]
+    ends = _bases(np.array([-1.0, 1.0]), degree, order, T)
+    C_eq = np.vstack([Bi[0] for Bi in ends] + [Bi[1] for Bi in ends])
+    d_eq = np.concatenate([error, np.zeros(order + 1)])
+    penalty = np.sqrt(band_weight * ds) * B[0][band]
+    m_c = degree + 1
+    kkt = np.zeros((m_c + len(d_eq), m_c + len(d_eq)))
+    kkt[:m_c, m_c:] = C_eq.T
+    kkt[m_c:, :m_c] = C_eq
+    rhs = np.zeros(m_c + len(d_eq))
+    rhs[m_c:] = d_eq
+    weights = np.full(points, 1.0 / points)
+    for _ in range(max(1, iterations)):
+        # eq. (T3): weighted least squares under the end conditions
+        root = np.sqrt(weights)[:, None]
+        A = np.vstack([du * root, penalty])
+        target = np.concatenate([-u_ref * root[:, 0], np.zeros(int(band.sum()))])
+        kkt[:m_c, :m_c] = A.T @ A
+        rhs[:m_c] = A.T @ target
+        c = np.linalg.solve(kkt, rhs)[:m_c]
+        weights = weights * np.abs(u_ref + du @ c)
+        weights /= weights.sum()
+    fine = _bases(np.linspace(-1.0, 1.0, K + 1), degree, order, T)
+    out = np.column_stack([Bi @ c for Bi in fine])
+    out[-1] = 0.0
+    return out

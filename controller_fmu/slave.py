@@ -1,0 +1,512 @@
+"""The flatness-based sliding-mode controller as an FMI 2.0 co-simulation slave (pythonfmu).
+
+The class below only checks calls, holds values and calls the :mod:`controller` library:
+at ``fmi2ExitInitializationMode`` it builds :class:`controller.FlatnessController` (the
+reference from :mod:`controller.reference`) and :class:`controller.actuator.Actuator` from
+its parameters, and each ``fmi2DoStep`` is one sample of that controller. No equation of
+the controller is written here.
+
+Sampling semantics (CONTRACTS C3). After initialization ``u = u0``. ``fmi2DoStep(t, H)``
+with ``H = h`` takes the sample ``n = round((t - t0) / h)``: it reads the inputs ``y1..yN``
+(the positions at ``t``), on the first step resets the controller at rest there
+(``reset(y, u0)``), computes ``u_cmd[n], sigma_n = step(n, y)``, passes the command through
+the actuator (``u[n] = apply(u_cmd[n])``, then ``applied(u[n])``) and sets the outputs, which
+a fixed-step master moves to the plant for the next step ``[t_n+1, t_n+2)``: inside such a
+(Jacobi) master the input reaches the plant one step late (``simulation.input_delay = 1``).
+
+As the plant FMU (``plant_fmu/cable_fmu.py``): nothing raises (pythonfmu would turn an
+exception into ``fmi2Fatal``); a refused call logs one error naming the variable and value
+and has no effect, and the FMU's launcher turns the logged error into ``fmi2Error``. The
+number of masses and the parameters' start values come from ``resources/controller_config.json``
+(written by :func:`controller_fmu.build.build_controller_fmu`).
+"""
+import json
+import math
+import os
+import types
+import typing
+from dataclasses import fields
+from typing import NamedTuple
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+from controller.config import ControllerConfig
+# the call-order table (FMI 2.0.4, section 4.2.4), the plant FMU's
+from plant_fmu.fmi_modes import ALLOWED, ERROR, INITIALIZATION, INSTANTIATED, MODE_NAMES, PARAMETER_MODES, \
+    STEPPING, TERMINATED
+
+CONFIG_FILE = "controller_config.json"
+MODEL_NAME = "CableController"
+# a master's t0 + n h and our t + h may differ by rounding only
+TIME_TOLERANCE = 1e-9
+
+
+class Parameter(NamedTuple):
+    """One parameter of the FMU: its FMI type, unit and description, and what its value may be."""
+
+    kind: type  # Real, Integer, Boolean or String
+    unit: str
+    description: str
+    inf_ok: bool = False  # a Real that may be +inf
+    zero_is_none: bool = False  # a Real whose value 0 stands for the setting's None
+
+
+# -- the parameters ------------------------------------------------------------------------------
+# the FMI type of a ControllerConfig field's annotation (a field of any other type is no parameter)
+KINDS = {bool: Boolean, str: String, int: Integer, float: Real}
+# unit and description of each controller setting (the names and types come from ControllerConfig;
+# sigma's and W's units depend on N: controller_fmu.build.unit_of)
+SETTING_TEXT = {
+    "law": ("", 'sliding-mode law: "sign" (27), "boundary_layer" (28) or "equivalent"'),
+    "gains_form": ("", 'surface gains kappa of eq. (31): "printed" or "standard"'),
+    "omega": ("1/s", "omega of eq. (31)"),
+    "p": ("1/s", "p of eq. (31)"),
+    "zeta": ("1", "zeta of eq. (31)"),
+    "W": ("", "gain W of eqs. (27)-(28)"),
+    "mu": ("", "boundary layer mu of eq. (28)"),
+    "W_r": ("", "switching gain of the equivalent-control law"),
+    "mu_r": ("", "layer width of the equivalent-control law; 0: mu_r_steps * W_r * h"),
+    "mu_r_steps": ("1", "layer width in units of W_r h when mu_r = 0"),
+    "estimator": ("", 'velocity estimator: "backward1", "backward2" or "observer"'),
+    "observer_q": ("m2/s2", "observer: process-noise variance of each velocity per step"),
+    "observer_r": ("m2", "observer: measurement-noise variance of each position"),
+    "reach_rate": ("1/s", "equivalent law: rate lambda_r of the exponential reaching law"),
+    "adaptive": ("", "equivalent law: maps at online estimates of k/m_c and 1/m_c"),
+    "adapt_tau": ("s", "adaptive: forgetting time constant"),
+    "adapt_prior": ("1", "adaptive: weight of the model's parameters, in samples"),
+    "adapt_clip": ("1", "adaptive: estimates stay within [model / clip, model * clip]"),
+    "robust": ("", "equivalent law: the robust variant (joint state, parameter and force estimate; docs/robust.md)"),
+    "robust_noise": ("m", "robust: measurement-noise std the filter is built for, at least 1e-6 m (0: 1e-6 m)"),
+    "robust_bandwidth": ("rad/s", "robust: bandwidth omega_b of the disturbance estimate"),
+    "warmup": ("s", "robust: time after t0 during which the model's equilibrium input is held"),
+    "learn": ("s", "robust: time after t0 from which k/m_c and 1/m_c are held (>= warmup)"),
+    "transition": ("s", "robust: length of the planned transition onto the reference"),
+    "settle": ("s", "robust: time after t0 from which the transition is back on F*"),
+    "robust_gain_exponent": ("1", "robust: q, the surface's roots scale with (b_hat / b_0)^q"),
+    "robust_input_filter": ("rad/s", "robust: corner omega_u of the smoothing of the law's input (inf: none)"),
+}
+
+
+def setting_parameters() -> dict:
+    """name -> :class:`Parameter` of every scalar field of :class:`controller.ControllerConfig`, in field order.
+
+    The type follows the field's annotation (``bool``: Boolean, ``str``: String, ``int``: Integer,
+    ``float`` or ``float | None``: Real; a tuple is no parameter). A field whose default is ``None`` is
+    0 for None; a field whose rule accepts ``inf`` (``above(..., inf_ok=True)``) may be inf.
+    """
+    hints = typing.get_type_hints(ControllerConfig)
+    out = {}
+    for f in fields(ControllerConfig):
+        hint = hints[f.name]
+        # the annotation's type, without None
+        kinds = {KINDS.get(t) for t in (set(typing.get_args(hint)) - {types.NoneType} or {hint})}
+        if len(kinds) != 1 or None in kinds:
+            continue
+        rule = f.metadata.get("rule")
+        unit, text = SETTING_TEXT.get(f.name, ("", f"controller setting {f.name} (ControllerConfig)"))
+        out[f.name] = Parameter(kinds.pop(), unit, text, inf_ok=rule is not None and rule.ok(math.inf),
+                                zero_is_none=f.default is None)
+    return out
+
+
+# the controller's settings: every scalar ControllerConfig field
+CONFIG_PARAMETERS = setting_parameters()
+# the controller's model of the plant, its sampling, its initial input, the reference, the actuator
+LOOP_PARAMETERS = {
+    "m_c": Parameter(Real, "kg", "the controller's model: mass of one cable section"),
+    "k": Parameter(Real, "N/m", "the controller's model: spring stiffness"),
+    "g": Parameter(Real, "m/s2", "the controller's model: gravitational acceleration"),
+    "h": Parameter(Real, "s", "sampling period: the communication step the FMU must be stepped with"),
+    "t0": Parameter(Real, "s", "time of sample n = 0 (t_n = t0 + n h)"),
+    "u0": Parameter(Real, "N", "the input held before the first sample (initial.u): the output u after initialization"),
+    "F0": Parameter(Real, "m", "reference F* before the first move"),
+    "segments": Parameter(String, "", 'reference moves "t_start t_end F_end; ..." (rest-to-rest, [s] and [m])'),
+    "u_max": Parameter(Real, "N", "actuator saturation |u| <= u_max (inf: none)", inf_ok=True),
+    "du_max": Parameter(Real, "N/s", "actuator rate limit (inf: none)", inf_ok=True),
+}
+PARAMETERS = {**CONFIG_PARAMETERS, **LOOP_PARAMETERS}
+
+
+def config_values(config) -> dict:
+    """The setting parameters' values of a :class:`controller.ControllerConfig` (None as 0)."""
+    return {name: 0.0 if par.zero_is_none and getattr(config, name) is None else getattr(config, name)
+            for name, par in CONFIG_PARAMETERS.items()}
+
+
+def config_of(values) -> ControllerConfig:
+    """The :class:`controller.ControllerConfig` of the setting parameters' ``values`` (0 as None)."""
+    return ControllerConfig(**{name: None if par.zero_is_none and values[name] == 0.0 else values[name]
+                               for name, par in CONFIG_PARAMETERS.items()})
+
+
+def parameter_values(config, model, h, t0, u0, F0, segments, u_max=math.inf, du_max=math.inf) -> dict:
+    """Every parameter's value: ``config``'s settings, ``model``'s ``m_c``, ``k``, ``g``, and the loop's.
+
+    ``segments`` are the reference's moves ``[(t_start, t_end, F_end), ...]`` (:func:`format_segments`).
+    """
+    return {**config_values(config), "m_c": model.m_c, "k": model.k, "g": model.g, "h": h, "t0": t0, "u0": u0,
+            "F0": F0, "segments": format_segments(segments), "u_max": u_max, "du_max": du_max}
+
+
+def format_segments(segments):
+    """``[(t_start, t_end, F_end), ...]`` as the ``segments`` string (floats written exactly)."""
+    return "; ".join(" ".join(repr(float(v)) for v in seg) for seg in segments)
+
+
+def parse_segments(text):
+    """``"t_start t_end F_end; ..."`` -> ``[(t_start, t_end, F_end), ...]``; ``ValueError`` naming the bad part."""
+    out = []
+    parts = [p.strip() for p in str(text).split(";")]
+    if parts == [""]:
+        return out
+    for i, part in enumerate(parts):
+        words = part.replace(",", " ").split()
+        try:
+            values = tuple(float(v) for v in words)
+        except ValueError:
+            values = ()
+        if len(values) != 3 or len(words) != 3:
+            raise ValueError(f"segments = {text!r}: move {i + 1} ({part!r}) must be three numbers "
+                             f"'t_start t_end F_end'")
+        out.append(values)
+    return out
+
+
+def defaults():
+    """The parameters' start values: the paper's scenario (section 4), as ``cosim run`` resolves it.
+
+    The settings and the model are the defaults of ``ControllerConfig`` and ``CableParams``;
+    the reference, step and start those of ``cosim.sections`` (which this package may not import).
+    """
+    from plant_fmu.cable_model import CableParams
+
+    return parameter_values(ControllerConfig(), CableParams(), h=1e-3, t0=0.0, u0=0.0, F0=6.0,
+                            segments=((1.0, 4.0, 2.0), (5.0, 8.0, 6.0)))
+
+
+def read_config(resources):
+    """``(n, start values)`` from ``resources/controller_config.json`` (3 masses and the defaults if absent)."""
+    try:
+        with open(os.path.join(resources or "", CONFIG_FILE)) as f:
+            data = json.load(f)
+        n = int(data["n_masses"])
+        start = dict(data.get("start", {}))
+    except (OSError, ValueError, KeyError, TypeError):
+        n, start = 3, {}
+    values = defaults()
+    values.update({k: (float(v) if PARAMETERS[k].kind is Real and v in ("inf", "-inf") else v)
+                   for k, v in start.items() if k in values})
+    return n, values
+
+
+def reference_rows(n, F0, segments, t0, h, last):
+    """``F*, F*', ..., F*^(2N)`` on ``t_k = t0 + k h`` for ``k = 0..last`` (:class:`controller.Schedule`).
+
+    The moves ``(t_start, t_end, F_end)`` start where the previous one ended (``F0`` first),
+    as ``cosim``'s ``reference_grid`` reads ``reference.segments``.
+    """
+    import numpy as np
+    from controller import Schedule
+
+    if not segments:
+        out = np.zeros((last + 1, 2 * n + 1))
+        out[:, 0] = F0
+        return out
+    moves, F = [], F0
+    for t_start, t_end, F_end in segments:
+        moves.append((t_start, t_end, F, F_end))
+        F = F_end
+    with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused)
+        return Schedule(tuple(moves), order=2 * n).grid(t0, h, last, 2 * n)
+
+
+class JointVelocities:
+    """The velocities of :class:`controller.joint.JointEstimator`, which the robust pipeline steps: read only.
+
+    It answers as a velocity estimator (``reset``, ``update``) with the estimate's velocity
+    part, ``z = [y, v, w, theta, a]``, after the controller's step at the same sample.
+    """
+
+    def __init__(self, estimator):
+        self.estimator = estimator
+
+    def reset(self, y0):
+        """Nothing: the controller's reset starts the estimator."""
+
+    def update(self, y, u_prev):
+        """``v`` of the estimate at this sample (the controller has added ``y`` already)."""
+        n = self.estimator.n
+        return self.estimator.z[n:2 * n]
+
+
+# at most this many reference values are precomputed (8 bytes each)
+MAX_REFERENCE_VALUES = 50_000_000
+
+
+class CableController(Fmi2Slave):
+
+    author = "cable-cosim developers"
+    description = ("Flatness-based sliding-mode controller of the lumped-mass cable (Ochoa et al.): "
+                   "inputs the sampled positions y1..yN, output the force u held over the next step. "
+                   "Step it with communication step h; u_n = f(y(t_n)).")
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = MODEL_NAME
+        n, values = read_config(self.resources)
+        self.n = n
+        self._values = values
+        self._mode = INSTANTIATED
+        self._time = 0.0
+        self._stop = None
+        self._ctrl = None
+        # the inputs' start values: the rest positions of F0 in the controller's model
+        self._rest_inputs()
+        self._values.update(u=float(values["u0"]), sigma=0.0, F_ref=float(values["F0"]))
+        for i in range(n):
+            self._values[f"v{i + 1}_hat"] = 0.0
+        self._register(n)
+
+    def _rest_inputs(self):
+        from plant_fmu.cable_model import CableParams, equilibrium
+
+        v = self._values
+        try:
+            y = equilibrium(CableParams(self.n, v["m_c"], v["k"], v["g"]), float(v["F0"]))[0]
+        except (ArithmeticError, TypeError, ValueError):
+            y = [0.0] * self.n
+        for i in range(self.n):
+            v[f"y{i + 1}"] = float(y[i])
+
+    def _register(self, n):
+        cont, fixed = Fmi2Variability.continuous, Fmi2Variability.fixed
+        calc, exact = Fmi2Initial.calculated, Fmi2Initial.exact
+        self._kind, self._causality = {}, {}
+        for i in range(n):
+            self._add(Real, f"y{i + 1}", Fmi2Causality.input, cont, None, f"measured position of mass {i + 1} at t_n")
+        self._add(Real, "u", Fmi2Causality.output, Fmi2Variability.discrete, calc,
+                  "force u_f = k*y0 to hold over the next step (after the actuator)")
+        self._add(Real, "sigma", Fmi2Causality.output, Fmi2Variability.discrete, calc, "sliding variable, eq. (24)")
+        self._add(Real, "F_ref", Fmi2Causality.output, Fmi2Variability.discrete, calc, "reference F*(t_n)")
+        for i in range(n):
+            self._add(Real, f"v{i + 1}_hat", Fmi2Causality.output, Fmi2Variability.discrete, calc,
+                      f"estimated velocity of mass {i + 1} at t_n")
+        for name, par in PARAMETERS.items():
+            self._add(par.kind, name, Fmi2Causality.parameter, fixed, exact, par.description)
+
+    def _add(self, kind, name, causality, variability, initial, description):
+        self._kind[name], self._causality[name] = kind, causality
+        self.register_variable(kind(name, causality=causality, variability=variability, initial=initial,
+                                    description=description, getter=lambda: self._values[name], setter=None))
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _error(self, msg):
+        self.log(msg, Fmi2Status.error)
+        return False
+
+    def _allowed(self, call):
+        if self._mode in ALLOWED[call]:
+            return True
+        where = ", ".join(MODE_NAMES[m] for m in sorted(ALLOWED[call]))
+        return self._error(f"{call} is not allowed in {MODE_NAMES[self._mode]} (only in {where})")
+
+    def _names(self, vrs, kind, call):
+        """The variable names of ``vrs`` if all are of ``kind``; else None, after one error each."""
+        names, problems = [], []
+        for vr in vrs:
+            var = self.vars.get(int(vr) & 0xFFFFFFFF)
+            if var is None or not isinstance(var, kind):
+                problems.append(f"{call}: valueReference {int(vr) & 0xFFFFFFFF} is not a {kind.__name__} "
+                                f"variable of this FMU")
+            else:
+                names.append(var.name)
+        for p in problems:
+            self._error(p)
+        return None if problems else names
+
+    # -- variables -------------------------------------------------------------------------
+    def _get(self, vrs, kind, call, fallback):
+        if not self._allowed(call):
+            return [fallback] * len(vrs)
+        names = self._names(vrs, kind, call)
+        if names is None:
+            return [fallback] * len(vrs)
+        return [self._values[name] for name in names]
+
+    def get_real(self, vrs):
+        return self._get(vrs, Real, "fmi2GetReal", math.nan)
+
+    def get_boolean(self, vrs):
+        return self._get(vrs, Boolean, "fmi2GetBoolean", False)
+
+    def get_string(self, vrs):
+        return self._get(vrs, String, "fmi2GetString", "")
+
+    def get_integer(self, vrs):
+        return self._get(vrs, Integer, "fmi2GetInteger", 0)
+
+    def _set(self, vrs, values, kind, call):
+        """All the values or none: any refused value leaves every variable as it was."""
+        if not self._allowed(call):
+            return
+        names = self._names(vrs, kind, call)
+        if names is None:
+            return
+        problems = [p for p in (self._problem(name, value) for name, value in zip(names, values)) if p]
+        for p in problems:
+            self._error(p)
+        if problems:
+            return
+        for name, value in zip(names, values):
+            self._values[name] = value if kind is not Real else float(value)
+
+    def _problem(self, name, value):
+        """Why ``name = value`` is refused now, or None."""
+        causality = self._causality[name]
+        if causality == Fmi2Causality.output:
+            return f"{name} = {value!r} rejected: {name} is a calculated output and cannot be set"
+        if causality == Fmi2Causality.input:
+            if not math.isfinite(value):
+                return f"{name} = {value!r} rejected: a measured position must be finite"
+            return None
+        if self._mode not in PARAMETER_MODES:
+            return f"{name} = {value!r} rejected: a fixed parameter cannot be set in {MODE_NAMES[self._mode]}"
+        inf_ok = PARAMETERS[name].inf_ok
+        if self._kind[name] is Real and not (math.isfinite(value) or (inf_ok and value == math.inf)):
+            return f"{name} = {value!r} rejected: parameters must be finite" + (" (or inf)" if inf_ok else "")
+        return None
+
+    def set_real(self, vrs, values):
+        self._set(vrs, values, Real, "fmi2SetReal")
+
+    def set_boolean(self, vrs, values):
+        self._set(vrs, [bool(v) for v in values], Boolean, "fmi2SetBoolean")
+
+    def set_string(self, vrs, values):
+        self._set(vrs, [str(v) for v in values], String, "fmi2SetString")
+
+    def set_integer(self, vrs, values):
+        self._set(vrs, values, Integer, "fmi2SetInteger")
+
+    # -- state machine ---------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if not self._allowed("fmi2SetupExperiment"):
+            return
+        if not math.isfinite(start_time):
+            return self._error(f"fmi2SetupExperiment: startTime = {start_time!r} must be finite")
+        self._time = float(start_time)
+        self._stop = float(stop_time) if stop_time is not None and math.isfinite(stop_time) else None
+
+    def enter_initialization_mode(self):
+        if self._allowed("fmi2EnterInitializationMode"):
+            self._mode = INITIALIZATION
+
+    def exit_initialization_mode(self):
+        if not self._allowed("fmi2ExitInitializationMode"):
+            return
+        try:
+            built = self._build()
+        except Exception as e:  # the library's refusals (ValueError) and anything else: never fmi2Fatal
+            built = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"
+        if isinstance(built, str):
+            self._mode = ERROR
+            return self._error(f"fmi2ExitInitializationMode: invalid parameters: {built}")
+        self._ctrl, self._actuator, self._velocity, self._reference = built
+        self._started = False
+        v = self._values
+        v["u"], v["sigma"], v["F_ref"] = float(v["u0"]), 0.0, float(self._reference[0, 0])
+        self._mode = STEPPING
+
+    def _build(self):
+        """``(controller, actuator, velocity estimator, reference)`` from the parameters; a str says why not."""
+        from controller import BackwardDifference, FlatnessController
+        from controller.actuator import Actuator
+        from plant_fmu.cable_model import CableParams
+
+        v = self._values
+        config = config_of(v)
+        model = CableParams(self.n, v["m_c"], v["k"], v["g"], 0.0)
+        problems = config.problems() + model.problems()
+        if not v["h"] > 0.0:
+            problems.append(f"h must be finite and > 0, got {v['h']!r}")
+        segments = parse_segments(v["segments"])
+        if problems:
+            return "; ".join(problems)
+        h, t0 = float(v["h"]), float(v["t0"])
+        # the rows up to the first sample at or after the last move's end (F* holds from there),
+        # or up to stopTime if that comes first
+        last = 0
+        if segments:
+            last = max(0, math.ceil((segments[-1][1] - t0) / h))
+            while t0 + last * h < segments[-1][1]:
+                last += 1
+        self._holds = True
+        if self._stop is not None and (self._stop - t0) / h + 1 < last:
+            last, self._holds = max(0, math.ceil((self._stop - t0) / h) + 1), False
+        if (last + 1) * (2 * self.n + 1) > MAX_REFERENCE_VALUES:
+            return (f"the reference needs {last + 1} samples from t0 = {t0!r} with h = {h!r}, more than the FMU "
+                    f"precomputes ({MAX_REFERENCE_VALUES // (2 * self.n + 1)}); set a stopTime or shorten segments")
+        reference = reference_rows(self.n, float(v["F0"]), segments, t0, h, last)
+        ctrl = FlatnessController(config, model, h, reference)
+        actuator = Actuator(v["u_max"], v["du_max"], h)
+        # the velocities shown: the controller's own estimator where its pipeline does not step it;
+        # the robust variant's joint estimate, read after the step (stepping it again would corrupt it)
+        if config.robust:
+            velocity = JointVelocities(ctrl.estimator)
+        elif ctrl.adaptation is None:
+            velocity = ctrl.estimator
+        else:
+            velocity = BackwardDifference(self.n, h, order=1 if config.estimator == "backward1" else 2)
+        return ctrl, actuator, velocity, reference
+
+    def do_step(self, current_time, step_size):
+        if not self._allowed("fmi2DoStep"):
+            return False
+        v = self._values
+        h, t0 = float(v["h"]), float(v["t0"])
+        if not abs(step_size - h) <= TIME_TOLERANCE * h:
+            return self._error(f"fmi2DoStep: communicationStepSize = {step_size!r} must be the controller's "
+                               f"sampling period h = {h!r}")
+        if not abs(current_time - self._time) <= TIME_TOLERANCE * max(1.0, abs(self._time)):
+            return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} does not match "
+                               f"the end of the previous step, {self._time!r}")
+        n = round((current_time - t0) / h)
+        if n < 0:
+            return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} is before t0 = {t0!r}")
+        rows = len(self._reference)
+        if n >= rows and not self._holds:
+            return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} is past the stopTime "
+                               f"given to fmi2SetupExperiment")
+        row = min(n, rows - 1)  # after the last move F* holds: every later row is this one
+        y = [float(v[f"y{i + 1}"]) for i in range(self.n)]
+        u_before = v["u"]
+        try:
+            if not self._started:
+                self._ctrl.reset(y, float(v["u0"]))
+                self._actuator.reset(float(v["u0"]))
+                self._velocity.reset(y)
+                self._started = True
+            u_cmd, sigma = self._ctrl.step(row, y)
+            u = self._actuator.apply(float(u_cmd))
+            self._ctrl.applied(u)
+            vel = self._velocity.update(y, u_before)
+        except Exception as e:  # never fmi2Fatal: the instance stays, in its error state
+            self._mode = ERROR
+            return self._error(f"fmi2DoStep: the controller failed at t = {current_time!r}: {type(e).__name__}: {e}")
+        if not (math.isfinite(u) and math.isfinite(sigma)):
+            self._mode = ERROR
+            return self._error(f"fmi2DoStep: the controller's output u = {float(u)!r} at t = {current_time!r} is "
+                               f"not finite: the loop diverged")
+        v["u"], v["sigma"], v["F_ref"] = float(u), float(sigma), float(self._reference[row, 0])
+        for i in range(self.n):
+            v[f"v{i + 1}_hat"] = float(vel[i])
+        self._time = current_time + step_size
+        return True
+
+    def terminate(self):
+        if self._allowed("fmi2Terminate"):
+            self._mode = TERMINATED

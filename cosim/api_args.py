@@ -1,0 +1,88 @@
+"""What the API's functions, and the commands over them, are given: scenarios, overrides, options.
+
+A scenario or a sweep spec comes as a path, TOML text or a dict (:func:`given_tables`);
+``set=`` as a ``{dotted key: value}`` dict (:func:`overrides`). The options of the API
+and of the commands (``workers``, ``jobs``, ``timeout``, ``masses``) are checked by the
+rules of :mod:`controller.checks`, the ones every scenario key is checked by, so that
+each message reads the same way::
+
+    --workers must be an integer >= 1, got 0
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from controller.checks import Rule, above, integer, problems
+
+from .errors import ScenarioError
+from .schema import SCHEMA
+
+
+def optional(rule: Rule) -> Rule:
+    """``rule``, or ``None`` (an option not given)."""
+    return Rule(rule.want, lambda v: v is None or rule.ok(v))
+
+
+def is_dotted(key) -> bool:
+    """A dotted key such as ``plant.m_c``: a non-empty string without an empty part."""
+    return isinstance(key, str) and key != "" and all(key.split("."))
+
+
+# the number of masses N of an FMU: the rule of the scenario key plant.n
+MASSES = SCHEMA["plant"]["n"].rule
+# local worker processes of a sweep, and dynamic checks run at once by cosim validate
+WORKERS = JOBS = optional(integer(1))
+# seconds each dynamic check of cosim validate may take
+TIMEOUT = above(0.0, "s")
+DOTTED_KEY = Rule("a dotted key such as plant.m_c", is_dotted)
+SET = Rule("a dict of {dotted key: value}, e.g. {'controller.W': 3000.0}", lambda v: v is None or isinstance(v, dict))
+
+
+def require(checks) -> None:
+    """Raise one :class:`ScenarioError` naming every failed ``(name, value, rule)`` (nothing if all pass)."""
+    found = problems(checks)
+    if found:
+        raise ScenarioError(found)
+
+
+def pandas_module(what: str):
+    """The pandas module, or one clear line saying how to install it."""
+    try:
+        import pandas
+    except ImportError:
+        raise ModuleNotFoundError(f"{what} needs pandas, an optional extra: pip install 'cable-cosim[pandas]' "
+                                  "(or pip install pandas)", name="pandas") from None
+    return pandas
+
+
+def given_tables(given, what: str):
+    """``(path, tables, source)`` of a scenario or spec given as a path, TOML text or a dict."""
+    from .scenario import Scenario, tomllib
+
+    if given is None:
+        return None, None, None
+    if isinstance(given, Scenario):  # as `cosim run DIR/scenario.toml` does
+        return None, given.to_dict(), given.source
+    if isinstance(given, dict):
+        return None, given, f"a dict given to cosim.{what}"
+    if isinstance(given, os.PathLike):
+        return Path(given), None, None
+    if isinstance(given, str):
+        # TOML text holds a line break or a key = value; anything else names a file
+        if "\n" in given or ("=" in given and not Path(given).is_file()):
+            try:
+                return None, tomllib.loads(given), f"TOML text given to cosim.{what}"
+            except (ValueError, RecursionError) as e:  # TOMLDecodeError is a ValueError
+                raise ScenarioError(f"{what}: the TOML text is not valid TOML ({e})") from None
+        return Path(given), None, None
+    raise ScenarioError(f"{what}: expected a path, a TOML string or a dict, got {type(given).__name__} {given!r}")
+
+
+def overrides(given) -> dict:
+    """``set=``: a ``{dotted key: value}`` dict, checked like ``--set key=value``."""
+    require([("set", given, SET)])
+    if given is None:
+        return {}
+    require([("set key", key, DOTTED_KEY) for key in given])
+    return dict(given)

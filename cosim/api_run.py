@@ -1,0 +1,278 @@
+"""One run from a script or a notebook: :func:`run` and the :class:`Run` it returns.
+
+:func:`run` does what ``cosim run`` does, through the same code (:mod:`cosim.runner`):
+:func:`plan_run` resolves and checks everything (the CLI's seam, so that it can say what
+an interrupted run left), :meth:`RunPlan.execute` runs it and writes ``out``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from controller.checks import Rule
+
+from .api_args import given_tables, overrides, pandas_module, require
+
+# the aliases of Run.plot's kinds: Figs. 3 and 4a are one figure
+_KIND_ALIASES = {"fig3": "fig3_4a", "fig4a": "fig3_4a"}
+
+
+class Run:
+    """One run: its arrays, the metrics of ``metrics.json``, the resolved scenario, its figures.
+
+    Made by :func:`run`; row ``n`` of every array is the communication point ``t_n``, and
+    ``u[n]`` is the input the plant held over ``[t_n, t_n+1)`` (as in ``results.csv``).
+
+    Parameters
+    ----------
+    result : cosim.master.RunResult
+        The arrays of the run.
+    scenario : cosim.scenario.Scenario
+        The resolved scenario it ran.
+    metrics : dict
+        The metrics as ``metrics.json`` holds them (:func:`cosim.runner.simulate`).
+    companion : cosim.master.RunResult, optional
+        The open-loop companion of a closed-loop run (Fig. 2).
+    folder : pathlib.Path, optional
+        The run folder it was written to.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Time ``t_n = start + n h`` [s], shape ``(steps + 1,)``.
+    y, v : numpy.ndarray
+        Positions y1..yN [m] and velocities v1..vN [m/s], shape ``(steps + 1, N)``.
+    u : numpy.ndarray
+        The input held over ``[t_n, t_n+1)`` [N] (after the actuator and the input delay).
+    u_cmd : numpy.ndarray or None
+        The controller's command [N]; ``None`` in open loop.
+    sigma : numpy.ndarray
+        The sliding surface (24); NaN in open loop.
+    F_ref : numpy.ndarray
+        The reference F* [m].
+    e : numpy.ndarray
+        The tracking error of Fig. 4b, ``e_F = F* - F`` [m].
+    metrics : dict
+        What ``metrics.json`` holds (``loop_seconds`` and ``us_per_step`` are timings).
+    scenario : cosim.scenario.Scenario
+        The resolved, typed scenario.
+    open_loop : bool
+        Whether the run is open loop (Fig. 2).
+    folder : pathlib.Path or None
+        Where the run was written (``out`` of :func:`run`, or :meth:`save`), else ``None``.
+    """
+
+    def __init__(self, result, scenario, metrics: dict, companion=None, folder=None):
+        self._result, self._companion = result, companion
+        self.scenario = scenario
+        # the dict of metrics.json: what json makes of it (tuples as lists)
+        self.metrics = json.loads(json.dumps(metrics))
+        self.folder = None if folder is None else Path(folder)
+        self.open_loop = bool(result.open_loop)
+
+    t = property(lambda self: self._result.t, doc="Time t_n [s].")
+    y = property(lambda self: self._result.y, doc="Positions y1..yN [m], one column per mass.")
+    v = property(lambda self: self._result.x[:, self._result.n:], doc="Velocities v1..vN [m/s].")
+    u = property(lambda self: self._result.u, doc="The input held over [t_n, t_n+1) [N].")
+    u_cmd = property(lambda self: self._result.u_cmd, doc="The controller's command [N]; None in open loop.")
+    sigma = property(lambda self: self._result.sigma, doc="The sliding surface (24); NaN in open loop.")
+    F_ref = property(lambda self: self._result.F_ref, doc="The reference F* [m].")
+    e = property(lambda self: self._result.error, doc="The tracking error e_F = F* - F [m] (Fig. 4b).")
+
+    def __repr__(self) -> str:
+        m = self.metrics
+        what = "open loop" if self.open_loop else f"closed loop, law {m.get('controller', {}).get('law')}"
+        err = m.get("max_abs_error_after_transient")
+        tail = "" if err is None else f", max |e| after 2 s {err:.3e} m"
+        return f"<cosim.Run: {what}, {m['steps']} steps of {m['h']:g} s ({m['backend']}){tail}>"
+
+    def to_pandas(self):
+        """The arrays as a table with the columns of ``results.csv``.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Columns ``time, y1..yN, v1..vN, F_ref, u, [u_cmd,] sigma, e``, one row per ``t_n``.
+
+        Raises
+        ------
+        ModuleNotFoundError
+            Without pandas (install the optional extra ``pandas``).
+        """
+        from .output import csv_columns
+
+        return pandas_module("Run.to_pandas()").DataFrame(csv_columns(self._result))
+
+    def plot(self, kind: str | None = None):
+        """The paper's figures of this run, as matplotlib figures (nothing is shown or saved).
+
+        Parameters
+        ----------
+        kind : str, optional
+            ``"fig2"`` (open loop: the run itself or its companion), ``"fig3_4a"`` (F and F*;
+            also ``"fig3"``, ``"fig4a"``), ``"fig4b"`` (the error), ``"fig5a"`` (the input) or
+            ``"fig5b"`` (the sliding surface). ``None`` or ``"all"``: every figure the run has.
+
+        Returns
+        -------
+        matplotlib.figure.Figure or dict of str to matplotlib.figure.Figure
+            The figure of ``kind``; for ``None``, ``{kind: figure}`` in the paper's order.
+
+        Raises
+        ------
+        ScenarioError
+            A kind this run does not have (``fig2`` of a closed-loop run without its companion).
+        """
+        from .figures import run_figures
+
+        k = self.scenario.plant.k
+        if kind is None or kind == "all":
+            return run_figures(self._result, self._companion, k=k)
+        kinds = self._kinds()
+        rule = Rule(f"one of {', '.join(kinds)} for this run (fig2 needs an open-loop run or the open-loop "
+                    "companion)", lambda v: isinstance(v, str) and _KIND_ALIASES.get(v, v) in kinds)
+        require([("kind", kind, rule)])
+        name = _KIND_ALIASES.get(kind, kind)
+        return run_figures(self._result, self._companion, k=k, kinds=(name,))[name]
+
+    def _kinds(self) -> list:
+        from .figures import CLOSED_LOOP, OPEN_LOOP
+
+        has_fig2 = self.open_loop or self._companion is not None
+        return [*(OPEN_LOOP if has_fig2 else ()), *(() if self.open_loop else CLOSED_LOOP)]
+
+    def save(self, folder, *, force: bool = False, figures: bool = True) -> Path:
+        """Write the run folder ``cosim run --out folder`` writes, published whole.
+
+        Parameters
+        ----------
+        folder : str or os.PathLike
+            The run folder: new, or empty (or, with ``force``, holding an earlier run only).
+        force : bool
+            Replace an earlier run there (``cosim run --force``).
+        figures : bool
+            Write the PNG figures (``False``: ``cosim run --no-figures``).
+
+        Returns
+        -------
+        pathlib.Path
+            ``folder``.
+
+        Raises
+        ------
+        ScenarioError
+            ``folder`` cannot take a run (not writable, not empty, ...): nothing is written.
+        """
+        from .output import RunWriter
+        from .runner import write_run
+
+        writer = RunWriter(folder, force=force)
+        write_run(writer, self.scenario, self._result, self._companion, self.metrics, figures=figures)
+        self.folder = Path(folder)
+        return self.folder
+
+
+class RunPlan:
+    """A checked run with nothing simulated yet: :func:`run` in two steps, the seam ``cosim run`` uses.
+
+    ``writer`` (a :class:`~cosim.output.RunWriter`, or ``None``) is made when ``out`` is
+    checked, so the CLI can say what an interrupted run left there.
+    """
+
+    def __init__(self, scenario, companion, writer, figures: bool):
+        self.scenario, self.companion, self.writer, self.figures = scenario, companion, writer, figures
+
+    def execute(self, progress: bool = False) -> Run:
+        """Run it (building the FMU its backend needs, or finding it in the cache) and write ``out``."""
+        from .backends import needs_fmu
+        from .runner import simulate, write_run
+
+        fmu = None
+        if needs_fmu(self.scenario.simulation.backend):  # built once, or found in the cache
+            from .fmu_cache import ensure_fmu
+
+            fmu = ensure_fmu(self.scenario.n)
+        result, extra, m = simulate(self.scenario, self.companion, progress=progress, fmu_path=fmu)
+        if self.writer is not None:
+            write_run(self.writer, self.scenario, result, extra, m, figures=self.figures)
+        return Run(result, self.scenario, m, companion=extra, folder=None if self.writer is None else self.writer.out)
+
+
+def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loop=False, out=None,
+             force=False, figures=True, companion=True, max_memory=None) -> RunPlan:
+    """Resolve and check everything :func:`run` needs, in the CLI's order; nothing runs or is written."""
+    from .budget import check_run
+    from .scenario import load_scenario
+
+    path, tables, source = given_tables(scenario, "run")
+    values = overrides(set)
+    # open_loop=False is "not given", like a missing --open-loop: the scenario's own setting stands
+    resolved = load_scenario(path, values, tables=tables, source=source, step=step, stop=stop,
+                             backend=backend, open_loop=True if open_loop else None)
+    extra = None
+    if companion and not resolved.simulation.open_loop:
+        extra = load_scenario(path, values, tables=tables, source=source, step=step, stop=stop,
+                              backend=backend, open_loop=True)
+    # what the run will allocate, against the memory budget, before anything is allocated
+    check_run(resolved, extra, figures=figures and out is not None, budget=max_memory)
+    writer = None
+    if out is not None:
+        from .output import RunWriter
+
+        writer = RunWriter(out, force=force)  # checks out before anything runs
+    return RunPlan(resolved, extra, writer, figures)
+
+
+def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loop=False, out=None,
+        progress=False, force=False, figures=True, companion=True, max_memory=None) -> Run:
+    """Run one closed loop (or open loop), as ``cosim run`` does, and return it.
+
+    With no argument this is the paper's closed loop (section 4) on the fmpy backend, with
+    its open-loop companion for Fig. 2. Values come from the paper's defaults, then
+    ``scenario``, then ``set``, then the named options.
+
+    Parameters
+    ----------
+    scenario : str, os.PathLike, dict or cosim.scenario.Scenario, optional
+        A scenario file's path, a TOML string, TOML tables as a dict (``{"plant": {"k": 1.2}}``)
+        or a resolved scenario (such as ``Run.scenario``). ``None``: the paper's defaults.
+    set : dict, optional
+        ``{dotted key: value}`` overrides, e.g. ``{"controller.W": 3000.0}`` (``--set``).
+    step, stop : float, optional
+        The communication step h [s] and the stop time [s] (``--step``, ``--stop``).
+    backend : str, optional
+        A name of :data:`cosim.backends.REGISTRY`: ``"fmpy"``, ``"libcosim"``, ``"inprocess"``, ...
+    open_loop : bool
+        ``True`` runs Fig. 2's open loop (``--open-loop``); ``False`` keeps the scenario's
+        ``simulation.open_loop``.
+    out : str or os.PathLike, optional
+        Write the run folder ``cosim run --out`` writes (results.csv, metrics.json,
+        scenario.toml, the figures), published whole. ``None``: nothing is written.
+    progress : bool
+        Show a progress bar on runs longer than about 2 s.
+    force : bool
+        Replace an earlier run in ``out`` (``--force``).
+    figures : bool
+        Write the PNG figures into ``out`` (``False``: ``--no-figures``).
+    companion : bool
+        Also run the open-loop companion of a closed loop (Fig. 2; ``False``: ``--no-companion``).
+    max_memory : int, optional
+        The memory budget in bytes (``--max-memory``; default: half the machine's memory).
+
+    Returns
+    -------
+    Run
+        The arrays, metrics, resolved scenario and figures of the run.
+
+    Raises
+    ------
+    ScenarioError
+        A bad scenario, override or option, or an ``out`` that cannot take the run: every
+        problem, one line each, before anything runs.
+    CosimError
+        The run failed (an FMI error, a diverged loop).
+    """
+    plan = plan_run(scenario, set=set, step=step, stop=stop, backend=backend, open_loop=open_loop, out=out,
+                     force=force, figures=figures, companion=companion, max_memory=max_memory)
+    return plan.execute(progress=progress)
+

@@ -1,0 +1,91 @@
+"""``cosim export [SCENARIO] --out DIR``: the closed loop as an SSP 1.0 system and an OSP file (:mod:`cosim.export`)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .output import RunWriter
+
+EXPORT_HELP = """\
+Write the closed loop as a standard co-simulation system: the plant FMU and the controller
+FMU, wired plant.y_i -> controller.y_i and controller.u -> plant.u, with the scenario's values.
+
+Writes into --out:
+  CableLoop.ssp           SSP 1.0 archive: SystemStructure.ssd (connections, DefaultExperiment
+                          with libcosim's fixed-step annotation, the scenario's values as the inline
+                          parameter set "scenario" of each component) and resources/plant.fmu,
+                          resources/controller.fmu
+  OspSystemStructure.xml  the same system in libcosim's format, with plant.fmu and controller.fmu
+  plant.fmu, controller.fmu
+The path of CableLoop.ssp is the last line of stdout. Run it with, e.g.,
+  ecos simulate --path CableLoop.ssp --stepSize 0.001 --stopTime 10 --parameterSet scenario
+  (libcosimpy) CosimExecution.from_ssp_file("CableLoop.ssp", step_size=1_000_000)
+A fixed-step master moves the controller's output to the plant one step later: the system
+runs `cosim run --set simulation.input_delay=1` of the same scenario.
+
+Not expressible (exit 2): noise (noise.std > 0), [[disturbance]], simulation.open_loop,
+gains given as a list (controller.gains_form "roots" or "coefficients"), and what libcosim
+cannot run (simulation.start != 0, a step that is not a whole number of nanoseconds).
+Files are staged beside DIR and renamed into place when complete. A DIR that is not empty
+is refused unless --force is given, which replaces an earlier export there and refuses a DIR
+that holds anything else.
+Exit status: 0 done, 1 failed, 2 bad input (nothing written), 130 Ctrl-C, 143 SIGTERM.
+"""
+
+# what an export writes; --force clears these and nothing else
+EXPORT_FILES = ("CableLoop.ssp", "OspSystemStructure.xml", "plant.fmu", "controller.fmu", ".partial-*")
+
+
+class ExportWriter(RunWriter):
+    """:class:`~cosim.output.RunWriter` for an export folder: the system archive is the last file in."""
+
+    files = EXPORT_FILES
+    last = "CableLoop.ssp"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("export", help="write the loop as an SSP system (and libcosim's OSP file)",
+                       description=EXPORT_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the paper's closed loop)")
+    p.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    p.add_argument("--force", action="store_true", help="replace an earlier export in a non-empty --out")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one scenario value, e.g. --set plant.m_c=0.12 (repeatable)")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args) -> int:
+    from .cli import _fail, parse_overrides
+    from .errors import ScenarioError
+    from .export import export_problems, export_system
+    from .scenario import load_scenario
+
+    prog = "cosim export"
+    try:
+        scenario = load_scenario(args.scenario, parse_overrides(args.set))
+        problems = export_problems(scenario)
+        if problems:
+            raise ScenarioError(problems)
+        writer = ExportWriter(Path(args.out), force=args.force)  # checks --out before anything is built
+    except ScenarioError as e:
+        return _fail(prog, e.problems)
+    from .fmu_cache import ensure_controller_fmu, ensure_fmu
+
+    plant, controller = ensure_fmu(scenario.n), ensure_controller_fmu(scenario.n)
+    try:
+        stage = writer.open()
+        export_system(scenario, stage, plant, controller)
+        writer.publish()
+    except ScenarioError as e:
+        writer.discard()
+        return _fail(prog, e.problems)
+    except BaseException:
+        writer.discard()
+        raise
+    out = Path(args.out)
+    for name in EXPORT_FILES[1:4]:
+        print(out / name)
+    print(out / EXPORT_FILES[0])
+    sys.stdout.flush()
+    return 0
