@@ -1,8 +1,9 @@
 """Build the controller FMU, ``CableController.fmu``, with the plant FMU's build steps, launcher and runtime.
 
-pythonfmu packs the slave (:mod:`controller_fmu.slave`, entry module
-``controller_slave.py``) with the :mod:`controller` library and the two plant modules it
-imports (``plant_fmu/cable_model.py``, ``cable_core.py``) in ``resources/``;
+pythonfmu packs the slave (:mod:`controller_fmu.slave` with its parameter table
+:mod:`controller_fmu.parameters`, entry module ``controller_slave.py``) with the
+:mod:`controller` library and the two plant modules it imports (``plant_fmu/cable_model.py``,
+``cable_core.py``) in ``resources/``, staged by :func:`plant_fmu.build.staged_sources`;
 :func:`plant_fmu.build.finish_fmu` then completes the modelDescription (units, initial
 dependencies, content GUID, version), installs the launcher (the generic proxy: the
 controller shares no fast-path descriptor) and the self-contained runtime, which here also
@@ -15,13 +16,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import shutil
-import tempfile
 from pathlib import Path
 
-from plant_fmu.build import complete_model_description, finish_fmu, pythonfmu_build
+from plant_fmu.build import complete_model_description, finish_fmu, pythonfmu_build, staged_sources
 
-from .slave import CONFIG_FILE, MODEL_NAME, PARAMETERS, parameter_values
+from .parameters import CONFIG_FILE, PARAMETERS, parameter_values
+from .slave import MODEL_NAME
 
 __all__ = ["build_controller_fmu", "source_digest", "start_values", "MODEL_NAME"]
 
@@ -29,7 +29,7 @@ HERE = Path(__file__).parent
 ROOT = HERE.parent
 ENTRY = "controller_slave.py"
 # what goes into resources/ besides the entry module: (folder, files; None for every .py)
-SOURCES = (("controller_fmu", ("__init__.py", "slave.py")), ("controller", None),
+SOURCES = (("controller_fmu", ("__init__.py", "parameters.py", "slave.py")), ("controller", None),
            ("plant_fmu", ("__init__.py", "cable_model.py", "cable_core.py", "fmi_modes.py")))
 # third-party packages the model imports, carried by the self-contained FMU
 PACKAGES = ("numpy",)
@@ -138,13 +138,8 @@ def build_controller_fmu(out_dir, n_masses: int = 3, start: dict | None = None, 
         raise ValueError(f"start: unknown parameters {', '.join(unknown)}; allowed: {', '.join(PARAMETERS)}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="controller_fmu_") as tmp:
-        tmp = Path(tmp)
-        src = tmp / "src"
-        for rel, path in _files():
-            (src / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(path, src / rel)
-        (src / CONFIG_FILE).write_text(json.dumps({"n_masses": n_masses, "start": start or {}}))
+    config = {"n_masses": n_masses, "start": start or {}}
+    with staged_sources("controller_fmu_", _files(), CONFIG_FILE, config) as (tmp, src):
         # one communication step only: h (the controller samples at h, CONTRACTS C3)
         raw = pythonfmu_build(src / ENTRY, tmp / "raw", [src / folder for folder, _ in SOURCES] + [src / CONFIG_FILE],
                               [ENTRY[:-3]], needsExecutionTool=light, canHandleVariableCommunicationStepSize=False)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from array import array
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -115,51 +116,40 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     del ref
     if open_loop:
         U[:] = open_loop_input(scenario, F_ref)
-    bar = _progress(steps, progress)
     # while the backend runs, a first Ctrl-C/SIGTERM is only recorded: the loop looks after every step
-    interrupt = INTERRUPT
-    with interrupt.polled():
-        try:
-            X[0] = backend.start(scenario)
-            interrupt.check()
-            y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
+    with polled_loop(steps, progress, backend.close) as (interrupt, bar):
+        X[0] = backend.start(scenario)
+        interrupt.check()
+        y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
+        if ctrl is not None:
+            ctrl.reset(y_meas.copy(), u0)
+        begin = time.perf_counter()
+        for k in range(steps):
             if ctrl is not None:
-                ctrl.reset(y_meas.copy(), u0)
-            begin = time.perf_counter()
-            for k in range(steps):
-                if ctrl is not None:
-                    y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
-                    u, S[k] = ctrl.step(k, y_meas)
-                    if not math.isfinite(u):
-                        raise CosimError(f"controller output u = {float(u)!r} at t = {float(t[k])!r}: the loop diverged")
-                    U_cmd[k] = u
-                    # the actuator limits the command, and the controller is told what it let through
-                    if actuator is not None:
-                        u = actuator.apply(u)
-                        ctrl.applied(u)
-                    # the delay: hold u_act[k - d] and keep u_act[k] in its place
-                    if delay:
-                        u, ring[k % delay] = ring[k % delay], u
-                    U[k] = u
-                X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
-                if interrupt.signum is not None:
-                    raise KeyboardInterrupt
-                if bar is not None and k % 2000 == 1999:
-                    bar.update(2000)
-            loop_seconds = time.perf_counter() - begin
-            if ctrl is not None:  # the last row: the next command and the input that would be held next
-                y_meas = X[steps, :n] if noise is None else X[steps, :n] + noise[steps]
-                U_cmd[steps], S[steps] = ctrl.step(steps, y_meas)
-                u = U_cmd[steps] if actuator is None else actuator.apply(float(U_cmd[steps]))
-                U[steps] = ring[steps % delay] if delay else u
-        except CosimError:
-            interrupt.check()  # an FMI error caused by an interrupt is the interrupt
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-            backend.close()
-    interrupt.check()
+                y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
+                u, S[k] = ctrl.step(k, y_meas)
+                if not math.isfinite(u):
+                    raise CosimError(f"controller output u = {float(u)!r} at t = {float(t[k])!r}: the loop diverged")
+                U_cmd[k] = u
+                # the actuator limits the command, and the controller is told what it let through
+                if actuator is not None:
+                    u = actuator.apply(u)
+                    ctrl.applied(u)
+                # the delay: hold u_act[k - d] and keep u_act[k] in its place
+                if delay:
+                    u, ring[k % delay] = ring[k % delay], u
+                U[k] = u
+            X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
+            if interrupt.signum is not None:
+                raise KeyboardInterrupt
+            if bar is not None and k % 2000 == 1999:
+                bar.update(2000)
+        loop_seconds = time.perf_counter() - begin
+        if ctrl is not None:  # the last row: the next command and the input that would be held next
+            y_meas = X[steps, :n] if noise is None else X[steps, :n] + noise[steps]
+            U_cmd[steps], S[steps] = ctrl.step(steps, y_meas)
+            u = U_cmd[steps] if actuator is None else actuator.apply(float(U_cmd[steps]))
+            U[steps] = ring[steps % delay] if delay else u
     if not np.all(np.isfinite(X)):
         raise CosimError("the plant state became non-finite: the loop diverged")
     return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref, loop_seconds=loop_seconds, backend=backend.name,
@@ -173,6 +163,33 @@ def _progress(steps: int, enabled: bool):
 
     # shown only when the run takes longer than about 2 s
     return tqdm(total=steps, unit="step", delay=2.0, mininterval=0.5, leave=False)
+
+
+@contextmanager
+def polled_loop(steps: int, progress: bool, close):
+    """The frame of a loop of ``steps`` steps that Ctrl-C or SIGTERM may stop; yields ``(interrupt, bar)``.
+
+    Inside, a first signal is only recorded (:meth:`cosim.interrupt.Interrupt.polled`): the
+    loop looks at ``interrupt.signum`` after each step and raises ``KeyboardInterrupt``
+    itself, and advances ``bar`` (a progress bar, None without ``progress``); both stay in
+    the loop's own lines, which then cost no call per step. A :class:`CosimError` raised
+    while a signal is recorded becomes the interrupt (the FMI error it caused). The bar is
+    closed and ``close()`` called in every case; a signal recorded by then raises
+    ``KeyboardInterrupt`` once the loop is left.
+    """
+    bar = _progress(steps, progress)
+    interrupt = INTERRUPT
+    with interrupt.polled():
+        try:
+            yield interrupt, bar
+        except CosimError:
+            interrupt.check()  # an FMI error caused by an interrupt is the interrupt
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+            close()
+    interrupt.check()
 
 
 # the scalar entries of metrics(): the ones a sweep can collect (its sweep.metrics)

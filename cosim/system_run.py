@@ -27,8 +27,7 @@ import numpy as np
 
 from .errors import CosimError, ScenarioError
 from .export import CONTROLLER, PARAMETER_SET, PLANT, export_problems, export_system
-from .interrupt import INTERRUPT
-from .master import RunResult, _progress
+from .master import RunResult, polled_loop
 from .signals import reference_grid, time_grid
 
 BACKEND = "libcosim-ssp"
@@ -175,8 +174,8 @@ def record(engine, scenario, progress: bool = False) -> RunResult:
     ``inputs_ahead``: whether a read after a step shows the plant's input already moved
     from the controller's output (Ecos), i.e. the value held over the *next* step, rather
     than the one held over the step just taken (libcosim). ``engine`` is closed afterwards.
-    A Ctrl-C or SIGTERM raises ``KeyboardInterrupt`` after the step it arrived in
-    (:func:`cosim.master.run_loop` does the same).
+    A Ctrl-C or SIGTERM raises ``KeyboardInterrupt`` after the step it arrived in, in the
+    frame :func:`cosim.master.run_loop` uses too (:func:`cosim.master.polled_loop`).
     """
     n, steps = scenario.n, scenario.steps
     t = time_grid(scenario)
@@ -190,34 +189,23 @@ def record(engine, scenario, progress: bool = False) -> RunResult:
     ahead = int(bool(engine.inputs_ahead))
     if ahead:
         U[0] = plant()[-1]
-    bar = _progress(steps, progress)
-    interrupt = INTERRUPT
-    with interrupt.polled():
-        try:
-            begin = time.perf_counter()
-            for k in range(steps + 1):
-                engine.step()
-                *x, u = plant()
-                U_out[k], S[k], F_ref[k] = ctrl()
-                if k < steps:
-                    X[k + 1] = x
-                if k + ahead <= steps:
-                    U[k + ahead] = u
-                if not math.isfinite(U_out[k]):
-                    raise CosimError(f"controller output u = {U_out[k]!r} at t = {float(t[k])!r}: the loop diverged")
-                if interrupt.signum is not None:
-                    raise KeyboardInterrupt
-                if bar is not None and k % 2000 == 1999:
-                    bar.update(2000)
-            loop_seconds = time.perf_counter() - begin
-        except CosimError:
-            interrupt.check()
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-            engine.close()
-    interrupt.check()
+    with polled_loop(steps, progress, engine.close) as (interrupt, bar):
+        begin = time.perf_counter()
+        for k in range(steps + 1):
+            engine.step()
+            *x, u = plant()
+            U_out[k], S[k], F_ref[k] = ctrl()
+            if k < steps:
+                X[k + 1] = x
+            if k + ahead <= steps:
+                U[k + ahead] = u
+            if not math.isfinite(U_out[k]):
+                raise CosimError(f"controller output u = {U_out[k]!r} at t = {float(t[k])!r}: the loop diverged")
+            if interrupt.signum is not None:
+                raise KeyboardInterrupt
+            if bar is not None and k % 2000 == 1999:
+                bar.update(2000)
+        loop_seconds = time.perf_counter() - begin
     if not np.all(np.isfinite(X)):
         raise CosimError("the plant state became non-finite: the loop diverged")
     return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref, loop_seconds=loop_seconds, backend=BACKEND,

@@ -8,9 +8,9 @@ also replaces pythonfmu's time-and-MAC GUID by one derived from the content, set
 ``model.png`` (:mod:`plant_fmu.docs_page`). The FMI cross-check files written beside
 the FMU come from :mod:`plant_fmu.cross_check`.
 
-The steps that are not the plant's own (:func:`pythonfmu_build`, :func:`finish_fmu`,
-:func:`complete_model_description` with the model's units and initial dependencies,
-:func:`content_guid`) also build the controller FMU (:mod:`controller_fmu.build`).
+The steps that are not the plant's own (:func:`staged_sources`, :func:`pythonfmu_build`,
+:func:`finish_fmu`, :func:`complete_model_description` with the model's units and initial
+dependencies, :func:`content_guid`) also build the controller FMU (:mod:`controller_fmu.build`).
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ import sys
 import tempfile
 import uuid
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -93,13 +94,8 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
         raise ValueError(f"n_masses must be an integer >= 1, got {n_masses!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="cable_fmu_") as tmp:
-        tmp = Path(tmp)
-        src = tmp / "src"
-        src.mkdir()
-        for name in SOURCES:
-            shutil.copy2(HERE / name, src / name)
-        (src / "cable_config.json").write_text(json.dumps({"n_masses": n_masses}))
+    files = [(name, HERE / name) for name in SOURCES]
+    with staged_sources("cable_fmu_", files, "cable_config.json", {"n_masses": n_masses}) as (tmp, src):
         raw = pythonfmu_build(src / "cable_slave.py", tmp / "raw",
                               [src / "cable_fmu.py", src / "cable_core.py", src / "fmi_modes.py",
                                src / "cable_config.json"],
@@ -110,6 +106,26 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
     if cross_check:
         write_cross_check(out_dir, n_masses, MODEL_NAME)
     return dest
+
+
+@contextmanager
+def staged_sources(prefix: str, files, config_file: str, config: dict):
+    """A temporary folder ``tmp`` holding an FMU's sources in ``tmp/src``; yields ``(tmp, src)``.
+
+    ``files`` are ``(path in src/, source file)`` pairs, copied with their folders;
+    ``config`` is written as JSON to ``src/<config_file>``, which the model reads from
+    ``resources/``. pythonfmu builds from there (:func:`pythonfmu_build`) into ``tmp``; the
+    folder is removed afterwards.
+    """
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        tmp = Path(tmp)
+        src = tmp / "src"
+        # the sources, each in its folder below src/, and the model's configuration beside them
+        for rel, path in files:
+            (src / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, src / rel)
+        (src / config_file).write_text(json.dumps(config))
+        yield tmp, src
 
 
 def pythonfmu_build(script: Path, dest: Path, project_files: list, modules: list[str], **options) -> Path:

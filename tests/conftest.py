@@ -84,11 +84,12 @@ class Harness:
 
 
 @pytest.fixture
-def harness(fmu3):
+def harness(request):
+    """``make(path=None, name)``: a :class:`Harness` of ``path`` (else ``fmu3``), closed after the test."""
     made = []
 
     def make(path=None, name="h"):
-        h = Harness(path or fmu3, name)
+        h = Harness(path or request.getfixturevalue("fmu3"), name)
         made.append(h)
         return h
 

@@ -19,7 +19,7 @@ import pytest
 
 from conftest import Harness
 from controller_fmu.build import MODEL_NAME, build_controller_fmu, start_values
-from controller_fmu.slave import PARAMETERS
+from controller_fmu.parameters import PARAMETERS
 from fmu_hosts import BARE_ENV, extract, host, statuses, trajectory  # noqa: F401 (fixture)
 from plant_fmu import launcher
 
@@ -105,7 +105,7 @@ def test_every_scalar_controller_setting_is_a_parameter(ctrl_fmu):
 
 
 def test_default_start_values_are_the_paper_scenarios():
-    from controller_fmu.slave import defaults
+    from controller_fmu.parameters import defaults
 
     paper = {k: (float(v) if v in ("inf", "-inf") else v) for k, v in start_values(_scenario()).items()}
     assert defaults() == paper
@@ -159,7 +159,7 @@ def test_cosim_build_controller_of_the_robust_scenario_validates(tmp_path, capsy
 
 
 def test_every_setting_has_a_unit_and_description():
-    from controller_fmu.slave import CONFIG_PARAMETERS, SETTING_TEXT
+    from controller_fmu.parameters import CONFIG_PARAMETERS, SETTING_TEXT
 
     assert set(SETTING_TEXT) == set(CONFIG_PARAMETERS)
     assert all(par.description for par in PARAMETERS.values())
@@ -306,32 +306,26 @@ def _one_error(h: Harness, *words):
     h.messages.clear()
 
 
-def test_non_finite_position_is_refused_and_has_no_effect(ctrl_fmu):
-    h = Harness(ctrl_fmu, "bad-y")
-    try:
-        h.start()
-        before = h.get("y2")
-        for bad in (math.nan, math.inf):
-            assert h.set(y2=bad) == FMI_ERROR
-            _one_error(h, "y2", "finite")
-            assert h.get("y2") == before
-        assert h.call("doStep", 0.0, 1e-3) == 0  # the instance goes on
-    finally:
-        h.close()
+def test_non_finite_position_is_refused_and_has_no_effect(ctrl_fmu, harness):
+    h = harness(ctrl_fmu, "bad-y")
+    h.start()
+    before = h.get("y2")
+    for bad in (math.nan, math.inf):
+        assert h.set(y2=bad) == FMI_ERROR
+        _one_error(h, "y2", "finite")
+        assert h.get("y2") == before
+    assert h.call("doStep", 0.0, 1e-3) == 0  # the instance goes on
 
 
-def test_a_step_other_than_h_is_refused(ctrl_fmu):
-    h = Harness(ctrl_fmu, "bad-step")
-    try:
-        h.start()
-        assert h.call("doStep", 0.0, 2e-3) == FMI_ERROR
-        _one_error(h, "communicationStepSize = 0.002", "h = 0.001")
-        assert h.call("doStep", 0.5, 1e-3) == FMI_ERROR
-        _one_error(h, "currentCommunicationPoint = 0.5")
-        assert h.get("u") == [0.0]  # nothing was stepped
-        assert h.call("doStep", 0.0, 1e-3) == 0
-    finally:
-        h.close()
+def test_a_step_other_than_h_is_refused(ctrl_fmu, harness):
+    h = harness(ctrl_fmu, "bad-step")
+    h.start()
+    assert h.call("doStep", 0.0, 2e-3) == FMI_ERROR
+    _one_error(h, "communicationStepSize = 0.002", "h = 0.001")
+    assert h.call("doStep", 0.5, 1e-3) == FMI_ERROR
+    _one_error(h, "currentCommunicationPoint = 0.5")
+    assert h.get("u") == [0.0]  # nothing was stepped
+    assert h.call("doStep", 0.0, 1e-3) == 0
 
 
 @pytest.mark.parametrize("kind, name, value, words", [
@@ -347,50 +341,41 @@ def test_a_step_other_than_h_is_refused(ctrl_fmu):
     ("Boolean", "robust", True, ("controller.law must be 'equivalent' with robust = true",)),
     ("Real", "robust_noise", -1e-5, ("controller.robust_noise must be finite and >= 0, got -1e-05",)),
 ])
-def test_bad_parameter_fails_initialization_with_one_line(ctrl_fmu, kind, name, value, words):
-    h = Harness(ctrl_fmu, f"bad-{name}")
-    try:
-        assert h.call("setupExperiment", None, 0.0) == 0
-        assert h.call("enterInitializationMode") == 0
-        setter = {"String": "setString", "Boolean": "setBoolean", "Real": "setReal"}[kind]
-        assert h.call(setter, [h.vr[name]], [value]) == 0
-        assert h.call("exitInitializationMode") == FMI_ERROR
-        _one_error(h, "invalid parameters", *words)
-        assert h.call("doStep", 0.0, 1e-3) == FMI_ERROR  # no controller: no step
-        _one_error(h, "not allowed in error")
-    finally:
-        h.close()
+def test_bad_parameter_fails_initialization_with_one_line(ctrl_fmu, harness, kind, name, value, words):
+    h = harness(ctrl_fmu, f"bad-{name}")
+    assert h.call("setupExperiment", None, 0.0) == 0
+    assert h.call("enterInitializationMode") == 0
+    setter = {"String": "setString", "Boolean": "setBoolean", "Real": "setReal"}[kind]
+    assert h.call(setter, [h.vr[name]], [value]) == 0
+    assert h.call("exitInitializationMode") == FMI_ERROR
+    _one_error(h, "invalid parameters", *words)
+    assert h.call("doStep", 0.0, 1e-3) == FMI_ERROR  # no controller: no step
+    _one_error(h, "not allowed in error")
 
 
 @pytest.mark.parametrize("name, inf_ok", [("u_max", True), ("robust_input_filter", True), ("W", False),
                                            ("robust_noise", False), ("mu_r", False)])
-def test_only_settings_whose_rule_allows_it_may_be_inf(ctrl_fmu, name, inf_ok):
-    h = Harness(ctrl_fmu, f"inf-{name}")
-    try:
-        assert h.call("setupExperiment", None, 0.0) == 0
-        assert h.call("enterInitializationMode") == 0
-        if inf_ok:
-            assert h.set(**{name: math.inf}) == 0 and h.get(name) == [math.inf]
-            assert h.call("exitInitializationMode") == 0
-        else:
-            assert h.set(**{name: math.inf}) == FMI_ERROR
-            _one_error(h, f"{name} = inf rejected", "must be finite")
-            assert h.get(name) != [math.inf]
-    finally:
-        h.close()
+def test_only_settings_whose_rule_allows_it_may_be_inf(ctrl_fmu, harness, name, inf_ok):
+    h = harness(ctrl_fmu, f"inf-{name}")
+    assert h.call("setupExperiment", None, 0.0) == 0
+    assert h.call("enterInitializationMode") == 0
+    if inf_ok:
+        assert h.set(**{name: math.inf}) == 0 and h.get(name) == [math.inf]
+        assert h.call("exitInitializationMode") == 0
+    else:
+        assert h.set(**{name: math.inf}) == FMI_ERROR
+        _one_error(h, f"{name} = inf rejected", "must be finite")
+        assert h.get(name) != [math.inf]
 
 
-def test_parameters_are_fixed_after_initialization_and_outputs_calculated(ctrl_fmu):
-    h = Harness(ctrl_fmu, "fixed")
-    try:
-        h.start()
-        assert h.set(W=3000.0) == FMI_ERROR
-        _one_error(h, "W = 3000.0", "fixed parameter")
-        assert h.set(u=1.0) == FMI_ERROR
-        _one_error(h, "u = 1.0", "calculated output")
-        assert h.set(u_max=math.nan) == FMI_ERROR
-    finally:
-        h.close()
+def test_parameters_are_fixed_after_initialization_and_outputs_calculated(ctrl_fmu, harness):
+    h = harness(ctrl_fmu, "fixed")
+    h.start()
+    assert h.set(W=3000.0) == FMI_ERROR
+    _one_error(h, "W = 3000.0", "fixed parameter")
+    assert h.set(u=1.0) == FMI_ERROR
+    _one_error(h, "u = 1.0", "calculated output")
+    assert h.set(u_max=math.nan) == FMI_ERROR
 
 
 # -- the Riccati equation without scipy ------------------------------------------------------------
@@ -436,7 +421,7 @@ def test_controller_imports_no_scipy():
 
 @pytest.mark.skipif(not sys.platform.startswith("linux") or launcher.find_compiler() is None,
                     reason="the self-contained FMU is built on Linux with a C compiler")
-def test_runs_in_a_c_host_without_python_and_exits_cleanly(host, ctrl_fmu, ctrl_dir):
+def test_runs_in_a_c_host_without_python_and_exits_cleanly(host, ctrl_fmu, ctrl_dir, harness):
     from fmpy import read_model_description
     from test_self_contained import _namespace_error, python_installations
 
@@ -462,14 +447,11 @@ def test_runs_in_a_c_host_without_python_and_exits_cleanly(host, ctrl_fmu, ctrl_
     rows = trajectory(run.stdout)
     assert rows.shape == (2000, 3) and np.all(np.isfinite(rows))
     # the same as fmpy gives for the same inputs
-    h = Harness(ctrl_fmu, "same")
-    try:
-        h.start()
-        assert h.set(y1=0.5) == 0
-        expected = []
-        for k in range(2000):
-            assert h.call("doStep", k * 1e-3, 1e-3) == 0
-            expected.append(h.get("u", "sigma"))
-    finally:
-        h.close()
+    h = harness(ctrl_fmu, "same")
+    h.start()
+    assert h.set(y1=0.5) == 0
+    expected = []
+    for k in range(2000):
+        assert h.call("doStep", k * 1e-3, 1e-3) == 0
+        expected.append(h.get("u", "sigma"))
     assert np.array_equal(rows[:, 1:], np.array(expected))

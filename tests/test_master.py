@@ -161,3 +161,46 @@ def test_a_diverged_loop_says_where_in_plain_numbers():
     with pytest.raises(CosimError, match="the loop diverged") as e:
         run_loop(s, make_backend("inprocess", None))
     assert "np." not in str(e.value) and " at t = 0." in str(e.value)
+
+
+# -- the polled loop: the frame of run_loop and of the system run (cosim.system_run.record) ----------
+
+class _SignalledEngine:
+    """An engine for ``record`` in whose third step a signal is recorded (as the handler does inside), or fails."""
+
+    inputs_ahead = False
+
+    def __init__(self, signalled, fails):
+        self.signalled, self.fails, self.steps, self.closed = signalled, fails, 0, 0
+
+    def step(self):
+        from cosim.interrupt import INTERRUPT
+
+        self.steps += 1
+        if self.steps == 3:
+            if self.signalled:
+                INTERRUPT.signum = 15  # SIGTERM, recorded and swallowed
+            if self.fails:
+                raise CosimError("libcosim: the step from t = 0.002 s failed")
+
+    def reader(self, instance, names):
+        return lambda: [0.0] * len(names)
+
+    def close(self):
+        self.closed += 1
+
+
+@pytest.mark.parametrize("signalled, fails, expected", [(True, False, KeyboardInterrupt),
+                                                       (True, True, KeyboardInterrupt), (False, True, CosimError)])
+def test_a_signal_in_the_system_run_stops_it_after_the_step_and_closes_the_engine(signalled, fails, expected):
+    """An error a recorded signal caused is the interrupt; any other error stays itself; the engine is closed once."""
+    from cosim.interrupt import INTERRUPT
+    from cosim.system_run import record
+
+    engine = _SignalledEngine(signalled, fails)
+    try:
+        with pytest.raises(expected):
+            record(engine, load_scenario(stop=1.0))
+    finally:
+        INTERRUPT.signum = None
+    assert engine.steps == 3 and engine.closed == 1
