@@ -36,9 +36,9 @@ from .backends import fmu_parameters, libcosim_problems
 from .errors import CosimError, ScenarioError
 
 PLANT, CONTROLLER = "plant", "controller"
-# the controller first: a host without Python instantiates it before the plant, so the interpreter
-# its launcher starts is the one with numpy (a launcher joining a running interpreter adds nothing)
-ORDER = (CONTROLLER, PLANT)
+# the instances in the order of the files; a host without Python may instantiate them in any order (the
+# second FMU's launcher adds its runtime to the interpreter the first one started: tests/test_two_fmus.py)
+ORDER = (PLANT, CONTROLLER)
 SSP_NAME, SSD_NAME, OSP_NAME = "CableLoop.ssp", "SystemStructure.ssd", "OspSystemStructure.xml"
 # the name of the inline parameter sets (Ecos applies a set only when it is named)
 PARAMETER_SET = "scenario"

@@ -65,6 +65,9 @@ extern char root_dir[PATH_MAX];
 void *launcher_load(const fmi2CallbackFunctions *host, const char *name, const char *resource_uri,
                     SavedEnv *env);
 void restore_env(SavedEnv *saved);
+/* Where the model's modules are looked for besides its resources (the bundled runtime, the
+ * record's PYTHONPATH, the host's sys.path ...), for messages. */
+const char *launcher_searched(void);
 
 /* --- fastpath.c ----------------------------------------------------------------------- */
 

@@ -365,9 +365,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
         } else if (!L->inner) {
             say(functions, name, fmi2Error,
                 "fmi2Instantiate: pythonfmu could not create the model (see the message before); "
-                "modules were looked for in the FMU's resources and %s%s",
-                record.bundled ? "its bundled standard library " : env.set ? "" : "the host's sys.path",
-                record.bundled ? (record.stdlib ? record.stdlib : "") : env.set ? record.pythonpath : "");
+                "modules were looked for in the FMU's resources and %s", launcher_searched());
         }
     }
     restore_env(&env);

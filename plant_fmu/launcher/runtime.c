@@ -12,6 +12,11 @@
  *     starts it with PYTHONHOME and PYTHONPATH set from the record (the host's environment
  *     is restored after), then releases the GIL likewise.
  *
+ * The launcher that starts Python marks it (sys._cable_runtime). A self-contained FMU
+ * instantiated later in the same process finds that interpreter running and adds its own
+ * runtime to sys.path (see join_running()); a Python host's interpreter has no mark and is
+ * left as it is.
+ *
  * If a file is missing, it logs one message and fails. It also keeps the wrapper working
  * until the process exits (see pin()).
  *
@@ -229,6 +234,98 @@ void restore_env(SavedEnv *saved)
     saved->set = 0;
 }
 
+/* --- one interpreter, several FMUs ----------------------------------------------------
+ *
+ * Each FMU carries its own launcher, libpython and runtime, and the host may instantiate
+ * them in any order. In a host without Python the first FMU's launcher loads its libpython
+ * (RTLD_GLOBAL) and starts it with sys.path = that FMU's runtime only. Every later launcher
+ * finds Py_IsInitialized in the process and loads no libpython of its own: another FMU's
+ * copy is another file, which the loader would map a second time (it matches a path to a
+ * loaded library by file, not by soname), a second interpreter that was never started. The
+ * later FMU's extension modules and numpy need no libpython by name (DT_NEEDED) and bind to
+ * the running one. What the later FMU does need is its own runtime on sys.path: the
+ * stdlib zips are each only the modules their model imports (the plant's has no pickle, and
+ * no numpy is beside it). So the starting launcher marks its interpreter, sys._cable_runtime
+ * = the path of its record, and a self-contained FMU that finds the mark appends its
+ * stdlib.zip and path= folders (lib-dynload, site-packages) to sys.path, after the
+ * starter's, under the GIL. Modules already imported stay the starter's; that is sound
+ * because both runtimes must be the same Python version (else one message, and NULL). A
+ * Python host (fmpy, libcosimpy) has no mark: its interpreter and sys.path stay as they are.
+ */
+#define RUNTIME_MARK "_cable_runtime"
+
+/* The C-API functions that read and change sys (dlsym'd from `lib`). */
+typedef struct {
+    int (*GILState_Ensure)(void);
+    void (*GILState_Release)(int);
+    void *(*Sys_GetObject)(const char *);
+    int (*Sys_SetObject)(const char *, void *);
+    void *(*DecodeFSDefault)(const char *);
+    const char *(*AsUTF8)(void *);
+    int (*Contains)(void *, void *);
+    int (*List_Append)(void *, void *);
+    void (*DecRef)(void *);
+    void (*Err_Clear)(void);
+} SysApi;
+
+/* NULL, or the first function `lib` lacks */
+static const char *find_sys_api(void *lib, SysApi *py)
+{
+#define SYSAPI(field, symbol) if (!(*(void **)&py->field = dlsym(lib, symbol))) return symbol;
+    SYSAPI(GILState_Ensure, "PyGILState_Ensure")
+    SYSAPI(GILState_Release, "PyGILState_Release")
+    SYSAPI(Sys_GetObject, "PySys_GetObject")
+    SYSAPI(Sys_SetObject, "PySys_SetObject")
+    SYSAPI(DecodeFSDefault, "PyUnicode_DecodeFSDefault")
+    SYSAPI(AsUTF8, "PyUnicode_AsUTF8")
+    SYSAPI(Contains, "PySequence_Contains")
+    SYSAPI(List_Append, "PyList_Append")
+    SYSAPI(DecRef, "Py_DecRef")
+    SYSAPI(Err_Clear, "PyErr_Clear")
+#undef SYSAPI
+    return NULL;
+}
+
+/* 1 once this FMU's runtime is on the running interpreter's sys.path (it started it, or joined it) */
+static int runtime_on_path;
+/* where the model's modules are looked for besides its resources, for messages */
+static char searched[2 * PATH_MAX + 256];
+
+/* Mark the interpreter this launcher has just started, the GIL held: sys._cable_runtime = the record's path. */
+static void mark_started(void *lib)
+{
+    SysApi py;
+    if (find_sys_api(lib, &py)) return;
+    void *file = py.DecodeFSDefault(record.file);
+    if (!file || py.Sys_SetObject(RUNTIME_MARK, file) != 0) py.Err_Clear(); /* unmarked: no FMU joins it */
+    if (file) py.DecRef(file);
+}
+
+/* The recorded version ("3.11.7") is the running one ("3.11.7 (main, ...)"): the same release. */
+static int same_version(const char *recorded, const char *running)
+{
+    size_t n = strlen(recorded);
+    return strncmp(recorded, running, n) == 0 && (running[n] == ' ' || running[n] == '\0');
+}
+
+/* Append the byte-string paths to sys.path where they are not on it yet (the GIL held); the
+ * first that cannot be added, or NULL. */
+static const char *append_to_sys_path(const SysApi *py, const char **paths, int n)
+{
+    void *sys_path = py->Sys_GetObject("path"); /* borrowed */
+    for (int i = 0; i < n; i++) {
+        void *item = sys_path ? py->DecodeFSDefault(paths[i]) : NULL;
+        int there = item ? py->Contains(sys_path, item) : -1;
+        if (there == 0) there = py->List_Append(sys_path, item) == 0 ? 1 : -1;
+        if (item) py->DecRef(item);
+        if (there < 0) {
+            py->Err_Clear();
+            return paths[i];
+        }
+    }
+    return NULL;
+}
+
 /* Keep the wrapper working until the process exits.
  *
  * pythonfmu's wrapper keeps its interpreter in a static std::shared_ptr and resets it
@@ -332,6 +429,9 @@ static int start_bundled(void *lib, char *why, size_t n)
                  st.err_msg ? st.err_msg : "unknown error");
         return 0;
     }
+    mark_started(lib); /* other self-contained FMUs add their runtimes to it */
+    runtime_on_path = 1;
+    snprintf(searched, sizeof searched, "its bundled standard library %s", record.stdlib);
     py.SaveThread(); /* the wrapper and the fast path take the GIL with PyGILState_Ensure */
     return 1;
 }
@@ -400,6 +500,62 @@ static int load_bundled(const fmi2CallbackFunctions *host, const char *name, con
     return run_bundled(host, name, model, lib);
 }
 
+/* A self-contained FMU in a process whose Python is running (`running`: its version). If another
+ * FMU's launcher started it (the mark), put this FMU's runtime on its sys.path; a host's own
+ * Python stays as it is. 1 when done, 0 after one message (logged without the GIL). */
+static int join_running(const fmi2CallbackFunctions *host, const char *name, const char *model, const char *running)
+{
+    if (runtime_on_path) return 1;
+    SysApi py;
+    const char *absent = find_sys_api(RTLD_DEFAULT, &py);
+    if (absent) {
+        say(host, name, fmi2Error, "%s cannot use the Python running in this process: its libpython has no %s",
+            model, absent);
+        return 0;
+    }
+    /* who started the interpreter: the mark's record, or no mark (the host's own Python) */
+    char starter[PATH_MAX + 64];
+    int gil = py.GILState_Ensure();
+    void *mark = py.Sys_GetObject(RUNTIME_MARK); /* borrowed */
+    const char *text = mark ? py.AsUTF8(mark) : NULL;
+    if (mark && !text) py.Err_Clear();
+    snprintf(starter, sizeof starter, "%s", text ? text : "?");
+    py.GILState_Release(gil);
+    if (!mark) {
+        runtime_on_path = 1; /* nothing to add to a Python host's environment, now or later */
+        return 1;
+    }
+    if (running && record.version && !same_version(record.version, running)) {
+        say(host, name, fmi2Error,
+            "%s cannot share the Python that another FMU started in this process (%s): it carries Python %s, "
+            "that one is %.*s; build both FMUs with the same Python", model, starter, record.version,
+            (int)strcspn(running, " "), running);
+        return 0;
+    }
+    if (!bundled_files_present(host, name, model)) return 0;
+    /* its runtime after the starter's: the stdlib zip, then the path= folders */
+    const char *paths[1 + MAX_PATHS];
+    paths[0] = record.stdlib;
+    for (int i = 0; i < n_bundled_paths; i++) paths[1 + i] = bundled_file[3 + i];
+    gil = py.GILState_Ensure();
+    const char *failed = append_to_sys_path(&py, paths, 1 + n_bundled_paths);
+    py.GILState_Release(gil);
+    if (failed) {
+        say(host, name, fmi2Error, "%s cannot add %s to sys.path of the Python that another FMU started (%s)",
+            model, failed, starter);
+        return 0;
+    }
+    runtime_on_path = 1;
+    snprintf(searched, sizeof searched, "the sys.path of the Python another FMU started (%s), to which it added "
+             "its bundled runtime (%s and the record's path= folders)", starter, record.stdlib);
+    return 1;
+}
+
+const char *launcher_searched(void)
+{
+    return searched[0] ? searched : "the host's sys.path";
+}
+
 /* A host without Python, and a --light FMU: load the installed Python the record names. */
 static int load_installed(const fmi2CallbackFunctions *host, const char *name, const char *model)
 {
@@ -452,6 +608,8 @@ static int start_installed(const fmi2CallbackFunctions *host, const char *name, 
         return 0;
     }
     initialize(0);
+    mark_started(RTLD_DEFAULT);
+    snprintf(searched, sizeof searched, "%s", record.pythonpath ? record.pythonpath : "");
     save_thread();
     return 1;
 }
@@ -505,7 +663,9 @@ void *launcher_load(const fmi2CallbackFunctions *host, const char *name, const c
         } else if (!bundled_files_present(host, name, model) || !run_bundled(host, name, model, RTLD_DEFAULT)) {
             return NULL;
         }
-    } else if (record.version && !record.bundled) {
+    } else if (record.bundled) {
+        if (!join_running(host, name, model, running)) return NULL;
+    } else if (record.version) {
         if (running && !same_minor_version(record.version, running))
             say(host, name, fmi2Warning,
                 "%s was built with Python %s and runs in the host's Python %.20s: its model must import "

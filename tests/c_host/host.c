@@ -19,6 +19,12 @@
  *   bench    ns per call through the launcher and straight into pythonfmu's wrapper
  *   compare  us per step (fmi2SetReal + fmi2DoStep + fmi2GetReal) of this FMU and, in the same
  *            run, of a second FMU: ARGS = DIR2 MODEL_ID2 GUID2 VR_U2 VR_Y2 (best of rounds)
+ *   loop     this FMU and a second one in one closed loop, as a fixed-step Jacobi master runs
+ *            them: ARGS = DIR2 MODEL_ID2 GUID2 VR_IN2 VR_OUT2 STEPS; here VR_U is a list too
+ *            (this FMU's inputs) and VR_Y its outputs. This FMU is instantiated and initialised
+ *            first, then the second; then, after moving outputs to inputs (VR_Y -> VR_IN2,
+ *            VR_OUT2 -> VR_U), each step of 1e-3 s steps both and prints "t out... out2...";
+ *            before the steps, "libpython PATH" for each libpython file mapped into the process
  * --uri FORM gives fmuResourceLocation as "three" file:///path (default), "one" file:/path or
  * "localhost" file://localhost/path, the path %-escaped (RFC 3986: all but unreserved and '/').
  * Log messages are printed as "LOG <status> <category>: <message>", call results as
@@ -306,6 +312,68 @@ static int compare(const Api *api, fmi2Component c, fmi2ValueReference vr_u, con
     return 0;
 }
 
+/* print "libpython PATH" for each libpython file mapped into this process (/proc/self/maps) */
+static void mapped_libpythons(void)
+{
+    char line[8192], seen[8][4096];
+    int n_seen = 0;
+    FILE *maps = fopen("/proc/self/maps", "r");
+    while (maps && fgets(line, sizeof line, maps)) {
+        char *path = strchr(line, '/'), *lib = path ? strstr(path, "/libpython") : NULL;
+        if (!lib || lib[10] < '0' || lib[10] > '9') continue; /* libpython3.11.so.1.0, not libpythonfmu */
+        path[strcspn(path, "\n")] = '\0';
+        int known = 0;
+        for (int i = 0; i < n_seen; i++) known |= strcmp(seen[i], path) == 0;
+        if (known || n_seen == 8) continue;
+        snprintf(seen[n_seen++], sizeof seen[0], "%s", path);
+        printf("libpython %s\n", path);
+    }
+    if (maps) fclose(maps);
+}
+
+/* move the outputs `from` of one instance to the inputs `to` of another (n values) */
+static int pass(const Api *a, fmi2Component ca, const fmi2ValueReference *from, const Api *b, fmi2Component cb,
+                const fmi2ValueReference *to, size_t n, double *buffer)
+{
+    return a->GetReal(ca, from, n, buffer) == fmi2OK && b->SetReal(cb, to, n, buffer) == fmi2OK;
+}
+
+/* this FMU (c, already initialised) and a second one in a closed loop: outputs to inputs, then both step */
+static int loop(const Api *api, fmi2Component c, const char *vr_in_text, const fmi2ValueReference *vr_out,
+                size_t n_out, char **argv)
+{
+    fmi2ValueReference vr_in[64], vr_in2[64], vr_out2[64];
+    size_t n_in = parse_vrs(vr_in_text, vr_in, 64), n_in2 = parse_vrs(argv[3], vr_in2, 64);
+    size_t n_out2 = parse_vrs(argv[4], vr_out2, 64);
+    int steps = atoi(argv[5]);
+    if (n_out != n_in2 || n_out2 != n_in) return printf("loop: %zu outputs to %zu inputs, %zu to %zu\n", n_out,
+                                                        n_in2, n_out2, n_in), 2;
+    Api other;
+    char uri2[3 * 4096 + 32];
+    resource_uri(argv[0], "three", uri2, sizeof uri2);
+    if (!open_fmu(argv[0], argv[1], &other)) return 1;
+    fmi2Component c2 = start(&other, argv[2], uri2);
+    if (!c2) return printf("instantiate (second FMU) NULL\n"), 1;
+    mapped_libpythons();
+    double h = 1e-3, out[64], out2[64];
+    for (int i = 0; i < steps; i++) {
+        if (!pass(api, c, vr_out, &other, c2, vr_in2, n_out, out) || !pass(&other, c2, vr_out2, api, c, vr_in, n_in, out2))
+            return printf("loop: moving values failed before step %d\n", i), 1;
+        fmi2Status s1 = api->DoStep(c, i * h, h, 1), s2 = other.DoStep(c2, i * h, h, 1);
+        if (s1 != fmi2OK || s2 != fmi2OK) return printf("doStep %d %d at step %d\n", s1, s2, i), 1;
+        if (api->GetReal(c, vr_out, n_out, out) != fmi2OK || other.GetReal(c2, vr_out2, n_out2, out2) != fmi2OK)
+            return printf("getReal failed\n"), 1;
+        printf("%.17g", (i + 1) * h);
+        for (size_t k = 0; k < n_out; k++) printf(" %.17g", out[k]);
+        for (size_t k = 0; k < n_out2; k++) printf(" %.17g", out2[k]);
+        printf("\n");
+    }
+    printf("terminate %d\n", api->Terminate(c));
+    printf("terminate2 %d\n", other.Terminate(c2));
+    other.FreeInstance(c2);
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     const char *form = "three";
@@ -401,6 +469,9 @@ int main(int argc, char **argv)
     } else if (strcmp(scenario, "compare") == 0) {
         if (argc < 12) return printf("compare needs DIR2 MODEL_ID2 GUID2 VR_U2 VR_Y2\n"), 2;
         if (compare(&api, c, vr_u, vr_y, ny, argv + 7)) return 1;
+    } else if (strcmp(scenario, "loop") == 0) {
+        if (argc < 13) return printf("loop needs DIR2 MODEL_ID2 GUID2 VR_IN2 VR_OUT2 STEPS\n"), 2;
+        if (loop(&api, c, argv[4], vr_y, ny, argv + 7)) return 1;
     } else if (strcmp(scenario, "bench") == 0) {
         /* the same calls straight into pythonfmu's wrapper, which the launcher loaded */
         snprintf(path, sizeof path, "%s/binaries/linux64/libpythonfmu-export.so", dir);
