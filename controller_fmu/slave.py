@@ -22,7 +22,12 @@ number of masses and the parameters' start values come from ``resources/controll
 types, units and what their values mean, are the table of :mod:`controller_fmu.parameters`.
 """
 import math
+import sys
 
+# the library the class calls, imported now, from the FMU's own copy while pythonfmu has put
+# the FMU's resources first on sys.path (see CableController._resources_last)
+import controller  # noqa: F401
+import plant_fmu.cable_model  # noqa: F401
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
@@ -73,6 +78,7 @@ class CableController(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self._resources_last()
         self.modelName = MODEL_NAME
         n, values = read_config(self.resources)
         self.n = n
@@ -87,6 +93,20 @@ class CableController(Fmi2Slave):
         for i in range(n):
             self._values[f"v{i + 1}_hat"] = 0.0
         self._register(n)
+
+    def _resources_last(self):
+        """Move the FMU's resources folder, which pythonfmu puts first on ``sys.path``, to the end.
+
+        It holds the FMU's copies of ``controller``, ``plant_fmu`` (a subset) and
+        ``controller_fmu``, imported already (above). First on a Python host's path they would
+        shadow the host's own packages for every later import, and in every process the host
+        spawns, which inherits its ``sys.path`` (a dask worker then found no ``plant_fmu.build``).
+        Last, they are still found where they are the only copy (a host without them, the
+        FMU's bundled Python).
+        """
+        folder = str(self.resources)
+        if folder in sys.path:
+            sys.path[:] = [p for p in sys.path if p != folder] + [folder]
 
     def _rest_inputs(self):
         from plant_fmu.cable_model import CableParams, equilibrium

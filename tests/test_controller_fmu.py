@@ -455,3 +455,35 @@ def test_runs_in_a_c_host_without_python_and_exits_cleanly(host, ctrl_fmu, ctrl_
         assert h.call("doStep", k * 1e-3, 1e-3) == 0
         expected.append(h.get("u", "sigma"))
     assert np.array_equal(rows[:, 1:], np.array(expected))
+
+
+def test_a_python_host_keeps_its_own_packages_first_on_sys_path(ctrl_fmu, tmp_path):
+    """The FMU's copies of controller/ and plant_fmu/ (a subset) do not shadow the host's packages.
+
+    pythonfmu puts the FMU's resources first on the host's ``sys.path``; a process the host
+    spawns inherits that path (a dask worker then failed on ``import plant_fmu.build``). After
+    two instances the path's resources entry is last, once, and a child started with the
+    host's path imports the full ``plant_fmu``.
+    """
+    from fmpy import extract as fmpy_extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(ctrl_fmu))
+    folder = fmpy_extract(str(ctrl_fmu), unzipdir=str(tmp_path / "fmu"))
+    resources = str(Path(folder) / "resources")
+    saved = list(sys.path)
+    slaves = []
+    try:
+        for name in ("a", "b"):
+            s = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=MODEL_NAME, instanceName=name)
+            s.instantiate()
+            slaves.append(s)
+        assert [p for p in sys.path if p == resources] == [resources] and sys.path[-1] == resources
+        child = subprocess.run([sys.executable, "-c", "import plant_fmu.build, controller_fmu.build"],
+                               cwd=tmp_path, capture_output=True, text=True,
+                               env={"PATH": "/usr/bin:/bin", "PYTHONPATH": ":".join(sys.path)})
+        assert child.returncode == 0, child.stderr
+    finally:
+        for s in slaves:
+            s.freeInstance()
+        sys.path[:] = saved
