@@ -11,10 +11,13 @@ faults of that second run shape this file:
   class is bound by the last statement, after which only the return runs, so a run cut
   short binds no class, and the wrapper fails cleanly: ``fmi2Instantiate`` returns NULL
   with a message (see plant_fmu/launcher/README.md, "Interrupts").
-* After each run the wrapper releases a reference to this module's namespace that it never
-  took. ``cable_fmu.py``'s classes, which it leaks, used to hide that; here each run first
-  adds one reference that is never released (``_held``), and the FMU's launcher adds one
-  more, for a run cut short before that line.
+* At each ``fmi2Instantiate`` the wrapper releases a reference to this module's namespace
+  that it never took (``Py_DECREF`` of the borrowed ``PyModule_GetDict``). The FMU's launcher
+  takes one for it right after the call, whenever the module is imported by then, so also at
+  the instantiation that imports it (``pay_for_namespace`` in plant_fmu/launcher/fastpath.c,
+  ``tests/test_fmu_namespace.py``). ``_held`` keeps the namespace alive where a plain
+  pythonfmu binary runs without the launcher; it pays for nothing (it is released with the
+  module).
 """
 globals().setdefault("_held", []).append(globals())
 from cable_fmu import CableFmu  # noqa: E402,F401 (the last statement, see above)

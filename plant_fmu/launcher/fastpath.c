@@ -312,6 +312,9 @@ static PyObject *share(PyObject *self, PyObject *args)
 static PyMethodDefC share_def = {"_cable_launcher", (void *)share, PY_METH_VARARGS,
                                  "share the cable model's descriptor with the FMU's launcher"};
 
+/* the entry module of the fmi2Instantiate in progress (fast_offer to fast_withdraw, the load lock held) */
+static const char *offered_module;
+
 void fast_offer(const char *slave_module)
 {
     if (!python_ready()) return;
@@ -319,18 +322,26 @@ void fast_offer(const char *slave_module)
     PyObject *f = py.CFunction_NewEx(&share_def, NULL, NULL);
     if (!f || py.Sys_SetObject(share_def.ml_name, f) != 0) py.Err_Clear();
     if (f) py.DecRef(f);
-    /* pythonfmu's wrapper releases a reference to the entry module's namespace at each
-     * instantiation that it never took (cable_slave.py): take one for it, never released */
-    PyObject *name = slave_module ? py.Unicode_FromString(slave_module) : NULL;
-    PyObject *module = name ? py.Import_GetModule(name) : NULL; /* NULL: not imported yet */
+    offered_module = slave_module; /* fast_withdraw pays for the wrapper's release of its namespace */
+    py.GILState_Release(gil);
+}
+
+/* pythonfmu's wrapper releases a reference to the entry module's namespace that it never took,
+ * once per fmi2Instantiate that imported the module (cable_slave.py): take one for it, never
+ * released. Taken after the wrapper's call, so that the first instantiation, which imports the
+ * module, is paid for too; a reference held by the module itself (cable_slave.py's _held) is
+ * released with the module and pays for nothing. The GIL held, no exception pending. */
+static void pay_for_namespace(const char *slave_module)
+{
+    PyObject *name = slave_module && *slave_module ? py.Unicode_FromString(slave_module) : NULL;
+    PyObject *module = name ? py.Import_GetModule(name) : NULL; /* NULL: the import failed, nothing released */
     if (module) {
-        PyObject *held = py.Object_GetAttrString(module, "__dict__"); /* the reference pythonfmu releases */
+        PyObject *held = py.Object_GetAttrString(module, "__dict__"); /* the reference pythonfmu released */
         (void)held;
         py.DecRef(module);
     }
     if (name) py.DecRef(name);
     py.Err_Clear();
-    py.GILState_Release(gil);
 }
 
 int fast_withdraw(char *text, size_t n)
@@ -343,6 +354,8 @@ int fast_withdraw(char *text, size_t n)
         exception_text(text, n);
     }
     if (py.Sys_SetObject(share_def.ml_name, NULL) != 0) py.Err_Clear();
+    pay_for_namespace(offered_module);
+    offered_module = NULL;
     py.GILState_Release(gil);
     return pending;
 }

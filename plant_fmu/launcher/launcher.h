@@ -153,9 +153,10 @@ int fast_get_real(Launcher *L, const fmi2ValueReference vr[], size_t nvr, fmi2Re
 int fast_do_step(Launcher *L, fmi2Real t, fmi2Real h);
 
 /* Around the wrapper's fmi2Instantiate / fmi2Reset: put the share function where the model's
- * constructor finds it (sys._cable_launcher) and, for fmi2Instantiate, take the reference to
- * the namespace of pythonfmu's entry module `slave_module` (NULL: none) that the wrapper
- * releases without having taken it; then take the function away again. fast_withdraw also
+ * constructor finds it (sys._cable_launcher); then take the function away again and, for
+ * fmi2Instantiate, take the reference to the namespace of pythonfmu's entry module
+ * `slave_module` (NULL: none) that the wrapper released without having taken it, whenever the
+ * module is imported by then (so also at the instantiation that imported it). fast_withdraw also
  * clears an exception the wrapper came back with (it does not check every call it makes):
  * 0 none, 1 an Exception, 2 an interrupt (any other BaseException); its text in `text`. */
 void fast_offer(const char *slave_module);
