@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from .checks import POSITIVE, above, problems
+from .checks import POSITIVE, above, require
 
 __all__ = ["Actuator"]
 
@@ -40,10 +40,8 @@ class Actuator:
     """
 
     def __init__(self, u_max: float = math.inf, du_max: float = math.inf, h: float = 1e-3):
-        found = problems([("u_max", u_max, above(0.0, "N", inf_ok=True)),
-                          ("du_max", du_max, above(0.0, "N/s", inf_ok=True)), ("h", h, POSITIVE)], "actuator.")
-        if found:
-            raise ValueError("; ".join(found))
+        require([("u_max", u_max, above(0.0, "N", inf_ok=True)),
+                 ("du_max", du_max, above(0.0, "N/s", inf_ok=True)), ("h", h, POSITIVE)], "actuator.")
         self.u_max, self.du_max, self.h = float(u_max), float(du_max), float(h)
         # the largest change of the input between two samples
         self.du_step = self.du_max * self.h

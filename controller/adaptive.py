@@ -44,6 +44,11 @@ def _unit_maps(n: int) -> FlatnessModel:
     return FlatnessModel(CableParams(n=n, m_c=1.0, k=1.0, g=1.0, c=0.0))
 
 
+def _nonzero_terms(matrix) -> tuple:
+    """The nonzero entries ``(column, value)`` of each row of ``matrix``, the terms a row's sum needs."""
+    return tuple(tuple((j, float(x)) for j, x in enumerate(row) if x != 0.0) for row in matrix)
+
+
 class ChainParameterEstimator:
     """Exponentially weighted least squares of ``(w, theta) = (k/m_c, 1/m_c)`` from sampled positions.
 
@@ -93,8 +98,7 @@ class ChainParameterEstimator:
                 prefix="estimator ")
         self.n = n = model.n
         # (L y)_i = sum_j L_ij y_j over the nonzero L_ij of each row
-        self._chain_rows = tuple(tuple((j, float(c)) for j, c in enumerate(row) if c != 0.0)
-                                 for row in _unit_maps(n).stiffness)
+        self._chain_rows = _nonzero_terms(_unit_maps(n).stiffness)
         self.h = float(h)
         self.g = float(model.g)
         self.w0 = model.k / model.m_c
@@ -195,7 +199,7 @@ class AdaptiveFlatness:
         self.g = float(g)
         self.ell = tuple(tuple(float(x) for x in row) for row in unit.T)
         # the nonzero entries (index, value) of each ell_j: the terms the sums need
-        self._ell_terms = tuple(tuple((i, a) for i, a in enumerate(row) if a != 0.0) for row in self.ell)
+        self._ell_terms = _nonzero_terms(self.ell)
         self.c = tuple(float(x) for x in unit.gamma)
         self.alpha = tuple(float(x) for x in unit.a)
         self.delta0 = float(unit.d)

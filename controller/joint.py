@@ -153,7 +153,8 @@ class JointEstimator:
         # eq. (J1): x + sum_k h^k/k! A^(k-1) (A x + c), A [p, q] = [q, w L p]
         force = self.g + a
         force[0] += theta * u
-        term_y, term_v = v * h, (w * (L @ y) + force) * h
+        Ly = L @ y  # also the Jacobian's column of w below
+        term_y, term_v = v * h, (w * Ly + force) * h
         new_y, new_v = y + term_y, v + term_v
         for k in range(2, 6):
             term_y, term_v = term_v * (h / k), (w * (L @ term_y)) * (h / k)
@@ -162,7 +163,7 @@ class JointEstimator:
         # eq. (J2): the Jacobian at the estimate before the step
         J = self._J
         J[n:2 * n, :n] = w * L
-        J[n:2 * n, 2 * n] = L @ y
+        J[n:2 * n, 2 * n] = Ly
         J[n, 2 * n + 1] = u
         Jh = J * h
         Jh2 = Jh @ Jh

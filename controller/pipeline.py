@@ -67,6 +67,18 @@ def _filter(P: np.ndarray, Q: np.ndarray, weights: tuple) -> tuple:
     return tuple(x for row in rows for x in row)
 
 
+def _at_estimate(surface: SlidingSurface, n: int, reference: np.ndarray):
+    """``sigma``'s combination (24) and ``u_eq``'s without ``delta`` and ``b``, with their reference parts.
+
+    The variants that evaluate the maps at an online estimate add ``delta`` and divide by
+    ``b`` at every step. Returns ``(sigma, u_eq, r_sigma, r_u)``, the last two by
+    :func:`reference_terms`.
+    """
+    sigma = surface.combination
+    u_eq = equivalent_control_combination(surface, np.zeros(n), 0.0, 1.0)
+    return sigma, u_eq, reference_terms(reference, sigma.on_ref, 0.0), reference_terms(reference, u_eq.on_ref, 0.0)
+
+
 class _HeldInput:
     """``u_prev``, the input held before the next sample, and :meth:`applied`, which sets it."""
 
@@ -233,12 +245,8 @@ class AdaptivePipeline(_HeldInput):
     def __init__(self, estimator: BackwardDifference, adaptation: ChainParameterEstimator, maps: AdaptiveFlatness,
                  surface: SlidingSurface, law, reference: np.ndarray):
         self.estimator, self.adaptation, self.maps, self.law = estimator, adaptation, maps, law
-        sigma = surface.combination
-        # u_eq's combination without delta and b, which the estimate changes at every step
-        u_eq = equivalent_control_combination(surface, np.zeros(maps.n), 0.0, 1.0)
+        sigma, u_eq, self._sigma_ref, self._ueq_ref = _at_estimate(surface, maps.n, reference)
         self._sigma_on_F, self._ueq_on_F = sigma.on_F.tolist(), u_eq.on_F.tolist()
-        self._sigma_ref = reference_terms(reference, sigma.on_ref, 0.0)
-        self._ueq_ref = reference_terms(reference, u_eq.on_ref, 0.0)
         self.u_prev = 0.0
 
     def reset(self, y0, u0: float = 0.0) -> None:

@@ -24,8 +24,9 @@ import numpy as np
 from .adaptive import AdaptiveFlatness
 from .estimators import positions
 from .joint import JointEstimator
-from .pipeline import _HeldInput, reference_terms
-from .smc import SlidingSurface, equivalent_control_combination
+from .flatness import FlatnessModel
+from .pipeline import _HeldInput, _at_estimate
+from .smc import SlidingSurface
 from .transition import plan_transition
 
 __all__ = ["RobustPipeline"]
@@ -92,13 +93,9 @@ class RobustPipeline(_HeldInput):
     def _use_surface(self, surface: SlidingSurface) -> None:
         """The combinations of sigma (24) and u_eq (without delta and b) on ``surface``, and their reference parts."""
         self.surface = surface
-        sigma = surface.combination
-        # u_eq's combination without delta and b, which the estimate changes at every step
-        u_eq = equivalent_control_combination(surface, np.zeros(self.n), 0.0, 1.0)
+        sigma, u_eq, self._sigma_ref, self._ueq_ref = _at_estimate(surface, self.n, self.reference)
         self._sigma_on_F, self._ueq_on_F = sigma.on_F.tolist(), u_eq.on_F.tolist()
         self._sigma_on_ref, self._ueq_on_ref = sigma.on_ref, u_eq.on_ref
-        self._sigma_ref = reference_terms(self.reference, sigma.on_ref, 0.0)
-        self._ueq_ref = reference_terms(self.reference, u_eq.on_ref, 0.0)
 
     def reset(self, y0, u0: float = 0.0) -> None:
         """Back to the prior of the estimator and the configured surface; the next transition is planned again."""
@@ -199,8 +196,6 @@ class RobustPipeline(_HeldInput):
 
 def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, reference: np.ndarray) -> RobustPipeline:
     """The stages of ``robust = true`` from :class:`controller.config.ControllerConfig` (times in steps of ``h``)."""
-    from .flatness import FlatnessModel
-
     noise = config.robust_noise if config.robust_noise is not None else 0.0
     estimator = JointEstimator(model, h, noise, config.robust_bandwidth)
     # eq. (14): the model's equilibrium input for F*(t0), held over the warm-up
