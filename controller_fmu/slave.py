@@ -33,8 +33,8 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 # the call-order table (FMI 2.0.4, section 4.2.4), the plant FMU's
-from plant_fmu.fmi_modes import ALLOWED, ERROR, INITIALIZATION, INSTANTIATED, MODE_NAMES, PARAMETER_MODES, \
-    STEPPING, TERMINATED
+from plant_fmu.fmi_modes import ERROR, INITIALIZATION, INSTANTIATED, MODE_NAMES, PARAMETER_MODES, STEPPING, \
+    TERMINATED, refusal, unsigned
 
 # the parameter table and what the values mean
 from .parameters import PARAMETERS, config_of, parse_segments, read_config, reference_rows
@@ -87,11 +87,13 @@ class CableController(Fmi2Slave):
         self._time = 0.0
         self._stop = None
         self._ctrl = None
+        # the inputs' and the estimated velocities' names, which every step reads and writes
+        self._y_names = [f"y{i + 1}" for i in range(n)]
+        self._v_names = [f"v{i + 1}_hat" for i in range(n)]
         # the inputs' start values: the rest positions of F0 in the controller's model
         self._rest_inputs()
         self._values.update(u=float(values["u0"]), sigma=0.0, F_ref=float(values["F0"]))
-        for i in range(n):
-            self._values[f"v{i + 1}_hat"] = 0.0
+        self._values.update(dict.fromkeys(self._v_names, 0.0))
         self._register(n)
 
     def _resources_last(self):
@@ -146,18 +148,16 @@ class CableController(Fmi2Slave):
         return False
 
     def _allowed(self, call):
-        if self._mode in ALLOWED[call]:
-            return True
-        where = ", ".join(MODE_NAMES[m] for m in sorted(ALLOWED[call]))
-        return self._error(f"{call} is not allowed in {MODE_NAMES[self._mode]} (only in {where})")
+        problem = refusal(call, self._mode)
+        return True if problem is None else self._error(problem)
 
     def _names(self, vrs, kind, call):
         """The variable names of ``vrs`` if all are of ``kind``; else None, after one error each."""
         names, problems = [], []
-        for vr in vrs:
-            var = self.vars.get(int(vr) & 0xFFFFFFFF)
+        for vr in map(unsigned, vrs):
+            var = self.vars.get(vr)
             if var is None or not isinstance(var, kind):
-                problems.append(f"{call}: valueReference {int(vr) & 0xFFFFFFFF} is not a {kind.__name__} "
+                problems.append(f"{call}: valueReference {vr} is not a {kind.__name__} "
                                 f"variable of this FMU")
             else:
                 names.append(var.name)
@@ -319,7 +319,7 @@ class CableController(Fmi2Slave):
             return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} is past the stopTime "
                                f"given to fmi2SetupExperiment")
         row = min(n, rows - 1)  # after the last move F* holds: every later row is this one
-        y = [float(v[f"y{i + 1}"]) for i in range(self.n)]
+        y = [float(v[name]) for name in self._y_names]
         u_before = v["u"]
         try:
             if not self._started:
@@ -339,8 +339,8 @@ class CableController(Fmi2Slave):
             return self._error(f"fmi2DoStep: the controller's output u = {float(u)!r} at t = {current_time!r} is "
                                f"not finite: the loop diverged")
         v["u"], v["sigma"], v["F_ref"] = float(u), float(sigma), float(self._reference[row, 0])
-        for i in range(self.n):
-            v[f"v{i + 1}_hat"] = float(vel[i])
+        for i, name in enumerate(self._v_names):
+            v[name] = float(vel[i])
         self._time = current_time + step_size
         return True
 

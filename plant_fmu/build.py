@@ -236,8 +236,9 @@ def complete_model_description(xml: bytes, sources: str = "", units: dict | None
         real = sv.find("Real")
         if real is None:
             continue
-        if unit_of(sv.get("name")):
-            real.set("unit", unit_of(sv.get("name")))
+        unit_name = unit_of(sv.get("name"))
+        if unit_name:
+            real.set("unit", unit_name)
         if real.get("start") in ("inf", "-inf"):
             real.set("start", real.get("start").upper())
     structure = root.find("ModelStructure")

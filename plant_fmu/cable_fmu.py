@@ -35,7 +35,8 @@ from pythonfmu.default_experiment import DefaultExperiment
 from cable_core import CableParams, ROWS, WIDTH, equilibrium, propagator, step_into, step_key
 # the call-order table (FMI 2.0.4, section 4.2.4), shared with the controller FMU
 from fmi_modes import (ALL_MODES, ALLOWED, ERROR, INITIALIZATION, INPUT_MODES, INSTANTIATED,  # noqa: F401
-                       MODE_NAMES, PARAMETER_MODES, STEPPING, TERMINATED)
+                       MODE_NAMES, PARAMETER_MODES, STEPPING, TERMINATED, refusal)
+from fmi_modes import unsigned as _unsigned
 
 CONFIG_FILE = "cable_config.json"
 # a master's t0 + n*h and our t + h may differ by rounding only
@@ -164,13 +165,12 @@ def fmi_call(name, refused=False):
     order is checked.
     """
     allowed = ALLOWED[name]
-    where = ", ".join(MODE_NAMES[m] for m in sorted(allowed))
 
     def wrap(method):
         def checked(self, *args):
             mode = self._desc.head()[1]
             if mode not in allowed:
-                self._error(f"{name} is not allowed in {MODE_NAMES[mode]} (only in {where})")
+                self._error(refusal(name, mode))
                 return refused
             return method(self, *args)
 
@@ -192,11 +192,6 @@ def _read_n(resources):
 def parameter_names(n):
     """The parameters in the descriptor's order: m_c, k, g, c, y1_start.., v1_start.."""
     return list(PARAMETERS) + [f"y{i + 1}_start" for i in range(n)] + [f"v{i + 1}_start" for i in range(n)]
-
-
-def _unsigned(vr):
-    """A valueReference as the host passed it (pythonfmu hands it over as a signed int)."""
-    return int(vr) & 0xFFFFFFFF
 
 
 class CableFmu(Fmi2Slave):
@@ -236,8 +231,8 @@ class CableFmu(Fmi2Slave):
         for k, name in enumerate(self._par_names):
             self._where[name] = ("par", k, False)
         self._register_variables(n)
-        self._vr = {v.name: v.value_reference for v in self.vars.values()}
-        entries = [(self._vr[name], pos | (INPUT_BIT if is_input else 0))
+        vr = {v.name: v.value_reference for v in self.vars.values()}
+        entries = [(vr[name], pos | (INPUT_BIT if is_input else 0))
                    for name, (kind, pos, is_input) in self._where.items() if kind == "z"]
         self._desc = Descriptor(n, entries)
         self._phis = {}  # (m_c, k, g, c, step_key(h)) -> phi, computed in plain Python

@@ -29,3 +29,16 @@ ALLOWED = {
     "fmi2GetFMUstate": ALL_MODES,
     "fmi2SetFMUstate": ALL_MODES,
 }
+
+
+def refusal(call, mode):
+    """The error a refused ``call`` logs in ``mode``, or None if :data:`ALLOWED` lets it reach the model."""
+    if mode in ALLOWED[call]:
+        return None
+    where = ", ".join(MODE_NAMES[m] for m in sorted(ALLOWED[call]))
+    return f"{call} is not allowed in {MODE_NAMES[mode]} (only in {where})"
+
+
+def unsigned(vr):
+    """A valueReference as the host passed it (pythonfmu hands it over as a signed int)."""
+    return int(vr) & 0xFFFFFFFF
