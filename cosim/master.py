@@ -137,7 +137,8 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                     ctrl.applied(u)
                 # the delay: hold u_act[k - d] and keep u_act[k] in its place
                 if delay:
-                    u, ring[k % delay] = ring[k % delay], u
+                    j = k % delay
+                    u, ring[j] = ring[j], u
                 U[k] = u
             X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
             if interrupt.signum is not None:

@@ -209,15 +209,14 @@ def record(engine, scenario, progress: bool = False) -> RunResult:
     if not np.all(np.isfinite(X)):
         raise CosimError("the plant state became non-finite: the loop diverged")
     return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref, loop_seconds=loop_seconds, backend=BACKEND,
-                     open_loop=False, controller=_controller_info(scenario),
+                     open_loop=False, controller=_controller_info(scenario, t[:2]),
                      u_cmd=None if scenario.actuator.limits else U_out)
 
 
-def _controller_info(scenario) -> dict:
-    """What metrics.json says of the controller: the in-process controller's own account."""
+def _controller_info(scenario, t: np.ndarray) -> dict:
+    """What metrics.json says of the controller: the in-process controller's own account (``t``: the first times)."""
     from controller import FlatnessController
 
-    t = time_grid(scenario)[:2]
     return FlatnessController(scenario.controller, scenario.model, scenario.simulation.step,
                               reference_grid(scenario, t)).info()
 
