@@ -136,10 +136,9 @@ class Run:
         return run_figures(self._result, self._companion, k=k, kinds=(name,))[name]
 
     def _kinds(self) -> list:
-        from .figures import CLOSED_LOOP, OPEN_LOOP
+        from .figures import figure_kinds
 
-        has_fig2 = self.open_loop or self._companion is not None
-        return [*(OPEN_LOOP if has_fig2 else ()), *(() if self.open_loop else CLOSED_LOOP)]
+        return list(figure_kinds(self.open_loop, self.open_loop or self._companion is not None))
 
     def save(self, folder, *, force: bool = False, figures: bool = True) -> Path:
         """Write the run folder ``cosim run --out folder`` writes, published whole.

@@ -132,10 +132,11 @@ def parse_overrides(items) -> dict:
 
 def _interrupted(prog: str, out: Path, writer) -> int:
     """Say what an interrupted run left in ``out``; the exit status 130 (SIGINT) or 143 (SIGTERM)."""
+    leftovers = [] if writer is None else writer.leftovers()
     if writer is not None and writer.published:
         left = f"the run had finished: {out} holds it complete"
-    elif writer is not None and writer.leftovers():
-        left = f"nothing was published to {out}, but {', '.join(map(str, writer.leftovers()))} is left: delete it"
+    elif leftovers:
+        left = f"nothing was published to {out}, but {', '.join(map(str, leftovers))} is left: delete it"
     elif writer is not None and writer.existed:
         left = f"nothing was written; {out} is as it was"
     else:

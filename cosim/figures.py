@@ -93,6 +93,11 @@ def closed_loop_figure(result, kind: str):
     return fig
 
 
+def figure_kinds(open_loop: bool, has_open_loop: bool) -> tuple:
+    """The kinds a run can draw, in the paper's order: Fig. 2 if ``has_open_loop``, the others unless ``open_loop``."""
+    return (OPEN_LOOP if has_open_loop else ()) + (() if open_loop else CLOSED_LOOP)
+
+
 def run_figures(result, open_loop=None, k: float = 1.0, kinds=None) -> dict:
     """The paper's figures of one run, by kind (:data:`FILES`), in the paper's order.
 
@@ -112,7 +117,7 @@ def run_figures(result, open_loop=None, k: float = 1.0, kinds=None) -> dict:
     dict of str to matplotlib.figure.Figure
     """
     open_loop = result if result.open_loop else open_loop
-    drawn = (OPEN_LOOP if open_loop is not None else ()) + (() if result.open_loop else CLOSED_LOOP)
+    drawn = figure_kinds(result.open_loop, open_loop is not None)
     wanted = drawn if kinds is None else [kind for kind in drawn if kind in kinds]
     return {kind: (open_loop_figure(open_loop, k) if kind in OPEN_LOOP else closed_loop_figure(result, kind))
             for kind in wanted}
