@@ -31,12 +31,15 @@ ALLOWED = {
 }
 
 
+# call -> the modes it is allowed in, as a refusal names them
+WHERE = {call: ", ".join(MODE_NAMES[m] for m in sorted(modes)) for call, modes in ALLOWED.items()}
+
+
 def refusal(call, mode):
     """The error a refused ``call`` logs in ``mode``, or None if :data:`ALLOWED` lets it reach the model."""
     if mode in ALLOWED[call]:
         return None
-    where = ", ".join(MODE_NAMES[m] for m in sorted(ALLOWED[call]))
-    return f"{call} is not allowed in {MODE_NAMES[mode]} (only in {where})"
+    return f"{call} is not allowed in {MODE_NAMES[mode]} (only in {WHERE[call]})"
 
 
 def unsigned(vr):
