@@ -204,8 +204,12 @@ def _set_parameters(slave, md, values):
             slave.setReal([v.valueReference], [float(value)])
 
 
-def _library_and_fmu(ctrl_fmu, scenario, steps):
-    """``(u, sigma)`` of the FMU and of the library, each ``(steps,)``, on the in-process plant."""
+def _library_and_fmu(ctrl_dir, scenario, steps):
+    """``(u, sigma)`` of the FMU and of the library, each ``(steps,)``, on the in-process plant.
+
+    Every call loads the one extracted copy: the FMU's binary stays loaded until the process
+    exits, so extracting it again over a loaded copy would rewrite mapped code (a crash).
+    """
     from fmpy import read_model_description
     from fmpy.fmi2 import FMU2Slave
 
@@ -218,10 +222,9 @@ def _library_and_fmu(ctrl_fmu, scenario, steps):
     t = time_grid(scenario)
     ctrl = FlatnessController(scenario.controller, scenario.model, h, reference_grid(scenario, t))
     act = Actuator(scenario.actuator.u_max, scenario.actuator.du_max, h)
-    md = read_model_description(str(ctrl_fmu))
+    md = read_model_description(str(ctrl_dir))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzipdir = extract(ctrl_fmu, ctrl_fmu.parent / f"x{id(scenario)}")
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipdir), modelIdentifier=MODEL_NAME, instanceName="c")
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(ctrl_dir), modelIdentifier=MODEL_NAME, instanceName="c")
     slave.instantiate()
     slave.setupExperiment(startTime=scenario.simulation.start)
     slave.enterInitializationMode()
@@ -264,12 +267,12 @@ def _quiet_robust(**overrides):
     {},  # robust_noise = noise.std = 0
     {"controller.robust_noise": 1e-5, "controller.robust_input_filter": math.inf, "controller.warmup": 0.2},
 ])
-def test_robust_variant_gives_the_libraries_u_bit_for_bit(ctrl_fmu, overrides):
+def test_robust_variant_gives_the_libraries_u_bit_for_bit(ctrl_dir, overrides):
     scenario = _quiet_robust(**overrides)
     assert scenario.controller.robust and (scenario.plant.m_c, scenario.plant.k) == (0.13, 0.7)
     assert (scenario.model.m_c, scenario.model.k) == (0.1, 1.0)
     # 3 s: the warm-up, the planned transition, the parameters held from 1 s, the first move
-    fmu, lib = _library_and_fmu(ctrl_fmu, scenario, 3000)
+    fmu, lib = _library_and_fmu(ctrl_dir, scenario, 3000)
     assert np.all(np.isfinite(fmu))
     assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
     assert np.array_equal(fmu[1], lib[1]), np.max(np.abs(fmu[1] - lib[1]))
@@ -287,8 +290,8 @@ def test_robust_variant_gives_the_libraries_u_bit_for_bit(ctrl_fmu, overrides):
     ("adaptive", "scenarios/adaptive.toml", {}, STEPS_SHORT),
     ("actuator limits", None, {"actuator.u_max": 2.0, "actuator.du_max": 100.0}, STEPS_SHORT),
 ])
-def test_fmu_gives_the_libraries_u_bit_for_bit(ctrl_fmu, variant, path, overrides, steps):
-    fmu, lib = _library_and_fmu(ctrl_fmu, _scenario(path, **overrides), steps)
+def test_fmu_gives_the_libraries_u_bit_for_bit(ctrl_dir, variant, path, overrides, steps):
+    fmu, lib = _library_and_fmu(ctrl_dir, _scenario(path, **overrides), steps)
     assert np.all(np.isfinite(fmu))
     assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
     assert np.array_equal(fmu[1], lib[1]), np.max(np.abs(fmu[1] - lib[1]))
