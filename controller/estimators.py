@@ -23,6 +23,8 @@ difference on the second update and the three-point formula from the third on.
 """
 from __future__ import annotations
 
+import reprlib
+
 import numpy as np
 
 from plant_fmu.cable_model import CableParams, ZohStepper
@@ -60,10 +62,13 @@ STENCILS = {
 
 def positions(y, n: int) -> list:
     """The measured positions as a list of ``n`` floats (``ValueError`` if there are not ``n``)."""
-    y = y.tolist() if isinstance(y, np.ndarray) else [float(v) for v in y]
-    if len(y) != n:
-        raise ValueError(f"y: expected {n} positions, got {len(y)}")
-    return y
+    try:
+        out = (y.tolist() if y.ndim == 1 else None) if isinstance(y, np.ndarray) else [float(v) for v in y]
+    except (TypeError, ValueError):  # a scalar, or items that are not numbers
+        out = None
+    if out is None or len(out) != n:
+        raise ValueError(f"y: expected {n} positions, got {reprlib.repr(y) if out is None else len(out)}")
+    return out
 
 
 class BackwardDifference(VelocityEstimator):

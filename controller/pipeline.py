@@ -208,7 +208,13 @@ class ObserverPipeline(_HeldInput):
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
         m = 2 * self.n
         w, nxt, head = self._pairs[self._turn]
-        w[m + 2:] = y
+        try:
+            if len(y) != self.n:  # numpy would broadcast one position to all
+                raise ValueError
+            w[m + 2:] = y
+        except (TypeError, ValueError):  # a scalar, a wrong count or shape, not numbers
+            positions(y, self.n)  # raises the estimators' message
+            raise
         # nxt = [x_hat_n, sigma_n - r_n, u_eq_n - r^u_n, ...]: the last two slots become [u_n, 1] below
         np.dot(self._M_now, w, out=head)
         self._M_now = self._M

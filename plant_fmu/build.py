@@ -90,7 +90,7 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
     ``CableFmu_in.csv``, ``CableFmu_ref.csv``, ``CableFmu_ref.opt`` and
     ``ReadMe.txt`` are written beside it (:func:`plant_fmu.cross_check.write_cross_check`).
     """
-    if not isinstance(n_masses, int) or n_masses < 1:
+    if not isinstance(n_masses, int) or isinstance(n_masses, bool) or n_masses < 1:
         raise ValueError(f"n_masses must be an integer >= 1, got {n_masses!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

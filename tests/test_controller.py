@@ -203,3 +203,22 @@ def test_starting_on_the_reference_the_variant_is_smooth_feedforward():
     tv, tv_ff = np.abs(np.diff(u)).sum(), np.abs(np.diff(u_ff)).sum()
     assert tv == pytest.approx(tv_ff, rel=0.05)
     assert np.abs(u - u_ff).max() < 0.05  # the ZOH input differs from sampled (10) by ~0.03 N
+
+
+@pytest.mark.parametrize("settings", [
+    {"estimator": "backward1"},
+    {"estimator": "backward2"},
+    {"estimator": "observer"},
+    {"adaptive": True, "law": "equivalent"},
+    {"robust": True, "law": "equivalent"},
+])
+@pytest.mark.parametrize("y", [[2.95], 2.95, [2.95, 4.95, 6.05, 7.0], np.array([[2.95], [4.95], [6.05]]),
+                               ["a", "b", "c"], None])
+def test_a_step_refuses_positions_that_are_not_n_numbers(settings, y):
+    """Every pipeline names ``y`` and the count it expects; the observer's product would broadcast one value."""
+    ref = paper_schedule(order=6).grid(0.0, H, 10, 6)
+    ctl = FlatnessController(ControllerConfig(**settings), CableParams(), H, ref)
+    ctl.reset(Y0, 0.0)
+    with pytest.raises(ValueError, match=r"^y: expected 3 positions, got "):
+        ctl.step(0, y)
+    assert np.isfinite(ctl.step(0, Y0.copy())[0])  # the refusal changed nothing the next step needs

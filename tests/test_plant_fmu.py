@@ -298,3 +298,12 @@ def test_a_step_that_would_overflow_is_refused_and_changes_nothing(harness, step
     assert h.get("y1", "y2", "y3", "v1", "v2", "v3") == before
     assert h.set(u=0.0) == 0
     assert h.call("doStep", 0.0, 1e-3) == 0
+
+
+@pytest.mark.parametrize("n", [0, True, 2.0, "3"])
+def test_build_refuses_a_mass_count_that_is_not_a_positive_integer(tmp_path, n):
+    from plant_fmu.build import build_fmu
+
+    with pytest.raises(ValueError, match=r"^n_masses must be an integer >= 1, got "):
+        build_fmu(tmp_path, n)
+    assert not any(tmp_path.iterdir())  # nothing built
