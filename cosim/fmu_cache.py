@@ -51,11 +51,46 @@ def ensure_controller_fmu(n_masses: int = 3, start: dict | None = None) -> Path:
     return _cached(target, lambda folder: build_controller_fmu(folder, n_masses, start))
 
 
+KEEP = 4  # cache entries kept per FMU and N: the most recently used
+
+
 def _cached(target: Path, build) -> Path:
-    """``target`` if it is there and intact, else ``build(folder)``'s FMU renamed to it."""
+    """``target`` if it is there and intact, else ``build(folder)``'s FMU renamed to it.
+
+    Either way ``target`` becomes the most recently used entry of its kind (``CableFmu-n3-``,
+    ``CableController-n3-``, ...); of the others, all but the ``KEEP - 1`` used last are
+    deleted, so that the cache does not grow with every version of the sources.
+    """
     if target.is_file() and _intact(target):
-        return target
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
-        os.replace(build(tmp), target)
+        _touch(target)
+    else:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
+            os.replace(build(tmp), target)
+    _prune(target)
     return target
+
+
+def _touch(path: Path) -> None:
+    try:
+        os.utime(path)
+    except OSError:  # a read-only cache: the entry is used, only not marked
+        pass
+
+
+def _prune(target: Path) -> None:
+    """Delete the entries of ``target``'s kind beyond the ``KEEP`` used last (``target`` stays)."""
+    kind = target.name.rsplit("-", 1)[0] + "-"
+
+    def used(path: Path) -> float:
+        try:
+            return path.stat().st_mtime
+        except OSError:  # deleted meanwhile
+            return -1.0
+
+    others = sorted((p for p in target.parent.glob(f"{kind}*.fmu") if p != target), key=used, reverse=True)
+    for path in others[KEEP - 1:]:
+        try:
+            path.unlink()
+        except OSError:  # deleted by a concurrent caller, or a read-only cache
+            pass

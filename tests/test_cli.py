@@ -100,9 +100,9 @@ def test_default_run_uses_the_fmu_cache_and_a_new_runs_folder(tmp_path):
     assert out.parent.name == "runs" and (out / "metrics.json").is_file()
     cached = list((tmp_path / "cache").glob("CableFmu-n3-*.fmu"))
     assert len(cached) == 1
-    stamp = cached[0].stat().st_mtime_ns
+    inode = cached[0].stat().st_ino  # a rebuild renames a new file into place
     r = cosim("run", "--stop", "0.5", "--no-figures", cwd=tmp_path, env=env)
-    assert r.returncode == 0 and cached[0].stat().st_mtime_ns == stamp  # reused, not rebuilt
+    assert r.returncode == 0 and cached[0].stat().st_ino == inode  # reused, not rebuilt
     # a damaged cache entry is rebuilt, not used
     cached[0].write_bytes(cached[0].read_bytes()[:4000])
     r = cosim("run", "--stop", "0.5", "--no-figures", cwd=tmp_path, env=env)

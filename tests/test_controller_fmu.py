@@ -183,8 +183,8 @@ def test_ensure_controller_fmu_builds_once_per_start_values(tmp_path, monkeypatc
 
     monkeypatch.setenv("CABLE_COSIM_CACHE", str(tmp_path))
     first = fmu_cache.ensure_controller_fmu(3)
-    stamp = first.stat().st_mtime_ns
-    assert fmu_cache.ensure_controller_fmu(3) == first and first.stat().st_mtime_ns == stamp
+    inode = first.stat().st_ino  # a rebuild renames a new file into place
+    assert fmu_cache.ensure_controller_fmu(3) == first and first.stat().st_ino == inode
     other = fmu_cache.ensure_controller_fmu(3, {"W": 3000.0})
     assert other != first and other.is_file()
 
