@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from .checks import FLAG, NON_NEGATIVE, POSITIVE, Rule, above, is_finite, one_of, problems
+from .checks import FLAG, NON_NEGATIVE, POSITIVE, Rule, above, integer, is_finite, one_of, problems
 from .smc import kappa_from_coefficients, kappa_from_roots, kappa_printed, kappa_standard
 
 __all__ = ["ControllerConfig", "LAWS", "GAINS_FORMS", "ESTIMATORS"]
@@ -108,6 +108,12 @@ class ControllerConfig:
     robust_input_filter : float
         ``robust``: corner ``omega_u`` [rad/s] of the first-order smoothing of the law's input
         after the warm-up (``inf``: none).
+    input_delay : int or None
+        Samples from the controller's output to the plant's input that its estimators account
+        for: they take the input held over ``[t_(n-1), t_n)`` to be the one output ``input_delay``
+        samples earlier (the observer's prediction, the adaptive and the robust variants'
+        estimates; backward differences use no input). ``None``: the scenario's
+        ``simulation.input_delay`` (set when the scenario is read; 0 outside a scenario).
     """
 
     law: str = _setting("boundary_layer", one_of(LAWS))
@@ -139,6 +145,7 @@ class ControllerConfig:
     settle: float = _setting(2.0, NON_NEGATIVE)
     robust_gain_exponent: float = _setting(0.25, NON_NEGATIVE)
     robust_input_filter: float = _setting(70.0, above(0.0, inf_ok=True))
+    input_delay: int | None = _setting(None, integer(0, unit="steps"))
 
     def problems(self) -> list[str]:
         """Every invalid setting, one message each (empty if valid)."""

@@ -95,6 +95,7 @@ class FlatnessController:
                                                   self.surface, self.law, ref)
             else:
                 self._pipeline = DifferencePipeline(self.estimator, self.flat, self.surface, self.law, ref)
+        self._pipeline.input_delay = config.input_delay or 0
         self.reset(np.zeros(n))
 
     @property

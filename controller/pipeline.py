@@ -22,6 +22,7 @@ input an actuator actually held.
 from __future__ import annotations
 
 from array import array
+from collections import deque
 
 import numpy as np
 
@@ -80,13 +81,32 @@ def _at_estimate(surface: SlidingSurface, n: int, reference: np.ndarray):
 
 
 class _HeldInput:
-    """``u_prev``, the input held before the next sample, and :meth:`applied`, which sets it."""
+    """``u_prev``, the last output (:meth:`applied` sets it), and the input the plant held before a sample.
+
+    With ``input_delay = d > 0`` the plant holds over ``[t_n, t_n+1)`` the output of sample
+    ``n - d`` (``u0`` before it): :meth:`_held` gives the one over the last period and keeps the
+    ``d`` outputs not yet applied.
+    """
 
     u_prev = 0.0
+    input_delay = 0
+    _pending = None  # input_delay > 0: the outputs not yet applied, oldest first
 
     def applied(self, u_act: float) -> None:
         """The input held after the last step was ``u_act`` (an actuator limited the command)."""
         self.u_prev = u_act
+
+    def _start_pending(self, u0: float) -> None:
+        """At reset: the plant holds ``u0`` over the first ``input_delay`` periods."""
+        self._pending = deque([float(u0)] * self.input_delay) if self.input_delay else None
+
+    def _held(self) -> float:
+        """The input the plant held over ``[t_(n-1), t_n)``, at sample ``n`` (once per sample)."""
+        pending = self._pending
+        if pending is None:
+            return self.u_prev
+        pending.append(self.u_prev)
+        return pending.popleft()
 
 
 class DifferencePipeline(_HeldInput):
@@ -196,6 +216,7 @@ class ObserverPipeline(_HeldInput):
         """Prior ``[y0, 0]`` at the first sample, ``u0`` held before it."""
         n = self.n
         self.u_prev = float(u0)
+        self._start_pending(u0)
         self._turn = 0
         w = self._pairs[0][0]
         w[:n] = y0
@@ -215,6 +236,8 @@ class ObserverPipeline(_HeldInput):
         except (TypeError, ValueError):  # a scalar, a wrong count or shape, not numbers
             positions(y, self.n)  # raises the estimators' message
             raise
+        if self._pending is not None:  # the prediction's input: the one the plant held, not the last output
+            w[m] = self._held()
         # nxt = [x_hat_n, sigma_n - r_n, u_eq_n - r^u_n, ...]: the last two slots become [u_n, 1] below
         np.dot(self._M_now, w, out=head)
         self._M_now = self._M
@@ -258,6 +281,7 @@ class AdaptivePipeline(_HeldInput):
     def reset(self, y0, u0: float = 0.0) -> None:
         """Forget the samples and the data of the estimate (back to the model's values)."""
         self.u_prev = float(u0)
+        self._start_pending(u0)
         self.estimator.reset(y0)
         self.adaptation.reset(y0, self.u_prev)
 
@@ -265,7 +289,7 @@ class AdaptivePipeline(_HeldInput):
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
         v = self.estimator.update(y)
         y = self.estimator.y_hat
-        w, theta = self.adaptation.update(y, self.u_prev)
+        w, theta = self.adaptation.update(y, self.u_prev if self._pending is None else self._held())
         maps = self.maps
         F = maps.derivatives(w, y, v)
         sigma = self._sigma_ref[n]

@@ -100,6 +100,7 @@ class RobustPipeline(_HeldInput):
     def reset(self, y0, u0: float = 0.0) -> None:
         """Back to the prior of the estimator and the configured surface; the next transition is planned again."""
         self.u_prev = self._u_ref_prev = float(u0)  # u_r of eq. (R4) at the last sample
+        self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
         self.plan = None
         if self.surface is not self.surface0:
@@ -145,7 +146,7 @@ class RobustPipeline(_HeldInput):
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
         y = positions(y, self.n)
         est = self.estimator
-        z = est.update(y, self.u_prev)
+        z = est.update(y, self.u_prev if self._pending is None else self._held())
         if n == self.learn_steps:
             est.hold_parameters()
         if n == self.warmup_steps and self.plan is None:

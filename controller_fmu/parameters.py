@@ -31,7 +31,7 @@ class Parameter(NamedTuple):
     unit: str
     description: str
     inf_ok: bool = False  # a Real that may be +inf
-    zero_is_none: bool = False  # a Real whose value 0 stands for the setting's None
+    zero_is_none: bool = False  # a Real or Integer whose value 0 stands for the setting's None
 
 
 # -- the parameters ------------------------------------------------------------------------------
@@ -67,6 +67,8 @@ SETTING_TEXT = {
     "settle": ("s", "robust: time after t0 from which the transition is back on F*"),
     "robust_gain_exponent": ("1", "robust: q, the surface's roots scale with (b_hat / b_0)^q"),
     "robust_input_filter": ("rad/s", "robust: corner omega_u of the smoothing of the law's input (inf: none)"),
+    "input_delay": ("", "steps from the output u to the plant's input that the estimators account for "
+                        "(1 in a Jacobi master such as libcosim or Ecos)"),
 }
 
 
@@ -112,8 +114,8 @@ PARAMETERS = {**CONFIG_PARAMETERS, **LOOP_PARAMETERS}
 
 def config_values(config) -> dict:
     """The setting parameters' values of a :class:`controller.ControllerConfig` (None as 0)."""
-    return {name: 0.0 if par.zero_is_none and getattr(config, name) is None else getattr(config, name)
-            for name, par in CONFIG_PARAMETERS.items()}
+    return {name: (0 if par.kind is Integer else 0.0) if par.zero_is_none and getattr(config, name) is None
+            else getattr(config, name) for name, par in CONFIG_PARAMETERS.items()}
 
 
 def config_of(values) -> ControllerConfig:

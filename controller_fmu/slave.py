@@ -13,6 +13,8 @@ with ``H = h`` takes the sample ``n = round((t - t0) / h)``: it reads the inputs
 the actuator (``u[n] = apply(u_cmd[n])``, then ``applied(u[n])``) and sets the outputs, which
 a fixed-step master moves to the plant for the next step ``[t_n+1, t_n+2)``: inside such a
 (Jacobi) master the input reaches the plant one step late (``simulation.input_delay = 1``).
+The parameter ``input_delay`` (0 by default, as in the paper's loop) tells the estimators so;
+``cosim export`` sets it to 1.
 
 As the plant FMU (``plant_fmu/cable_fmu.py``): nothing raises (pythonfmu would turn an
 exception into ``fmi2Fatal``); a refused call logs one error naming the variable and value

@@ -22,7 +22,9 @@ The path of CableLoop.ssp is the last line of stdout. Run it with, e.g.,
   ecos simulate --path CableLoop.ssp --stepSize 0.001 --stopTime 10 --parameterSet scenario
   (libcosimpy) CosimExecution.from_ssp_file("CableLoop.ssp", step_size=1_000_000)
 A fixed-step master moves the controller's output to the plant one step later: the system
-runs `cosim run --set simulation.input_delay=1` of the same scenario.
+runs `cosim run --set simulation.input_delay=1` of the same scenario, and the scenario is read
+as the backend libcosim-ssp runs it (simulation.input_delay = 1, which the controller's
+estimators then account for unless controller.input_delay says otherwise).
 
 Not expressible (exit 2): noise (noise.std > 0), [[disturbance]], simulation.open_loop,
 gains given as a list (controller.gains_form "roots" or "coefficients"), and what libcosim
@@ -63,7 +65,8 @@ def cmd_export(args) -> int:
 
     prog = "cosim export"
     try:
-        scenario = load_scenario(args.scenario, parse_overrides(args.set))
+        # the scenario as the system runs it: a fixed-step master delays the input one step
+        scenario = load_scenario(args.scenario, {**parse_overrides(args.set), "simulation.backend": "libcosim-ssp"})
         problems = export_problems(scenario)
         if problems:
             raise ScenarioError(problems)

@@ -190,6 +190,9 @@ def _resolve(data: dict, source: str) -> Scenario:
     # the robust variant's filter is built for the scenario's measurement noise unless told otherwise
     if ctrl.get("robust") is True and ctrl.get("robust_noise") is None:
         ctrl["robust_noise"] = float(data["noise"]["std"])
+    # the controller's estimators account for the loop's input delay unless told otherwise
+    if ctrl.get("input_delay") is None:
+        ctrl["input_delay"] = int(sim.input_delay)
     controller = ControllerConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in ctrl.items()})
     model = CableParams(n=n, c=0.0, **{k: model_given.get(k, getattr(plant, k)) for k in MODEL_KEYS})
     scenario = Scenario(plant=plant, model=model, initial=initial, reference=reference, controller=controller,

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -152,7 +153,7 @@ DISTURBANCE_SCHEMA = {
 }
 
 
-def _controller_field(f: dataclasses.Field) -> Field:
+def _controller_field(f: dataclasses.Field, hint) -> Field:
     """A :class:`controller.ControllerConfig` field's rule (``metadata["rule"]``), else its type, from its default.
 
     A rule that only applies with some other setting (``shaped_only``) is left to
@@ -169,15 +170,16 @@ def _controller_field(f: dataclasses.Field) -> Field:
             rule = NUMBERS
         else:  # a number, or None: an optional number (e.g. mu_r, absent from TOML when unset)
             rule = NUMBER
-    # a float setting is held as a float, also when the file gives an integer
-    return number(rule) if default is None or isinstance(default, float) else field_of(rule)
+    # a float setting (float or float | None) is held as a float, also when the file gives an integer
+    return number(rule) if float in (typing.get_args(hint) or (hint,)) else field_of(rule)
 
 
 def controller_fields() -> dict[str, Field]:
     """Every :class:`controller.ControllerConfig` field as a :class:`Field`."""
     from controller import ControllerConfig
 
-    return {f.name: _controller_field(f) for f in dataclasses.fields(ControllerConfig)}
+    hints = typing.get_type_hints(ControllerConfig)
+    return {f.name: _controller_field(f, hints[f.name]) for f in dataclasses.fields(ControllerConfig)}
 
 
 def check_table(name: str, table, schema: dict, problems: list) -> dict | None:

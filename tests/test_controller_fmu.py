@@ -83,7 +83,8 @@ def test_variables_are_those_of_the_contract(ctrl_fmu):
 
 
 def test_every_scalar_controller_setting_is_a_parameter(ctrl_fmu):
-    """Each bool, str or number field of ControllerConfig, typed by its default, starts at that default (None: 0)."""
+    """Each bool, str, int or float field of ControllerConfig (or ``X | None``) starts at its default (None: 0)."""
+    import typing
     from dataclasses import fields
 
     from fmpy import read_model_description
@@ -95,9 +96,10 @@ def test_every_scalar_controller_setting_is_a_parameter(ctrl_fmu):
     assert {"robust", "robust_noise", "robust_input_filter", "warmup"} <= {f.name for f in scalar}
     missing = [f.name for f in scalar if f.name not in by]
     assert not missing, f"ControllerConfig fields that are not parameters of the FMU: {missing}"
+    hints = typing.get_type_hints(ControllerConfig)
     for f in scalar:
-        kind = ("Boolean" if isinstance(f.default, bool) else "String" if isinstance(f.default, str)
-                else "Integer" if isinstance(f.default, int) else "Real")
+        (base,) = set(typing.get_args(hints[f.name])) - {type(None)} or {hints[f.name]}
+        kind = {bool: "Boolean", str: "String", int: "Integer", float: "Real"}[base]
         assert by[f.name].type == kind, f.name
         assert _start(by[f.name]) == (0.0 if f.default is None else f.default), f.name
     # the list-valued ones are not parameters
@@ -200,6 +202,8 @@ def _set_parameters(slave, md, values):
             slave.setString([v.valueReference], [value])
         elif v.type == "Boolean":
             slave.setBoolean([v.valueReference], [value])
+        elif v.type == "Integer":
+            slave.setInteger([v.valueReference], [value])
         else:
             slave.setReal([v.valueReference], [float(value)])
 
@@ -266,6 +270,7 @@ def _quiet_robust(**overrides):
 @pytest.mark.parametrize("overrides", [
     {},  # robust_noise = noise.std = 0
     {"controller.robust_noise": 1e-5, "controller.robust_input_filter": math.inf, "controller.warmup": 0.2},
+    {"controller.input_delay": 1},  # its filter takes the input held to be the output of the sample before
 ])
 def test_robust_variant_gives_the_libraries_u_bit_for_bit(ctrl_dir, overrides):
     scenario = _quiet_robust(**overrides)
@@ -289,6 +294,7 @@ def test_robust_variant_gives_the_libraries_u_bit_for_bit(ctrl_dir, overrides):
      STEPS_SHORT),
     ("adaptive", "scenarios/adaptive.toml", {}, STEPS_SHORT),
     ("actuator limits", None, {"actuator.u_max": 2.0, "actuator.du_max": 100.0}, STEPS_SHORT),
+    ("observer, input delay 2", None, {"controller.estimator": "observer", "controller.input_delay": 2}, STEPS_SHORT),
 ])
 def test_fmu_gives_the_libraries_u_bit_for_bit(ctrl_dir, variant, path, overrides, steps):
     fmu, lib = _library_and_fmu(ctrl_dir, _scenario(path, **overrides), steps)

@@ -78,15 +78,32 @@ def test_input_delay_holds_the_command_of_d_steps_before_and_initial_u_until_the
         x.append(plant.step(float(u_n), H, None).copy())
     logged = np.column_stack([positions(cols), *[cols[f"v{i + 1}"] for i in range(3)]])
     np.testing.assert_allclose(logged, np.array(x), rtol=1e-15, atol=1e-15)
-    # the controller is told its own (actuator) output, not the delayed input: the observer's
-    # stages fed with u_prev = u_cmd[n - 1] give the logged commands
+    # the controller accounts for the loop's delay (controller.input_delay follows it): the
+    # observer's stages fed with the input the plant held, u_cmd[n - d - 1], give the logged commands
     from controller import FlatnessController
     from cosim.signals import reference_grid, time_grid
 
+    assert s.controller.input_delay == d
     ref = reference_grid(s, time_grid(s))
     ctl = FlatnessController(s.controller, s.model, H, ref)
-    want = np.array([u_n for u_n, _ in stages_in_turn(ctl, ref, positions(cols)[0], positions(cols))])
-    np.testing.assert_allclose(u_cmd, want, rtol=1e-9, atol=1e-9)
+    want = stages_in_turn(ctl, ref, positions(cols)[0], positions(cols), held=delayed_by_hand(u_cmd, u0, d))
+    np.testing.assert_allclose(u_cmd, [u_n for u_n, _ in want], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("d", [1, 3])
+def test_a_controller_told_of_no_delay_predicts_with_its_own_last_output(tmp_path, d):
+    """``controller.input_delay = 0`` in a delayed loop: the observer's prediction holds ``u_cmd[n - 1]``."""
+    cols, s, _ = run(tmp_path, f"simulation.input_delay={d}", "controller.input_delay=0", "simulation.stop=0.02",
+                     "initial.u=0.3", "controller.law=\"equivalent\"", "controller.estimator=\"observer\"")
+    from controller import FlatnessController
+    from cosim.signals import reference_grid, time_grid
+
+    assert (s.simulation.input_delay, s.controller.input_delay) == (d, 0)
+    np.testing.assert_array_equal(cols["u"], delayed_by_hand(cols["u_cmd"], 0.3, d))
+    ref = reference_grid(s, time_grid(s))
+    ctl = FlatnessController(s.controller, s.model, H, ref)
+    want = stages_in_turn(ctl, ref, positions(cols)[0], positions(cols))
+    np.testing.assert_allclose(cols["u_cmd"], [u_n for u_n, _ in want], rtol=1e-9, atol=1e-9)
 
 
 def test_without_delay_and_actuator_u_is_the_command_and_open_loop_has_no_command(tmp_path):

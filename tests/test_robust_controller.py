@@ -36,10 +36,13 @@ def feedforward_peak(m_c: float, k: float) -> float:
 CORNERS = [(0.07, 0.7, 3, 4.5), (0.07, 1.3, 3, 4.5), (0.13, 0.7, 2, 7.0), (0.13, 1.3, 3, 4.5)]
 
 
+@pytest.mark.parametrize("delay", [0, 1])
 @pytest.mark.parametrize("m_c, k, mass, start", CORNERS)
-def test_the_corners_of_the_box_meet_the_table_with_noise_and_a_force(m_c, k, mass, start):
-    m, _ = run(**{"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, "disturbance.0.start": start,
-                  "noise.seed": 2})
+def test_the_corners_of_the_box_meet_the_table_with_noise_and_a_force(m_c, k, mass, start, delay):
+    # delay 1: the loop of a fixed-step co-simulation master; the filter accounts for it
+    m, s = run(**{"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, "disturbance.0.start": start,
+                  "noise.seed": 2, "simulation.input_delay": delay})
+    assert s.controller.input_delay == delay
     figures = (m["max_abs_error_after_transient"], m["final_abs_error"], m["u_total_variation_late"],
                m["peak_abs_u"])
     assert figures[0] <= MAX_E and figures[1] <= FINAL_E and figures[2] <= TV, figures

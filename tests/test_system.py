@@ -196,6 +196,29 @@ def test_actuator_limits_are_carried(fmus, tmp_path):
     assert result.u_cmd is None  # the FMU outputs the actuator's output, not the command
 
 
+def test_the_robust_variant_in_the_system_accounts_for_the_delay(fmus, tmp_path):
+    """The system delays the input a step; the robust filter, told so (controller.input_delay = 1), still tracks.
+
+    The plant is robust.toml's (m_c +30 %, k -30 %) without noise and disturbance, which the
+    system cannot carry. The controller FMU gets ``input_delay = 1`` from the export.
+    """
+    from cosim.master import metrics
+
+    robust = {"controller.law": "equivalent", "controller.robust": True, "plant.m_c": 0.13, "plant.k": 0.7,
+              "controller.model.m_c": 0.1, "controller.model.k": 1.0}
+    scenario = paper(10.0, **robust)
+    assert scenario.controller.input_delay == 1
+    osp = Path(export_system(scenario, tmp_path, *fmus)["osp"]).read_text()
+    assert '<InitialValue variable="input_delay">\n          <Integer value="1" />' in osp
+    result = run_system(scenario, plant_fmu=fmus[0], controller_fmu=fmus[1], source="osp")
+    ref = delayed(10.0, **robust)
+    assert max(deviation(result, ref).values()) <= TOL, deviation(result, ref)
+    assert metrics(result)["max_abs_error_after_transient"] <= 1e-2
+    # a filter that takes the input as applied at once loses the loop (3.7 m here)
+    blind = delayed(10.0, **robust, **{"controller.input_delay": 0})
+    assert metrics(blind)["max_abs_error_after_transient"] > 1.0
+
+
 # -- what the system cannot express ----------------------------------------------------------
 @pytest.mark.parametrize("overrides, key", [
     ({"noise.std": 0.01}, "noise.std"),
@@ -233,7 +256,10 @@ def test_export_command(fmus, tmp_path):
     assert r.stdout.splitlines()[-1] == str(out / "CableLoop.ssp")
     assert sorted(p.name for p in out.iterdir()) == ["CableLoop.ssp", "OspSystemStructure.xml", "controller.fmu",
                                                      "plant.fmu"]
-    assert '<InitialValue variable="m_c">\n          <Real value="0.12" />' in (out / "OspSystemStructure.xml").read_text()
+    osp = (out / "OspSystemStructure.xml").read_text()
+    assert '<InitialValue variable="m_c">\n          <Real value="0.12" />' in osp
+    # the scenario is read as the system runs it: the controller accounts for the one-step delay
+    assert '<InitialValue variable="input_delay">\n          <Integer value="1" />' in osp
     # a second export needs --force, which replaces the first
     r = cosim("export", "--out", str(out))
     assert r.returncode == 2 and "not empty" in r.stderr and len(r.stderr.splitlines()) == 1
@@ -254,6 +280,11 @@ def test_export_command_refuses_what_it_cannot_express(tmp_path):
     assert len(lines) == 2 and lines[0].startswith("cosim export: error: simulation.open_loop"), lines
     assert lines[1].startswith("cosim export: error: noise.std")
     assert not out.exists() and "Traceback" not in r.stderr
+    # the system's master delays the input one step, whatever the scenario says
+    r = cosim("export", "--out", str(out), "--set", "simulation.input_delay=0")
+    assert r.returncode == 2 and not out.exists()
+    assert r.stderr.startswith("cosim export: error: simulation.input_delay must be 1 with backend libcosim-ssp"), \
+        r.stderr
 
 
 def test_run_backend_libcosim_ssp(fmus, tmp_path):
