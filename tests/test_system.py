@@ -208,12 +208,13 @@ def test_the_robust_variant_in_the_system_accounts_for_the_delay(fmus, tmp_path)
               "controller.model.m_c": 0.1, "controller.model.k": 1.0}
     scenario = paper(10.0, **robust)
     assert scenario.controller.input_delay == 1
-    osp = Path(export_system(scenario, tmp_path, *fmus)["osp"]).read_text()
-    assert '<InitialValue variable="input_delay">\n          <Integer value="1" />' in osp
-    result = run_system(scenario, plant_fmu=fmus[0], controller_fmu=fmus[1], source="osp")
+    paths = export_system(scenario, tmp_path, *fmus)
+    assert '<InitialValue variable="input_delay">\n          <Integer value="1" />' in Path(paths["osp"]).read_text()
     ref = delayed(10.0, **robust)
-    assert max(deviation(result, ref).values()) <= TOL, deviation(result, ref)
-    assert metrics(result)["max_abs_error_after_transient"] <= 1e-2
+    for result in (run_system(scenario, plant_fmu=fmus[0], controller_fmu=fmus[1], source="osp"),
+                   record(EcosSystem(paths["ssp"], scenario), scenario)):  # the SSP's parameter set, in Ecos
+        assert max(deviation(result, ref).values()) <= TOL, deviation(result, ref)
+        assert metrics(result)["max_abs_error_after_transient"] <= 1e-2
     # a filter that takes the input as applied at once loses the loop (3.7 m here)
     blind = delayed(10.0, **robust, **{"controller.input_delay": 0})
     assert metrics(blind)["max_abs_error_after_transient"] > 1.0
