@@ -289,7 +289,7 @@ class AdaptivePipeline(_HeldInput):
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
         v = self.estimator.update(y)
         y = self.estimator.y_hat
-        w, theta = self.adaptation.update(y, self.u_prev if self._pending is None else self._held())
+        w, theta = self.adaptation.update(y, self._held())
         maps = self.maps
         F = maps.derivatives(w, y, v)
         sigma = self._sigma_ref[n]

@@ -146,7 +146,7 @@ class RobustPipeline(_HeldInput):
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
         y = positions(y, self.n)
         est = self.estimator
-        z = est.update(y, self.u_prev if self._pending is None else self._held())
+        z = est.update(y, self._held())
         if n == self.learn_steps:
             est.hold_parameters()
         if n == self.warmup_steps and self.plan is None:
