@@ -263,9 +263,20 @@ def check_bundle(resources: Path, stdlib_zip: Path, dynload: Path, site: Path | 
 
 # -- what goes into the zip --------------------------------------------------------------------
 
+@functools.lru_cache(maxsize=1)
 def _stdlib_dirs() -> tuple[Path, Path]:
-    paths = sysconfig.get_paths()
-    return Path(paths["stdlib"]).resolve(), Path(paths["platstdlib"]).resolve() / "lib-dynload"
+    """The base installation's standard library and its extension-module folder (``lib-dynload``).
+
+    Read from the base installation, never from the running environment's paths: in a venv
+    ``sysconfig.get_paths()["platstdlib"]`` is the venv's own ``lib/python3.X``, which has no
+    ``lib-dynload`` (issue 20). ``DESTSHARED`` is where the base installation keeps its
+    extension modules; the base prefixes give the rest.
+    """
+    base = {"base": sys.base_prefix, "platbase": sys.base_exec_prefix,
+            "installed_base": sys.base_prefix, "installed_platbase": sys.base_exec_prefix}
+    paths = sysconfig.get_paths(vars=base)
+    dynload = sysconfig.get_config_var("DESTSHARED") or str(Path(paths["platstdlib"]) / "lib-dynload")
+    return Path(paths["stdlib"]).resolve(), Path(dynload).resolve()
 
 
 def _classify(modules: dict[str, str], resources: Path,
