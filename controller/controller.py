@@ -24,6 +24,7 @@ from .checks import POSITIVE, problems
 from .config import ControllerConfig
 from .estimators import BackwardDifference, KalmanObserver
 from .flatness import FlatnessModel
+from .ordered import norm
 from .pipeline import AdaptivePipeline, DifferencePipeline, ObserverPipeline
 from .robust import robust_pipeline
 from .smc import BoundaryLayerLaw, EquivalentControlLaw, SignLaw, SlidingSurface
@@ -173,5 +174,5 @@ class FlatnessController:
         elif c.estimator == "observer":
             out["observer_q"] = c.observer_q
             out["observer_r"] = c.observer_r
-            out["observer_gain_norm"] = float(np.linalg.norm(self.estimator.K))
+            out["observer_gain_norm"] = norm(self.estimator.K)
         return out

@@ -23,6 +23,7 @@ difference on the second update and the three-point formula from the third on.
 """
 from __future__ import annotations
 
+import functools
 import reprlib
 
 import numpy as np
@@ -30,6 +31,7 @@ import numpy as np
 from plant_fmu.cable_model import CableParams, ZohStepper
 
 from .checks import POSITIVE, one_of, require
+from .ordered import inv, matmul, solve
 
 __all__ = ["VelocityEstimator", "BackwardDifference", "KalmanObserver", "STENCILS", "positions",
            "solve_discrete_are"]
@@ -159,27 +161,54 @@ def solve_discrete_are(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarra
         solution), as scipy's does.
     """
     A = np.array(a, dtype=float)
-    G = b @ np.linalg.solve(r, b.T)
+    b = np.asarray(b, dtype=float)
+    G = matmul(b, solve(r, b.T))
     H = np.array(q, dtype=float)
     eye = np.eye(A.shape[0])
     for _ in range(max_iter):
-        W = eye + G @ H
-        # W^-1 A and W^-1 G, then the three updates from the old A, G, H
-        WA, WG = np.linalg.solve(W, A), np.linalg.solve(W, G)
+        W = eye + matmul(G, H)
+        # W^-1 A and W^-1 G, then the three updates from the old A, G, H (in a fixed order: issue 27)
+        try:
+            WA, WG = solve(W, A), solve(W, G)
+        except np.linalg.LinAlgError:
+            break
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging H is refused below
-            H_next = H + A.T @ H @ WA
-            G = G + A @ WG @ A.T
-            A = A @ WA
+            H_next = H + matmul(matmul(A.T, H), WA)
+            G = G + matmul(matmul(A, WG), A.T)
+            A = matmul(A, WA)
         if not (np.all(np.isfinite(H_next)) and np.all(np.isfinite(G)) and np.all(np.isfinite(A))):
             break
         # symmetric by construction: keep the rounding symmetric too
         H_next, G = (H_next + H_next.T) / 2, (G + G.T) / 2
-        converged = np.linalg.norm(H_next - H, 1) <= 1e-15 * np.linalg.norm(H_next, 1)
+        converged = np.abs(H_next - H).sum(axis=0).max() <= 1e-15 * np.abs(H_next).sum(axis=0).max()
         H = H_next
         if converged:
             return H
     raise np.linalg.LinAlgError("solve_discrete_are: no convergence (the pair is not stabilisable or not detectable: "
                      "there is no stabilising solution)")
+
+
+@functools.lru_cache(maxsize=32)
+def _steady_state(params: CableParams, h: float, q: float, r: float) -> tuple[np.ndarray, ...]:
+    """``(Ad, Bd, Gd, K)`` of :class:`KalmanObserver`, read-only; kept for the models used last.
+
+    A sweep builds the same observer for every run of one model: the Riccati doubling in fixed
+    order (a few ms) is done once.
+    """
+    n = params.n
+    # (Ad, Bd, ..., Gd): the first two and the last blocks of the exact ZOH step
+    mats = ZohStepper(params).matrices(h)
+    Ad, Bd, Gd = mats[0].copy(), mats[1].copy(), mats[-1].copy()
+    C = np.hstack([np.eye(n), np.zeros((n, n))])
+    Q = np.zeros((2 * n, 2 * n))
+    Q[n:, n:] = q * np.eye(n)
+    R = r * np.eye(n)
+    # predicted-error covariance P solves the filter DARE; K = P C^T (C P C^T + R)^-1
+    Pp = solve_discrete_are(Ad.T, C.T, Q, R)
+    K = matmul(matmul(Pp, C.T), inv(matmul(matmul(C, Pp), C.T) + R))
+    for a in (Ad, Bd, Gd, K):
+        a.setflags(write=False)
+    return Ad, Bd, Gd, K
 
 
 class KalmanObserver(VelocityEstimator):
@@ -218,18 +247,9 @@ class KalmanObserver(VelocityEstimator):
         self.h = h
         self.q = float(q)
         self.r = float(r)
-        # (Ad, Bd, ..., Gd): the first two and the last blocks of the exact ZOH step
-        mats = ZohStepper(params).matrices(h)
-        Ad, Bd, Gd = mats[0], mats[1], mats[-1]
-        self.Ad, self.Bd, self.Gd = Ad.copy(), Bd.copy(), Gd.copy()
-        C = np.hstack([np.eye(n), np.zeros((n, n))])
-        Q = np.zeros((2 * n, 2 * n))
-        Q[n:, n:] = self.q * np.eye(n)
-        R = self.r * np.eye(n)
-        # predicted-error covariance P solves the filter DARE; K = P C^T (C P C^T + R)^-1
-        Pp = solve_discrete_are(Ad.T, C.T, Q, R)
-        self.K = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + R)
-        self.C = C
+        Ad, Bd, Gd, K = _steady_state(params, h, self.q, self.r)
+        self.Ad, self.Bd, self.Gd, self.K = Ad.copy(), Bd.copy(), Gd.copy(), K.copy()
+        self.C = np.hstack([np.eye(n), np.zeros((n, n))])
         self._x = np.zeros(2 * n)
         self._started = False
 
@@ -247,11 +267,11 @@ class KalmanObserver(VelocityEstimator):
         if y.shape != (self.n,):
             raise ValueError(f"y: expected shape ({self.n},), got {y.shape}")
         if self._started:
-            x_prior = self.Ad @ self._x + self.Bd * u_prev + self.Gd
+            x_prior = matmul(self.Ad, self._x) + self.Bd * u_prev + self.Gd
         else:
             x_prior = self._x
             self._started = True
-        self._x = x_prior + self.K @ (y - x_prior[: self.n])
+        self._x = x_prior + matmul(self.K, y - x_prior[: self.n])
         return self._x[self.n:].copy()
 
     @property

@@ -37,6 +37,8 @@ import numpy as np
 
 from plant_fmu.cable_model import CableParams, state_space
 
+from .ordered import inv, matmul
+
 __all__ = ["FlatnessModel"]
 
 
@@ -97,18 +99,18 @@ class FlatnessModel:
         # H_i for i = 0..2N: F^(i) = H_i x + gravity terms (+ b u from i = 2N on)
         H = [np.eye(2 * n)[n - 1]]
         for _ in range(2 * n):
-            H.append(H[-1] @ A)
+            H.append(matmul(H[-1], A))
         T = np.array([H[2 * j][:n] for j in range(n)])
         r = H[2 * n][:n]
         # gravity reaches F^(2j) through H_(2j-1) G = g T_(j-1) . 1: the same g on every mass,
         # factored out so that a row of T summing to zero gives exactly zero
         g = float(G[-1])
         ones = np.ones(n)
-        gamma = np.array([0.0] + [g * float(T[j - 1] @ ones) for j in range(1, n + 1)])
+        gamma = np.array([0.0] + [g * matmul(T[j - 1], ones) for j in range(1, n + 1)])
         # eq. (21): F^(2N) = r . y + gamma_N + b u with y from the even derivatives
-        Tinv = np.linalg.inv(T)
-        a = r @ Tinv
-        d = gamma[n] - float(a @ gamma[:n])
+        Tinv = inv(T)
+        a = matmul(r, Tinv)
+        d = gamma[n] - matmul(a, gamma[:n])
         stiffness = np.array(A[n:, :n])
         set_ = object.__setattr__
         set_(self, "T", T)
@@ -156,8 +158,8 @@ class FlatnessModel:
         y = self._vec("y", y)
         v = self._vec("v", v)
         out = np.empty(2 * self.n)
-        out[0::2] = self.T @ y + self.gamma
-        out[1::2] = self.T @ v
+        out[0::2] = matmul(self.T, y) + self.gamma
+        out[1::2] = matmul(self.T, v)
         return out
 
     def state(self, F) -> tuple[np.ndarray, np.ndarray]:
@@ -170,7 +172,7 @@ class FlatnessModel:
         F = np.asarray(F, dtype=float)
         if F.shape != (2 * self.n,):
             raise ValueError(f"F: expected shape ({2 * self.n},), got {F.shape}")
-        return self._Tinv @ (F[0::2] - self.gamma), self._Tinv @ F[1::2]
+        return matmul(self._Tinv, F[0::2] - self.gamma), matmul(self._Tinv, F[1::2])
 
     def parametrisation(self, F_even) -> tuple[np.ndarray, float]:
         """Positions and input from ``F, F'', ..., F^(2N)``, eqs. (7)-(10).
@@ -198,8 +200,8 @@ class FlatnessModel:
         F_even = np.asarray(F_even, dtype=float)
         if F_even.shape[-1:] != (n + 1,) or F_even.ndim > 2:
             raise ValueError(f"F_even: expected shape ({n + 1},) or (M, {n + 1}), got {F_even.shape}")
-        y = (F_even[..., :n] - self.gamma) @ self._Tinv.T
-        u = (F_even[..., n] - F_even[..., :n] @ self.a - self.d) / self.b
+        y = matmul(F_even[..., :n] - self.gamma, self._Tinv.T)
+        u = (F_even[..., n] - matmul(F_even[..., :n], self.a) - self.d) / self.b
         return y, (float(u) if np.ndim(u) == 0 else u)
 
     def equilibrium(self, F_bar: float) -> tuple[np.ndarray, float]:
@@ -234,7 +236,7 @@ class FlatnessModel:
         F_even = np.asarray(F_even, dtype=float)
         if F_even.shape[-1:] != (self.n,) or F_even.ndim > 2:
             raise ValueError(f"F_even: expected shape ({self.n},) or (M, {self.n}), got {F_even.shape}")
-        out = F_even @ self.a + self.d
+        out = matmul(F_even, self.a) + self.d
         return float(out) if np.ndim(out) == 0 else out
 
     def state_weights(self, on_F) -> tuple[np.ndarray, np.ndarray, float]:
@@ -255,10 +257,10 @@ class FlatnessModel:
         on_F = np.asarray(on_F, dtype=float)
         if on_F.shape != (2 * self.n,):
             raise ValueError(f"on_F: expected shape ({2 * self.n},), got {on_F.shape}")
-        return on_F[0::2] @ self.T, on_F[1::2] @ self.T, float(on_F[0::2] @ self.gamma)
+        return matmul(on_F[0::2], self.T), matmul(on_F[1::2], self.T), matmul(on_F[0::2], self.gamma)
 
     def highest_derivative(self, y, u: float) -> float:
         """``F^(2N)`` from positions and input, eq. (21) in state form."""
         y = self._vec("y", y)
-        return float(self._r @ y + self._gN + self.b * u)
+        return float(matmul(self._r, y) + self._gN + self.b * u)
 

@@ -29,6 +29,7 @@ import numpy as np
 from .adaptive import AdaptiveFlatness, ChainParameterEstimator
 from .estimators import BackwardDifference, KalmanObserver, positions
 from .flatness import FlatnessModel
+from .ordered import lane_dot, matmul
 from .smc import FlatCombination, SlidingSurface, equivalent_control_combination
 
 __all__ = ["DifferencePipeline", "ObserverPipeline", "AdaptivePipeline", "reference_terms"]
@@ -37,14 +38,18 @@ __all__ = ["DifferencePipeline", "ObserverPipeline", "AdaptivePipeline", "refere
 def reference_terms(reference: np.ndarray, on_ref: np.ndarray, constant: float, chunk: int = 1 << 16) -> array:
     """``reference[n, :len(on_ref)] . on_ref + constant`` for every row ``n``, as an ``array('d')``.
 
-    Indexing an ``array('d')`` gives Python floats fast, at 8 bytes a value; the rows go
-    through in chunks, so that no full-size temporary is made.
+    Summed in the fixed order of :func:`controller.ordered.lane_dot` (four interleaved partial
+    sums, the order of a 4-wide SIMD dot product), with element-wise numpy only, so the same
+    on every CPU (``np.dot`` is BLAS's, whose kernel the CPU picks: issue 27). Indexing an
+    ``array('d')`` gives Python floats fast, at 8 bytes a value; the rows go through in
+    chunks, so that no full-size temporary is made.
     """
+    on_ref = np.asarray(on_ref, dtype=float)
     rows = reference[:, : len(on_ref)]
     out = array("d", bytes(8 * len(rows)))
     view = np.frombuffer(out, dtype=float)
     for i in range(0, len(rows), chunk):
-        np.dot(rows[i:i + chunk], on_ref, out=view[i:i + chunk])
+        view[i:i + chunk] = lane_dot(rows[i:i + chunk], on_ref)
     view += constant
     return out
 
@@ -170,90 +175,110 @@ class DifferencePipeline(_HeldInput):
 
 
 class ObserverPipeline(_HeldInput):
-    """The Kalman observer with the maps, the surface and the equivalent control: one product a step.
+    r"""The Kalman observer with the maps, the surface and the equivalent control: one product a step.
 
-    With ``w_n = [x_hat_(n-1), u_(n-1), 1, y_n]`` and the observer of
+    With ``w_n = [x_hat_(n-1), y_n, u_(n-1), 1]`` and the observer of
     :class:`controller.estimators.KalmanObserver`,
 
     .. math::
 
-        \\begin{pmatrix} \\hat x_n \\\\ \\sigma_n - r_n \\\\ u_{eq,n} - r^u_n \\end{pmatrix}
-        = \\begin{pmatrix} I \\\\ \\Lambda \\end{pmatrix} M w_n, \\qquad
-        M = \\big[(I - K C) A_d,\\ (I - K C) B_d,\\ (I - K C) G_d,\\ K\\big],
+        \begin{pmatrix} \hat x_n \\ \sigma_n - r_n \\ u_{eq,n} - r^u_n \end{pmatrix}
+        = \begin{pmatrix} I \\ \Lambda \end{pmatrix} M w_n, \qquad
+        M = \big[(I - K C) A_d,\ K,\ (I - K C) B_d,\ (I - K C) G_d\big],
 
     where the rows ``Lambda = [[P, Q], [P_u, Q_u]]`` put ``sigma`` and ``u_eq`` on
     ``x_hat = [y_hat, v]`` (:meth:`controller.flatness.FlatnessModel.state_weights`). The
-    first sample only corrects the prior ``[y0, 0]``: ``M_0 = [I - K C, 0, 0, K]``. The
+    first sample only corrects the prior ``[y0, 0]``: ``M_0 = [I - K C, K, 0, 0]``. The
     ``u_eq`` row is there for every law, so that one product serves them all.
+
+    The product is square, ``w_(n+1) = S w_n``: below the rows of ``x_hat``, ``sigma`` and
+    ``u_eq`` land in the slots of ``y`` and ``u``, which the next step writes over, and a last
+    row keeps the ``1``. It is summed in order, the same on every CPU: ``S`` is kept as a
+    strided view, which numpy's ``matmul`` multiplies with its own loop
+    (``out_i = 0 + S_i0 w_0 + S_i1 w_1 + ...``, no fused multiply-add), never with BLAS, whose
+    kernel the CPU picks (issue 27). That costs one numpy call, as ``np.dot`` did.
     """
 
     def __init__(self, estimator: KalmanObserver, flat: FlatnessModel, surface: SlidingSurface, law,
                  reference: np.ndarray):
         self.law, self.b, self.n = law, flat.b, flat.n
         n, m = flat.n, 2 * flat.n
+        width = 3 * n + 2
         P, Q, self._sigma_ref = _on_state(flat, surface.combination, reference)
         Pu, Qu, self._ueq_ref = _on_state(flat, equivalent_control_combination(surface, flat.a, flat.d, flat.b),
                                           reference)
         K, C = estimator.K, estimator.C
-        correct = np.eye(m) - K @ C  # I - K C, the measurement update of a prior
+        correct = np.eye(m) - matmul(K, C)  # I - K C, the measurement update of a prior
         # x_hat_n = M w_n: the prediction A_d x + B_d u + G_d, corrected, plus K y_n
-        predict_correct = np.zeros((m, 3 * n + 2))
-        predict_correct[:, :m] = correct @ estimator.Ad
-        predict_correct[:, m] = correct @ estimator.Bd
-        predict_correct[:, m + 1] = correct @ estimator.Gd
-        predict_correct[:, m + 2:] = K
+        predict_correct = np.zeros((m, width))
+        predict_correct[:, :m] = matmul(correct, estimator.Ad)
+        predict_correct[:, m:m + n] = K
+        predict_correct[:, m + n] = matmul(correct, estimator.Bd)
+        predict_correct[:, m + n + 1] = matmul(correct, estimator.Gd)
         correct_only = np.zeros_like(predict_correct)
         correct_only[:, :m] = correct
-        correct_only[:, m + 2:] = K
+        correct_only[:, m:m + n] = K
         on_state = np.vstack([np.concatenate([P, Q]), np.concatenate([Pu, Qu])])  # Lambda
-        self._M = np.ascontiguousarray(np.vstack([predict_correct, on_state @ predict_correct]))
-        self._M_first = np.ascontiguousarray(np.vstack([correct_only, on_state @ correct_only]))
-        # two work vectors w used in turn: the product of one lands in the head of the other
-        buffers = np.zeros((2, 3 * n + 2))
-        self._pairs = ((buffers[0], buffers[1], buffers[1][: m + 2]), (buffers[1], buffers[0], buffers[0][: m + 2]))
+        self._S, self._S_first = (_strided_square(M, matmul(on_state, M)) for M in (predict_correct, correct_only))
+        self._w = np.zeros(width)
+        self._y_slots, self._u_slot = slice(m, m + n), m + n
 
     def reset(self, y0, u0: float = 0.0) -> None:
         """Prior ``[y0, 0]`` at the first sample, ``u0`` held before it."""
         n = self.n
         self.u_prev = float(u0)
         self._start_pending(u0)
-        self._turn = 0
-        w = self._pairs[0][0]
+        w = self._w = np.zeros(3 * n + 2)
         w[:n] = y0
-        w[n: 2 * n] = 0.0
-        w[2 * n] = self.u_prev
-        w[2 * n + 1] = 1.0
-        self._M_now = self._M_first
+        w[3 * n] = self.u_prev
+        w[3 * n + 1] = 1.0
+        self._S_now = self._S_first
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
-        m = 2 * self.n
-        w, nxt, head = self._pairs[self._turn]
+        w = self._w
         try:
             if len(y) != self.n:  # numpy would broadcast one position to all
                 raise ValueError
-            w[m + 2:] = y
+            w[self._y_slots] = y
         except (TypeError, ValueError):  # a scalar, a wrong count or shape, not numbers
             positions(y, self.n)  # raises the estimators' message
             raise
         if self._pending is not None:  # the prediction's input: the one the plant held, not the last output
-            w[m] = self._held()
-        # nxt = [x_hat_n, sigma_n - r_n, u_eq_n - r^u_n, ...]: the last two slots become [u_n, 1] below
-        np.dot(self._M_now, w, out=head)
-        self._M_now = self._M
-        sigma = float(nxt[m]) + self._sigma_ref[n]
-        u_eq = float(nxt[m + 1]) + self._ueq_ref[n]
+            w[self._u_slot] = self._held()
+        # w_(n+1) = [x_hat_n, sigma_n - r_n, u_eq_n - r^u_n, ..., 1]: the u slot is set below
+        w = self._w = self._S_now @ w  # not BLAS: a strided view, numpy's loop in order (_strided_square)
+        self._S_now = self._S
+        m = self._y_slots.start
+        sigma = w.item(m) + self._sigma_ref[n]
+        u_eq = w.item(m + 1) + self._ueq_ref[n]
         u = self.law(sigma, u_eq, self.b)
-        nxt[m] = u
-        nxt[m + 1] = 1.0
-        self._turn = 1 - self._turn
+        w[self._u_slot] = u
         self.u_prev = u
         return u, sigma
 
     def applied(self, u_act: float) -> None:
         """The input held after the last step was ``u_act``: it goes into ``w_(n+1)``'s ``u_n`` slot."""
-        self._pairs[self._turn][0][2 * self.n] = u_act
+        self._w[self._u_slot] = u_act
         self.u_prev = u_act
+
+
+def _strided_square(M: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+    """``S`` of :class:`ObserverPipeline`: ``[M; outputs; 0; ...; e_last]``, square, as a strided view.
+
+    Every other column of a buffer twice as wide: numpy's ``matmul`` hands a matrix whose
+    columns are not adjacent to its own loop, which sums in order, not to BLAS.
+    """
+    width = M.shape[1]
+    S = np.zeros((width, width))
+    S[: len(M)] = M
+    S[len(M): len(M) + len(outputs)] = outputs
+    S[-1, -1] = 1.0  # 1 = 0 + 0 x_0 + ... + 1 * 1: the constant's slot stays 1
+    buffer = np.zeros((width, 2 * width))
+    buffer[:, ::2] = S
+    view = buffer[:, ::2]
+    view.flags.writeable = False
+    return view
 
 
 class AdaptivePipeline(_HeldInput):

@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .ordered import matmul
 from .checks import NON_NEGATIVE, POSITIVE, require
 
 __all__ = [
@@ -79,7 +80,9 @@ def kappa_from_roots(roots) -> tuple[float, ...]:
     bad = roots[~(roots.real < 0)]
     if bad.size:
         raise ValueError(f"roots: every root must have a negative real part, got {np.array2string(bad, precision=4)}")
-    coef = np.poly(roots)
+    coef = np.array([1.0 + 0j])
+    for r in roots.tolist():
+        coef = _polymul(coef, (1.0, -r))
     scale = max(1.0, float(np.max(np.abs(coef))))
     if np.max(np.abs(coef.imag)) > 1e-9 * scale:
         raise ValueError(
@@ -88,11 +91,25 @@ def kappa_from_roots(roots) -> tuple[float, ...]:
     return kappa_from_coefficients(coef.real[1:])
 
 
+def _polymul(a, b) -> np.ndarray:
+    """The product of two polynomials (highest power first), summed in order in plain Python.
+
+    ``np.convolve`` and ``np.poly`` go through BLAS's dot, whose rounding depends on the CPU
+    (issue 27).
+    """
+    a, b = list(a), list(b)
+    out = [0.0 * a[0]] * (len(a) + len(b) - 1)
+    for i, x in enumerate(a):
+        for j, y in enumerate(b):
+            out[i + j] += x * y
+    return np.array(out)
+
+
 def _second_order_product(omega: float, p: float, zeta: float, n_pairs: int, c1: float) -> tuple[float, ...]:
     require([("omega", omega, POSITIVE), ("p", p, POSITIVE), ("zeta", zeta, POSITIVE)])
     coef = np.array([1.0, p])
     for _ in range(n_pairs):
-        coef = np.convolve(coef, [1.0, c1 * zeta * omega, omega ** 2])
+        coef = _polymul(coef, (1.0, c1 * zeta * omega, omega ** 2))
     return kappa_from_coefficients(coef[1:])
 
 
@@ -142,7 +159,7 @@ class FlatCombination(NamedTuple):
         if F.shape != self.on_F.shape or F_ref.shape != self.on_ref.shape:
             raise ValueError(f"F, F_ref: expected at least {len(self.on_F)} and {len(self.on_ref)} derivatives, "
                              f"got {F.shape[0]} and {F_ref.shape[0]}")
-        return float(self.on_F @ F + self.on_ref @ F_ref + self.constant) / self.scale
+        return float(matmul(self.on_F, F) + matmul(self.on_ref, F_ref) + self.constant) / self.scale
 
 
 def _frozen(x) -> np.ndarray:

@@ -33,6 +33,7 @@ __all__ = [
     "state_space",
     "augmented_matrix",
     "expm",
+    "solve",
     "step_key",
     "propagator",
     "WIDTH",
@@ -204,7 +205,7 @@ def _lincomb(terms, diag: float, d: int) -> list[list[float]]:
     return out
 
 
-def _solve(P: list[list[float]], Q: list[list[float]]) -> list[list[float]] | None:
+def solve(P: list[list[float]], Q: list[list[float]]) -> list[list[float]] | None:
     """``P^-1 Q`` by LU with partial pivoting (row operations, zeros skipped); None if singular."""
     d = len(P)
     P = [row[:] for row in P]
@@ -268,7 +269,7 @@ def expm(M: list[list[float]]) -> list[list[float]]:
                              (b[7], X6), (b[5], X4), (b[3], X2)), b[1], d))
     V = _lincomb(((1.0, _matmul(X6, _lincomb(((b[12], X6), (b[10], X4), (b[8], X2)), 0.0, d))),
                   (b[6], X6), (b[4], X4), (b[2], X2)), b[0], d)
-    E = _solve(_lincomb(((1.0, V), (-1.0, U)), 0.0, d), _lincomb(((1.0, V), (1.0, U)), 0.0, d))
+    E = solve(_lincomb(((1.0, V), (-1.0, U)), 0.0, d), _lincomb(((1.0, V), (1.0, U)), 0.0, d))
     if E is None:
         return nan
     # undo the scaling; once a square overflows, the rest would only spread inf and nan

@@ -33,6 +33,7 @@ __all__ = [
     "expm",
     "ZohStepper",
     "Propagator",
+    "ordered_product",
     "equilibrium",
     "CableModel",
 ]
@@ -63,7 +64,7 @@ def equilibrium(p: CableParams, F: float) -> tuple[np.ndarray, float]:
     return np.array(y), u
 
 
-def _ordered_product(phi_t: np.ndarray, z_col: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+def ordered_product(phi_t: np.ndarray, z_col: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
     """``out = phi z`` summed in :func:`cable_core.step_into`'s order, bit for bit.
 
     ``tmp[j, i] = phi[i, j] z[j]`` (one rounding per product), then ``add.reduce`` over
@@ -88,13 +89,13 @@ class Propagator(NamedTuple):
     """False for an absurd ``h`` whose exponential overflowed."""
 
     def product(self, z_col: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
-        """``out = phi z`` by :func:`_ordered_product`, bit-identical to :func:`cable_core.step_into`."""
+        """``out = phi z`` by :func:`ordered_product`, bit-identical to :func:`cable_core.step_into`."""
         if self.finite:
-            _ordered_product(self.phi_t, z_col, tmp, out)
+            ordered_product(self.phi_t, z_col, tmp, out)
             return
         # inf * 0 is nan: the caller refuses the non-finite state, numpy need not warn
         with np.errstate(over="ignore", invalid="ignore"):
-            _ordered_product(self.phi_t, z_col, tmp, out)
+            ordered_product(self.phi_t, z_col, tmp, out)
 
 
 class ZohStepper:

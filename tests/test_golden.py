@@ -1,24 +1,46 @@
 """Golden trajectories: `cosim run --backend inprocess` gives the recorded ``y``, ``u``, ``sigma``.
 
-``tests/data/golden_trajectories.npz`` was recorded with the controller before its pipeline
-was composed from one object per stage (issue 13), with ``python tests/test_golden.py
---record``. For every variant below it holds the SHA-256 of the float64 columns
-``y1..yN, u, sigma`` of ``results.csv`` at every step and those columns at every 10th step;
-for the paper run (law (28), ``backward1``) it holds every step.
+``tests/data/golden_trajectories.npz`` holds, for every variant below, the SHA-256 of the
+float64 columns ``y1..yN, u, sigma`` of ``results.csv`` at every step and those columns at every
+10th step; for the paper run (law (28), ``backward1``) it holds every step. It is written by
+``python tests/test_golden.py --record [VARIANT ...]`` (with this tree first on ``PYTHONPATH``).
+
+**Every variant here is CPU-independent, by its arithmetic** (issue 27), so its expectation is
+its digest, bit for bit, on any x86-64 processor. The plant's step has a fixed summation order
+and no fused multiply-add (issue 11); the controller computes everything that enters its
+trajectory with :mod:`controller.ordered` (products summed in a written order with element-wise
+numpy and plain floats, LU in plain floats), never with BLAS, whose kernel the CPU picks
+(``tests/test_ordered.py`` checks that no BLAS call is left on these variants' path). None is
+recorded as a band. ``benchmarks/cpu_independence.md`` shows how to check it against OpenBLAS's
+kernels one by one (``OPENBLAS_CORETYPE``, by hand: tests leave that variable alone).
+
+Where each recording comes from:
+
+- ``paper``, ``sign-backward1``, ``sign-backward2``, ``boundary_layer-backward2``,
+  ``equivalent-standard-backward2`` and the three adaptive runs: recorded before the controller's
+  pipeline was composed from one object per stage (issue 13), on a Xeon whose OpenBLAS summed
+  the reference terms as :func:`controller.ordered.lane_dot` now does, but with one fused
+  multiply-add in the tail (58 of the paper's 10001 terms round differently without it). They
+  are unchanged: the paper run gives the bits it has always given, now on every CPU by
+  construction.
+- The observer variants (``*-observer``, ``robustness``) and the equivalent-control variants
+  (``equivalent-backward1``, ``equivalent-backward2``, ``equivalent-reach-backward1``):
+  re-recorded in issue 27, when the observer's gain (Riccati doubling and the gain's inverse by
+  LU in plain floats), its composed map and per-step product (summed in order), and the
+  equivalent control's reference terms (:func:`~controller.ordered.lane_dot` on 7 weights, where
+  the Xeon's kernel used fused multiply-adds) moved to fixed-order arithmetic. Before
+  re-recording they were within 1.4e-11 (observer variants, ``robustness``) and 6.4e-10
+  (equivalent control, relative to each column's largest value) of the old recording, except
+  ``boundary_layer-observer``, whose law (28) chatters: it moved by 2 N in u with the same
+  tracking (max |e| after 2 s 2.786e-3 m against 2.764e-3 m, TV(u) on [8.5, 10] s 1.46e4 N
+  both). Those had been re-recorded once before, in issue 14, when the Riccati solution left
+  scipy.
 
 A run is bit-identical to its recording, except the variants listed in ``MOVED``, which
-evaluate the same equations with other roundings: their positions stay within ``1e-12``
-and their ``u`` and ``sigma`` within ``1e-9`` of the recording, relative to each column's
-largest value (at least 1), at every stored step.
-
-The observer variants (``*-observer`` and ``robustness``) were re-recorded, alone, when the
-observer's Riccati equation moved from ``scipy.linalg.solve_discrete_are`` to the numpy
-doubling algorithm of :func:`controller.estimators.solve_discrete_are` (issue 14: no scipy
-inside the controller FMU). The gain ``K`` moved by about 1e-12 relative. Before
-re-recording, four of them were within 1.2e-11 of the old recording;
-``boundary_layer-observer``, whose law (28) chatters, moved by 2.3e-4 m in the positions and
-2 N in u, with the same tracking (max |e| after 2 s 2.764e-3 m against 2.768e-3 m,
-TV(u) on [8.5, 10] s 1.465e4 N against 1.464e4 N). The other variants were not re-recorded.
+evaluate the same equations with other roundings than when they were recorded (issue 13): their
+positions stay within ``1e-12`` and their ``u`` and ``sigma`` within ``1e-9`` of the recording,
+relative to each column's largest value (at least 1), at every stored step; they too give the
+same bits on every CPU.
 """
 from __future__ import annotations
 
