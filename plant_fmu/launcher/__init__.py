@@ -33,7 +33,8 @@ __all__ = ["install", "digest", "runtime_record", "bundled_record", "is_self_con
 log = logging.getLogger(__name__)
 
 HERE = Path(__file__).parent
-SOURCES = ("runtime.c", "proxy.c", "fastpath.c", "launcher.h", "fmi2.h")
+SOURCES = ("runtime.c", "proxy.c", "fastpath.c", "lock.c", "launcher.h", "fmi2.h")
+SONAME = "libcable-cosim-launcher.so.1"  # LAUNCHER_SONAME in launcher.h
 INNER_LIBRARY = "libpythonfmu-export.so"  # pythonfmu's wrapper, under its own name
 RECORD_FILE = "python_runtime.txt"
 PLATFORM_DIR = "binaries/linux64"
@@ -83,7 +84,7 @@ def compile_launcher(cc: list[str], out: Path) -> None:
     """
     sources = [str(HERE / name) for name in SOURCES if name.endswith(".c")]
     cmd = [*cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-pthread", "-Wall",
-           "-I", str(HERE), *python_include_flags(), "-o", str(out), *sources, "-ldl"]
+           "-Wl,-soname," + SONAME, "-I", str(HERE), *python_include_flags(), "-o", str(out), *sources, "-ldl"]
     try:
         run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     except (OSError, subprocess.TimeoutExpired) as e:

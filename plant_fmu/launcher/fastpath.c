@@ -312,7 +312,7 @@ static PyObject *share(PyObject *self, PyObject *args)
 static PyMethodDefC share_def = {"_cable_launcher", (void *)share, PY_METH_VARARGS,
                                  "share the cable model's descriptor with the FMU's launcher"};
 
-/* the entry module of the fmi2Instantiate in progress (fast_offer to fast_withdraw, the load lock held) */
+/* the entry module of the fmi2Instantiate in progress (fast_offer to fast_withdraw, the launcher lock held) */
 static const char *offered_module;
 
 void fast_offer(const char *slave_module)

@@ -4,6 +4,7 @@
  *               folder, libpython and the environment, the wrapper pinned until exit;
  *   proxy.c     the generic pythonfmu proxy: every exported fmi2 function, forwarded to
  *               pythonfmu's wrapper with stricter status handling;
+ *   lock.c      the one lock of all launchers in the process (every FMU's copy);
  *   fastpath.c  the cable-specific fast path: the model's descriptor, fmi2SetReal /
  *               fmi2DoStep / fmi2GetReal answered in C from it, the guard against
  *               interrupts, the model's own state (de)serialisation.
@@ -28,6 +29,8 @@ __asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
 __asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
 
 #define INNER_LIBRARY "libpythonfmu-export.so"
+/* every launcher's soname (-Wl,-soname): how the copies in one process find one lock (lock.c) */
+#define LAUNCHER_SONAME "libcable-cosim-launcher.so.1"
 #define RECORD_FILE "python_runtime.txt"
 
 /* --- runtime.c ------------------------------------------------------------------------ */
@@ -59,7 +62,7 @@ extern Record record;
 extern char root_dir[PATH_MAX];
 
 /* Make Python available in the process and load pythonfmu's wrapper; the caller holds
- * the load lock. Sets `env` if it changed the environment (undo with restore_env).
+ * the launcher lock. Sets `env` if it changed the environment (undo with restore_env).
  * Returns the wrapper's dlopen handle (the same one on every call; it is pinned until
  * the process exits), or NULL after logging one message to `host`. */
 void *launcher_load(const fmi2CallbackFunctions *host, const char *name, const char *resource_uri,
@@ -68,6 +71,14 @@ void restore_env(SavedEnv *saved);
 /* Where the model's modules are looked for besides its resources (the bundled runtime, the
  * record's PYTHONPATH, the host's sys.path ...), for messages. */
 const char *launcher_searched(void);
+
+/* --- lock.c --------------------------------------------------------------------------- */
+
+/* The lock of every launcher in the process (all FMUs' copies share the first loaded one's),
+ * held by fmi2Instantiate and fmi2Reset: starting Python, loading the wrapper, sharing the
+ * model's descriptor. Recursive. */
+void launcher_lock(void);
+void launcher_unlock(void);
 
 /* --- fastpath.c ----------------------------------------------------------------------- */
 
@@ -142,7 +153,7 @@ typedef struct {
     fmi2Real last_successful;       /* ... and ended here (fmi2GetRealStatus) */
 } Launcher;
 
-/* The instance being created (fmi2Instantiate, fmi2Reset hold the load lock meanwhile):
+/* The instance being created (fmi2Instantiate, fmi2Reset hold the launcher lock meanwhile):
  * the model's constructor shares its memory from inside that call. */
 extern Launcher *attaching;
 

@@ -38,7 +38,6 @@ static struct {
     FMI2_STATUS_FUNCTIONS(DECLARE_POINTER)
 } inner;
 static int inner_loaded;
-static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 
 Launcher *attaching;
 
@@ -333,7 +332,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     SavedEnv env = {0, NULL, NULL};
     char location[PATH_MAX + 16], module[256] = "", left[1024] = "";
     int interrupted = 0;
-    pthread_mutex_lock(&load_lock);
+    launcher_lock();
     int ok = load(functions, name, fmuResourceLocation, &env);
     if (ok && record.guid && fmuGUID && strcmp(record.guid, fmuGUID) != 0) {
         say(functions, name, fmi2Error, "fmi2Instantiate: fmuGUID %s does not match this FMU's guid %s",
@@ -369,7 +368,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
         }
     }
     restore_env(&env);
-    pthread_mutex_unlock(&load_lock);
+    launcher_unlock();
     if (!L->inner) {
         fast_release(L);
         free_launcher(L);
@@ -469,7 +468,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
     Launcher *L = c;
     if (!usable(L, "Reset")) return fmi2Error;
     /* pythonfmu replaces the model object: the old descriptor goes, the new model shares anew */
-    pthread_mutex_lock(&load_lock);
+    launcher_lock();
     void *queue = fast_hold_log_queue(L);
     fast_release(L);
     L->stepped_directly = 0;
@@ -479,7 +478,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
     char left[1024];
     int pending = fast_withdraw(left, sizeof left);
     attaching = NULL;
-    pthread_mutex_unlock(&load_lock);
+    launcher_unlock();
     /* a new model that fails makes the wrapper release the old one's log queue a second time,
      * which the reference held here pays for; else pythonfmu released it once, as it should */
     if (s != fmi2Fatal) fast_drop(queue);
