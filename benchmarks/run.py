@@ -11,6 +11,8 @@ Run: ``python benchmarks/run.py [--json FILE] [--figure FILE] [--quick]``
 6. The launcher's cost per fmi2 call in a bare C host.
 7. The cost per step (fmi2SetReal + fmi2DoStep + fmi2GetReal) in one C host: this FMU beside
    the first-order C FMU of tests/third_party.
+8. 4 instances stepped by 1 and by 2 threads of one C host, this FMU beside that C FMU
+   (benchmarks/bench_threads.py).
 
 Targets are printed beside the figures ("ok" / "MISSED"); nothing here fails a build.
 ``--quick`` shortens every measurement (for a smoke check, not for the README).
@@ -37,6 +39,7 @@ from cosim.errors import CosimError  # noqa: E402
 from cosim.fmu_cache import ensure_fmu  # noqa: E402
 from cosim.master import metrics, run_loop  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
+from benchmarks.bench_threads import c_host_run, report as report_threads, thread_speedup  # noqa: E402
 
 
 def _mark(ok: bool) -> str:
@@ -255,32 +258,14 @@ def memory(fmu, quick: bool) -> dict:
 def launcher_overhead(fmu) -> dict | None:
     """ns per fmi2 call through the launcher and straight into pythonfmu's wrapper (C host)."""
     import re
-    import tempfile
-    import zipfile
 
-    from plant_fmu import launcher
-    from fmpy import read_model_description
-
-    cc = launcher.find_compiler()
-    if cc is None:
+    out = c_host_run(fmu, "host.c", ["bench"], first_order=False)
+    if out is None:
         return None
-    md = read_model_description(str(fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        with zipfile.ZipFile(fmu) as z:
-            z.extractall(tmp / "fmu")
-        exe = tmp / "host"
-        subprocess.run([*cc, "-O2", "-o", str(exe), str(ROOT / "tests" / "c_host" / "host.c"), "-ldl", "-lm"],
-                       check=True, capture_output=True)
-        run = subprocess.run([str(exe), str(tmp / "fmu"), md.coSimulation.modelIdentifier, md.guid, str(vr["u"]),
-                              ",".join(str(vr[f"y{i}"]) for i in (1, 2, 3)), "bench"],
-                             env={"PATH": "/usr/local/bin:/usr/bin:/bin"}, capture_output=True, text=True,
-                             timeout=300)
     found = {m[0]: (float(m[1]), float(m[2]))
-             for m in re.findall(r"^bench (\w+) step_us (\S+) call_ns (\S+)$", run.stdout, re.M)}
+             for m in re.findall(r"^bench (\w+) step_us (\S+) call_ns (\S+)$", out, re.M)}
     if "launcher" not in found:
-        return {"error": (run.stdout + run.stderr)[-500:]}
+        return {"error": out[-500:]}
     return {"launcher_call_ns": found["launcher"][1], "direct_call_ns": found["direct"][1],
             "launcher_step_us": found["launcher"][0], "direct_step_us": found["direct"][0]}
 
@@ -290,39 +275,13 @@ def c_host_cost(fmu) -> dict | None:
     """us per fmi2SetReal + fmi2DoStep + fmi2GetReal in one C host: our FMU and the C FMU of
     tests/third_party (first_order.c, compiled as tests/test_validate.py does), in one run."""
     import re
-    import tempfile
-    import zipfile
 
-    from plant_fmu import launcher
-    from fmpy import read_model_description
-
-    cc = launcher.find_compiler()
-    if cc is None:
+    out = c_host_run(fmu, "host.c", ["compare"])
+    if out is None:
         return None
-    md = read_model_description(str(fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    third = ROOT / "tests" / "third_party"
-    guid2 = re.search(r'guid="([^"]+)"', (third / "modelDescription.xml").read_text()).group(1)
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        with zipfile.ZipFile(fmu) as z:
-            z.extractall(tmp / "fmu")
-        other = tmp / "first_order"
-        (other / "binaries" / "linux64").mkdir(parents=True)
-        exe = tmp / "host"
-        subprocess.run([*cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o",
-                        str(other / "binaries" / "linux64" / "FirstOrder.so"), str(third / "first_order.c"), "-lm"],
-                       check=True, capture_output=True)
-        subprocess.run([*cc, "-O2", "-o", str(exe), str(ROOT / "tests" / "c_host" / "host.c"), "-ldl", "-lm"],
-                       check=True, capture_output=True)
-        run = subprocess.run([str(exe), str(tmp / "fmu"), md.coSimulation.modelIdentifier, md.guid, str(vr["u"]),
-                              ",".join(str(vr[f"y{i}"]) for i in (1, 2, 3)), "compare",
-                              str(other), "FirstOrder", guid2, "0", "1"],
-                             env={"PATH": "/usr/local/bin:/usr/bin:/bin"}, capture_output=True, text=True,
-                             timeout=300)
-    m = re.search(r"^compare ours_step_us (\S+) theirs_step_us (\S+)$", run.stdout, re.M)
+    m = re.search(r"^compare ours_step_us (\S+) theirs_step_us (\S+)$", out, re.M)
     if not m:
-        return {"error": (run.stdout + run.stderr)[-500:]}
+        return {"error": out[-500:]}
     ours, theirs = float(m[1]), float(m[2])
     return {"ours_step_us": ours, "first_order_step_us": theirs, "ratio": ours / theirs}
 
@@ -440,6 +399,11 @@ def main(argv=None) -> int:
               f"ns/step: {ch['ratio']:.1f}x (target <= 5: {_mark(ch['ratio'] <= 5)})")
     elif ch:
         print(f"\n7. C host comparison failed: {ch['error']}")
+    res["threads"] = th = thread_speedup(fmu, steps=10000 if args.quick else 100000)
+    if th and "error" not in th:
+        report_threads(th)
+    elif th:
+        print(f"\n8. thread comparison failed: {th['error']}")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
         print(f"\nwrote {args.json}")

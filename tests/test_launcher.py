@@ -139,8 +139,11 @@ def test_launcher_exports_every_fmi2_function(fmu_dir):
         assert hasattr(ours, "fmi2" + name), name
 
 
-def test_no_compiler_keeps_plain_binary_with_one_line(monkeypatch, caplog, md):
-    monkeypatch.setattr(launcher, "find_compiler", lambda: None)
+def test_no_launcher_and_no_compiler_keeps_plain_binary_with_one_line(monkeypatch, caplog, md):
+    from plant_fmu.launcher import compile as launcher_compile
+
+    monkeypatch.setattr(launcher_compile, "find_compiler", lambda: None)
+    monkeypatch.setattr(launcher_compile, "prebuilt", lambda: None)
     entries = {f"binaries/linux64/{MODEL_NAME}.so": b"plain pythonfmu binary",
                "modelDescription.xml": f'<fmiModelDescription guid="{md.guid}"/>'.encode()}
     with caplog.at_level("WARNING", logger="plant_fmu.launcher"):
@@ -151,6 +154,26 @@ def test_no_compiler_keeps_plain_binary_with_one_line(monkeypatch, caplog, md):
     assert "C compiler" in message and "plain" in message
     warnings = [r for r in caplog.records if r.levelname == "WARNING"]
     assert [r.getMessage() for r in warnings] == [message]
+
+
+def test_prebuilt_launcher_is_used_only_for_its_python_and_sources(tmp_path):
+    """The package's compiled launcher (setup.py) serves the Python minor version and the sources it was
+    built for; another Python, or edited sources beside it, compile afresh (tests/test_wheel.py builds one)."""
+    from plant_fmu.launcher import compile as launcher_compile
+
+    for name in launcher_compile.SOURCES:
+        shutil.copy(launcher_compile.HERE / name, tmp_path / name)
+    (tmp_path / launcher_compile.PREBUILT).write_bytes(b"\x7fELF launcher")
+    info = tmp_path / launcher_compile.PREBUILT_INFO
+    here = f"{sys.version_info[0]}.{sys.version_info[1]}"
+    info.write_text(f"python={here}\nsources={launcher_compile.sources_digest(tmp_path)}\n")
+    assert launcher_compile.prebuilt(tmp_path) == tmp_path / launcher_compile.PREBUILT
+    info.write_text(f"python=3.{sys.version_info[1] + 1}\nsources={launcher_compile.sources_digest(tmp_path)}\n")
+    assert launcher_compile.prebuilt(tmp_path) is None
+    info.write_text(f"python={here}\nsources={launcher_compile.sources_digest(tmp_path)}\n")
+    with open(tmp_path / "proxy.c", "a") as f:
+        f.write("/* edited */\n")
+    assert launcher_compile.prebuilt(tmp_path) is None
 
 
 def test_cc_that_does_not_exist_is_reported(monkeypatch):

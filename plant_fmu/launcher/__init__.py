@@ -1,104 +1,55 @@
 """The FMU's launcher binary, which lets non-Python FMI hosts run the pythonfmu FMU.
 
 pythonfmu's wrapper binary does not link libpython, so it loads only into a process
-that already holds a Python interpreter. :func:`install` compiles the launcher's C sources
-(``runtime.c``, ``proxy.c``, ``fastpath.c``; see ``README.md``) into
+that already holds a Python interpreter. :func:`install` puts the launcher (the C sources
+``runtime.c``, ``proxy.c``, ``fastpath.c``, ``lock.c``, see ``README.md``; compiled when the
+package was built, else now, :mod:`plant_fmu.launcher.compile`) into
 the FMU's ``binaries/linux64/<modelIdentifier>.so``, ships pythonfmu's wrapper beside
 it as ``binaries/linux64/libpythonfmu-export.so``, and records in
 ``resources/python_runtime.txt`` which Python the FMU needs (see ``README.md``): by
 default the one the FMU carries (:mod:`plant_fmu.runtime_bundle`), with ``light`` the
-installed one it was built with. Without a C compiler the FMU keeps pythonfmu's plain
-binary.
+installed one it was built with. Without a launcher (none in the package, no C compiler)
+the FMU keeps pythonfmu's plain binary, and :func:`install` says why.
 """
 from __future__ import annotations
 
 import hashlib
 import logging
-import os
 import platform
-import shlex
-import shutil
 import site
-import subprocess
 import sys
 import sysconfig
 import tempfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from .compile import (SOURCES, LauncherError, compile_launcher, find_compiler, launcher_binary, provenance,
+                      python_include_flags)
+
 __all__ = ["install", "digest", "runtime_record", "bundled_record", "is_self_contained", "host_requirements",
-           "find_compiler",
+           "find_compiler", "LauncherError",
            "compile_launcher", "python_include_flags", "INNER_LIBRARY", "RECORD_FILE"]
 
 log = logging.getLogger(__name__)
 
 HERE = Path(__file__).parent
-SOURCES = ("runtime.c", "proxy.c", "fastpath.c", "lock.c", "launcher.h", "fmi2.h")
-SONAME = "libcable-cosim-launcher.so.1"  # LAUNCHER_SONAME in launcher.h
 INNER_LIBRARY = "libpythonfmu-export.so"  # pythonfmu's wrapper, under its own name
 RECORD_FILE = "python_runtime.txt"
 PLATFORM_DIR = "binaries/linux64"
 
 
-class LauncherError(RuntimeError):
-    """The launcher could not be compiled."""
-
-
 def digest(light: bool = False) -> bytes:
-    """Hash of what :func:`install` puts into the FMU: sources, recorded Python, compiler found."""
+    """Hash of what :func:`install` puts into the FMU: sources, recorded Python, the launcher used."""
     from .. import runtime_bundle
 
     h = hashlib.sha256(b"light" if light else b"self-contained")
-    for name in SOURCES + ("__init__.py",):
+    for name in SOURCES + ("__init__.py", "compile.py"):
         h.update((HERE / name).read_bytes())
     if not light:
         h.update(Path(runtime_bundle.__file__).read_bytes())
     h.update(runtime_record("", "").encode())
-    h.update(b"cc" if find_compiler() else b"no cc")
-    h.update(" ".join(python_include_flags()).encode())
+    h.update(provenance())
     return h.digest()
-
-
-COMPILERS = ("cc", "gcc", "clang")
-
-
-def find_compiler() -> list[str] | None:
-    """The C compiler command: ``$CC`` if set (``None`` if it is not found), else the first
-    of ``cc``, ``gcc``, ``clang`` on the PATH."""
-    cc = os.environ.get("CC", "").strip()
-    if cc:
-        argv = shlex.split(cc)
-        return argv if shutil.which(argv[0]) else None
-    for name in COMPILERS:
-        path = shutil.which(name)
-        if path:
-            return [path]
-    return None
-
-
-def compile_launcher(cc: list[str], out: Path) -> None:
-    """Compile the launcher's C sources into the shared library ``out``; raise :class:`LauncherError`.
-
-    ``-ffp-contract=off``: the fast path's step must round exactly as ``cable_core.step_into``
-    (no fused multiply-add).
-    """
-    sources = [str(HERE / name) for name in SOURCES if name.endswith(".c")]
-    cmd = [*cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-pthread", "-Wall",
-           "-Wl,-soname," + SONAME, "-I", str(HERE), *python_include_flags(), "-o", str(out), *sources, "-ldl"]
-    try:
-        run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    except (OSError, subprocess.TimeoutExpired) as e:
-        raise LauncherError(f"{shlex.join(cmd)} failed: {e}") from None
-    if run.returncode != 0:
-        first = (run.stderr.strip().splitlines() or ["no output"])[0]
-        raise LauncherError(f"{shlex.join(cc)} failed on the launcher (exit {run.returncode}): {first}")
-
-
-def python_include_flags() -> list[str]:
-    """``-I`` for the build Python's headers, which give runtime.c the layout of ``PyConfig``
-    (it calls no Python function directly); empty if the headers are not installed."""
-    include = sysconfig.get_paths()["include"]
-    return ["-I", include] if (Path(include) / "Python.h").is_file() else []
 
 
 def _libpython() -> str:
@@ -222,18 +173,10 @@ def install(entries: dict, model_identifier: str, light: bool = False, packages:
         return _fallback(f"the FMU has no {binary}")
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
         return _fallback(f"the launcher is built for Linux x86-64 only, not {sys.platform} {platform.machine()}")
-    cc = find_compiler()
-    if cc is None:
-        cc_env = os.environ.get("CC", "").strip()
-        return _fallback(f"CC={cc_env} is not found" if cc_env
-                         else f"no C compiler found on the PATH ({', '.join(COMPILERS)}; or set $CC)")
-    with tempfile.TemporaryDirectory(prefix="fmu_launcher_") as tmp:
-        out = Path(tmp) / f"{model_identifier}.so"
-        try:
-            compile_launcher(cc, out)
-        except LauncherError as e:
-            return _fallback(str(e))
-        launcher = out.read_bytes()
+    try:
+        launcher = launcher_binary(need_pyconfig=not light)  # the package's prebuilt one, else compiled
+    except LauncherError as e:
+        return _fallback(str(e))
     entries[f"{PLATFORM_DIR}/{INNER_LIBRARY}"] = entries[binary]
     entries[binary] = launcher
     return None if light else _bundle(entries, model_identifier, guid, packages)
@@ -243,8 +186,6 @@ def _bundle(entries: dict, model_identifier: str, guid: str, packages: tuple[str
     """Add the Python runtime and its record; on failure keep the light launcher, with one warning."""
     from .. import runtime_bundle
 
-    if not python_include_flags():
-        return _light_fallback(f"Python's headers (Python.h) are not in {sysconfig.get_paths()['include']}")
     try:
         # the standard library only, unless the model brings third-party packages
         runtime = runtime_bundle.add_runtime(entries, packages) if packages else runtime_bundle.add_runtime(entries)

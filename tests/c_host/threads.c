@@ -23,8 +23,9 @@
  *            instantiation in a host without Python starts Python)
  *   bench INSTANCES STEPS DIR2 MODEL_ID2 GUID2 VR_IN2 VR_OUT2
  *            wall time of STEPS steps of INSTANCES instances (set + step + get each), stepped by
- *            1 thread and by 2 threads, for this FMU and, in the same run, a second one; rounds
- *            alternate and the best of each is kept. Prints
+ *            1 thread and by 2 threads, for this FMU and, in the same run, a second one (with as
+ *            many more steps as make its rounds as long as this FMU's); rounds alternate and the
+ *            best of each is kept. Prints
  *            "bench ours_1 US ours_2 US theirs_1 US theirs_2 US" (us per step of all instances).
  * Log messages are printed as "LOG <status> <category>: <message>". Exit code 0 unless a call
  * failed or the host itself did. Self-contained on purpose: it shares no code with the launcher.
@@ -51,14 +52,13 @@ typedef struct {
     size_t n_in, n_out;
 } Fmu;
 
-/* One instance and what its thread has seen; padded so that two threads never share a line. */
-typedef struct {
+/* One instance and what its thread has seen; aligned so that two threads never share a cache line. */
+typedef struct __attribute__((aligned(128))) {
     const Fmu *fmu;
     fmi2Component c;
-    int k, steps_done, bad;
+    int k, steps_done, bad, record; /* record: hash the outputs (not when timing) */
     double t;
     uint64_t hash;
-    char pad[64];
 } Instance;
 
 static int open_fmu(const char *dir, const char *model, const char *guid, const char *in, const char *out, Api *api,
@@ -105,7 +105,7 @@ static void step(Instance *I, int s, int python)
     I->t += h;
     I->bad += F->api->GetReal(I->c, F->out, F->n_out, out) != fmi2OK;
     const unsigned char *b = (const unsigned char *)out;
-    for (size_t i = 0; i < F->n_out * sizeof(double); i++) I->hash = (I->hash ^ b[i]) * 1099511628211ull;
+    for (size_t i = 0; I->record && i < F->n_out * sizeof(double); i++) I->hash = (I->hash ^ b[i]) * 1099511628211ull;
     I->steps_done++;
 }
 
@@ -163,7 +163,7 @@ static int run(const Fmu *const *fmus, int n_fmus, int n_instances, int n_thread
 {
     static Instance instances[MAX_INSTANCES];
     for (int k = 0; k < n_instances; k++) {
-        instances[k] = (Instance){.fmu = fmus[k % n_fmus], .k = k};
+        instances[k] = (Instance){.fmu = fmus[k % n_fmus], .k = k, .record = 1};
         if (!concurrent && !start(&instances[k])) return 1;
     }
     if (run_threads(instances, n_instances, n_threads, steps, python, concurrent) < 0) return 1;
@@ -189,12 +189,20 @@ static int bench(const Fmu *ours, const Fmu *theirs, int n_instances, int steps)
             sets[f][k] = (Instance){.fmu = fmus[f], .k = k};
             if (!start(&sets[f][k])) return 1;
         }
+    /* rounds of the same length for both FMUs: the faster one takes proportionally more steps
+     * (short rounds would time thread start-up and scheduling, not stepping) */
+    int n_steps[2] = {steps, steps};
+    double warm[2];
+    for (int f = 0; f < 2; f++)
+        if ((warm[f] = run_threads(sets[f], n_instances, 1, steps, 0, 0)) <= 0) return 1;
+    if (warm[1] < warm[0]) n_steps[1] = (int)(steps * (warm[0] / warm[1]));
     for (int round = 0; round < 12; round++)
         for (int f = 0; f < 2; f++)
             for (int threads = 1; threads <= 2; threads++) {
-                double s = run_threads(sets[f], n_instances, threads, steps, 0, 0);
+                double s = run_threads(sets[f], n_instances, threads, n_steps[f], 0, 0);
                 if (s < 0) return 1;
-                if (round && 1e6 * s / steps < best[f][threads - 1]) best[f][threads - 1] = 1e6 * s / steps;
+                double us = 1e6 * s / n_steps[f];
+                if (us < best[f][threads - 1]) best[f][threads - 1] = us;
             }
     for (int f = 0; f < 2; f++)
         for (int k = 0; k < n_instances; k++)

@@ -1,0 +1,87 @@
+"""The package's one build step beyond pyproject.toml (which holds all metadata): the FMU launcher.
+
+``pip wheel .`` and ``pip install .`` (also from the sdist) compile plant_fmu/launcher's C
+sources once, into the package (``plant_fmu/launcher/cable-launcher.so``; see
+plant_fmu/launcher/compile.py), so that building an FMU later needs no C compiler. The
+launcher links no libpython and needs glibc only, but takes ``PyConfig``'s layout from this
+Python's headers: the wheel is tagged for this CPython minor version, no ABI, and the
+manylinux floor of the glibc symbol versions the binary really needs, e.g.
+``cp311-none-manylinux_2_14_x86_64``. Without a compiler or Python's headers the package
+is built without it (a pure wheel) and an FMU build compiles the launcher itself. An
+editable install (``pip install -e .``) compiles nothing: FMU builds compile from the checkout.
+"""
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+from setuptools.dist import Distribution
+
+try:  # setuptools >= 70.1 has its own; before, the wheel package's
+    from setuptools.command.bdist_wheel import bdist_wheel
+except ImportError:  # pragma: no cover
+    from wheel.bdist_wheel import bdist_wheel
+
+HERE = Path(__file__).parent
+LAUNCHER = Path("plant_fmu", "launcher")
+
+
+def _load(name: str, path: Path):
+    """A module of the package by its file, without importing the package (numpy is not here)."""
+    spec = importlib.util.spec_from_file_location(name, HERE / path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+compile_ = _load("_cable_launcher_compile", LAUNCHER / "compile.py")
+
+
+class BuildPy(build_py):
+    """build_py, then the launcher compiled into the built package (not for an editable install)."""
+
+    def run(self):
+        super().run()
+        if getattr(self, "editable_mode", False):
+            return
+        why = compile_.build_prebuilt(Path(self.build_lib) / LAUNCHER)
+        if why:
+            print(f"cable-cosim: the package carries no compiled FMU launcher: {why}; an FMU build will "
+                  f"compile it", file=sys.stderr)
+
+
+def launcher_expected() -> bool:
+    """Whether build_py will compile the launcher here (else the wheel is pure)."""
+    return compile_.supported() is None and compile_.find_compiler() is not None \
+        and bool(compile_.python_include_flags())
+
+
+class BinaryDistribution(Distribution):
+    """Platform-specific when it carries the launcher: installed to platlib, a platform wheel."""
+
+    def has_ext_modules(self):
+        return launcher_expected()
+
+
+class BdistWheel(bdist_wheel):
+    """The platform wheel's tag: what the launcher binary needs."""
+
+    def get_tag(self):
+        if self.root_is_pure:
+            return super().get_tag()
+        binary = Path(self.get_finalized_command("build_py").build_lib) / LAUNCHER / compile_.PREBUILT
+        if not binary.is_file():
+            raise SystemExit(f"cable-cosim: the launcher was to be compiled into {binary}, and is not there")
+        bundle = _load("_cable_runtime_bundle", Path("plant_fmu", "runtime_bundle.py"))
+        glibc = [tuple(map(int, re.findall(r"\d+", v))) for lib, versions in bundle.needed_versions(binary).items()
+                 for v in versions if v.startswith("GLIBC_")]
+        major, minor = max(glibc, default=(2, 5))[:2]
+        return f"cp{sys.version_info[0]}{sys.version_info[1]}", "none", f"manylinux_{major}_{minor}_x86_64"
+
+
+setup(distclass=BinaryDistribution, cmdclass={"build_py": BuildPy, "bdist_wheel": BdistWheel})
