@@ -177,6 +177,9 @@ def test_prebuilt_launcher_is_used_only_for_its_python_and_sources(tmp_path):
 
 
 def test_cc_that_does_not_exist_is_reported(monkeypatch):
+    from plant_fmu.launcher import compile as launcher_compile
+
+    monkeypatch.setattr(launcher_compile, "prebuilt", lambda: None)  # as in a checkout: none compiled
     monkeypatch.setenv("CC", "/nonexistent/bin/cc")
     assert launcher.find_compiler() is None
     entries = {f"binaries/linux64/{MODEL_NAME}.so": b"plain"}
