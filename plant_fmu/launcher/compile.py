@@ -24,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).parent
-C_SOURCES = ("runtime.c", "proxy.c", "fastpath.c", "lock.c")
+C_SOURCES = ("runtime.c", "record.c", "proxy.c", "states.c", "fastpath.c", "lock.c")
 SOURCES = C_SOURCES + ("launcher.h", "fmi2.h")
 SONAME = "libcable-cosim-launcher.so.1"  # LAUNCHER_SONAME in launcher.h
 PREBUILT = "cable-launcher.so"  # not importable (the hyphen): a data file of the package

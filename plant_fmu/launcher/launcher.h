@@ -1,9 +1,10 @@
-/* The launcher's three parts and what they share (see README.md):
+/* The launcher's parts and what they share (see README.md):
  *
- *   runtime.c   starting Python: the record resources/python_runtime.txt, the FMU's
- *               folder, libpython and the environment, the wrapper pinned until exit;
+ *   record.c    the record resources/python_runtime.txt and the FMU's folder;
+ *   runtime.c   starting Python: libpython and the environment, the wrapper pinned until exit;
  *   proxy.c     the generic pythonfmu proxy: every exported fmi2 function, forwarded to
  *               pythonfmu's wrapper with stricter status handling;
+ *   states.c    the FMU-state functions (the launcher's own state objects);
  *   lock.c      the one lock of all launchers in the process (every FMU's copy);
  *   fastpath.c  the cable-specific fast path: the model's descriptor, fmi2SetReal /
  *               fmi2DoStep / fmi2GetReal answered in C from it, the guard against
@@ -60,6 +61,23 @@ typedef struct {
 extern Record record;
 /* The extracted FMU's folder (binaries/ and resources/ live here), "" if not found. */
 extern char root_dir[PATH_MAX];
+
+/* --- record.c ------------------------------------------------------------------------- */
+
+#define MAX_PATHS 8
+/* A bundled runtime's libpython, home, stdlib and path= folders, made absolute (read_record). */
+extern char bundled_file[3 + MAX_PATHS][PATH_MAX];
+extern int n_bundled_paths;
+/* Whether `path` is a readable file. */
+int is_file(const char *path);
+/* The FMU's folder: from where this library was loaded from (<root>/binaries/linux64/x.so),
+ * or from fmuResourceLocation (<root>/resources, any FMI form of file URI); 0 if not found. */
+int root_from_self(char *out, size_t n);
+int root_from_uri(const char *uri, char *out, size_t n);
+/* Read <root>/resources/python_runtime.txt into `record`: 1, or 0 if it is missing or unreadable. */
+int read_record(const char *root);
+
+/* --- runtime.c (continued) -------------------------------------------------------------- */
 
 /* Make Python available in the process and load pythonfmu's wrapper; the caller holds
  * the launcher lock. Sets `env` if it changed the environment (undo with restore_env).
@@ -194,6 +212,27 @@ int fast_load_state(Launcher *L, const char *bytes, size_t size, void **state);
 void python_rearm_interrupt(void);
 
 /* --- proxy.c (continued) --------------------------------------------------------------- */
+
+/* pythonfmu's wrapper's functions, resolved once by the first fmi2Instantiate. */
+#define DECLARE_POINTER(name, params, args) fmi2Status(*name) params;
+typedef struct {
+    fmi2InstantiateTYPE *Instantiate;
+    fmi2FreeInstanceTYPE *FreeInstance;
+    fmi2DoStepTYPE *DoStep;
+    FMI2_STATUS_FUNCTIONS(DECLARE_POINTER)
+} Inner;
+extern Inner inner;
+
+/* May this call go to the wrapper (1)? Logs why not; starts the call's status bookkeeping. */
+int usable(Launcher *L, const char *function);
+/* The status the host sees after a call into the wrapper (the worst the model logged; an
+ * interrupt raised again). */
+fmi2Status finish(Launcher *L, fmi2Status s);
+/* A NULL argument the call cannot do without: fmi2Error with a message. */
+fmi2Status null_argument(Launcher *L, const char *argument, size_t nvr);
+/* The checks before a call that pythonfmu would make on NULL arrays, or a NULL result pointer */
+#define CHECK_ARRAYS if (nvr > 0 && (!vr || !value)) return null_argument(L, !vr ? "vr" : "value", nvr);
+#define CHECK_RESULT if (!value) return null_argument(L, "value", 0);
 
 /* A message of the launcher's own, to the host's logger (printf format). */
 void say(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *format, ...)
