@@ -75,8 +75,8 @@ class BdistWheel(bdist_wheel):
         if self.root_is_pure:
             return super().get_tag()
         binary = Path(self.get_finalized_command("build_py").build_lib) / LAUNCHER / compile_.PREBUILT
-        if not binary.is_file():
-            raise SystemExit(f"cable-cosim: the launcher was to be compiled into {binary}, and is not there")
+        if not binary.is_file():  # an editable install: build_py compiled nothing (a failed compile raised)
+            return super().get_tag()
         bundle = _load("_cable_runtime_bundle", Path("plant_fmu", "runtime_bundle.py"))
         glibc = [tuple(map(int, re.findall(r"\d+", v))) for lib, versions in bundle.needed_versions(binary).items()
                  for v in versions if v.startswith("GLIBC_")]
