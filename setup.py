@@ -21,10 +21,13 @@ from setuptools import setup
 from setuptools.command.build_py import build_py
 from setuptools.dist import Distribution
 
-try:  # setuptools >= 70.1 has its own; before, the wheel package's
+try:  # setuptools >= 70.1 has its own; before, the wheel package's (absent: an sdist is built, no wheel)
     from setuptools.command.bdist_wheel import bdist_wheel
 except ImportError:  # pragma: no cover
-    from wheel.bdist_wheel import bdist_wheel
+    try:
+        from wheel.bdist_wheel import bdist_wheel
+    except ImportError:
+        bdist_wheel = None
 
 HERE = Path(__file__).parent
 LAUNCHER = Path("plant_fmu", "launcher")
@@ -68,7 +71,7 @@ class BinaryDistribution(Distribution):
         return launcher_expected()
 
 
-class BdistWheel(bdist_wheel):
+class BdistWheel(bdist_wheel or object):
     """The platform wheel's tag: what the launcher binary needs."""
 
     def get_tag(self):
@@ -84,4 +87,5 @@ class BdistWheel(bdist_wheel):
         return f"cp{sys.version_info[0]}{sys.version_info[1]}", "none", f"manylinux_{major}_{minor}_x86_64"
 
 
-setup(distclass=BinaryDistribution, cmdclass={"build_py": BuildPy, "bdist_wheel": BdistWheel})
+setup(distclass=BinaryDistribution,
+      cmdclass={"build_py": BuildPy, **({"bdist_wheel": BdistWheel} if bdist_wheel else {})})
