@@ -1,9 +1,11 @@
-/* The launcher's three parts and what they share (see README.md):
+/* The launcher's parts and what they share (see README.md):
  *
- *   runtime.c   starting Python: the record resources/python_runtime.txt, the FMU's
- *               folder, libpython and the environment, the wrapper pinned until exit;
+ *   record.c    the record resources/python_runtime.txt and the FMU's folder;
+ *   runtime.c   starting Python: libpython and the environment, the wrapper pinned until exit;
  *   proxy.c     the generic pythonfmu proxy: every exported fmi2 function, forwarded to
  *               pythonfmu's wrapper with stricter status handling;
+ *   states.c    the FMU-state functions (the launcher's own state objects);
+ *   lock.c      the one lock of all launchers in the process (every FMU's copy);
  *   fastpath.c  the cable-specific fast path: the model's descriptor, fmi2SetReal /
  *               fmi2DoStep / fmi2GetReal answered in C from it, the guard against
  *               interrupts, the model's own state (de)serialisation.
@@ -28,6 +30,8 @@ __asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
 __asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
 
 #define INNER_LIBRARY "libpythonfmu-export.so"
+/* every launcher's soname (-Wl,-soname): how the copies in one process find one lock (lock.c) */
+#define LAUNCHER_SONAME "libcable-cosim-launcher.so.1"
 #define RECORD_FILE "python_runtime.txt"
 
 /* --- runtime.c ------------------------------------------------------------------------ */
@@ -58,8 +62,25 @@ extern Record record;
 /* The extracted FMU's folder (binaries/ and resources/ live here), "" if not found. */
 extern char root_dir[PATH_MAX];
 
+/* --- record.c ------------------------------------------------------------------------- */
+
+#define MAX_PATHS 8
+/* A bundled runtime's libpython, home, stdlib and path= folders, made absolute (read_record). */
+extern char bundled_file[3 + MAX_PATHS][PATH_MAX];
+extern int n_bundled_paths;
+/* Whether `path` is a readable file. */
+int is_file(const char *path);
+/* The FMU's folder: from where this library was loaded from (<root>/binaries/linux64/x.so),
+ * or from fmuResourceLocation (<root>/resources, any FMI form of file URI); 0 if not found. */
+int root_from_self(char *out, size_t n);
+int root_from_uri(const char *uri, char *out, size_t n);
+/* Read <root>/resources/python_runtime.txt into `record`: 1, or 0 if it is missing or unreadable. */
+int read_record(const char *root);
+
+/* --- runtime.c (continued) -------------------------------------------------------------- */
+
 /* Make Python available in the process and load pythonfmu's wrapper; the caller holds
- * the load lock. Sets `env` if it changed the environment (undo with restore_env).
+ * the launcher lock. Sets `env` if it changed the environment (undo with restore_env).
  * Returns the wrapper's dlopen handle (the same one on every call; it is pinned until
  * the process exits), or NULL after logging one message to `host`. */
 void *launcher_load(const fmi2CallbackFunctions *host, const char *name, const char *resource_uri,
@@ -68,6 +89,14 @@ void restore_env(SavedEnv *saved);
 /* Where the model's modules are looked for besides its resources (the bundled runtime, the
  * record's PYTHONPATH, the host's sys.path ...), for messages. */
 const char *launcher_searched(void);
+
+/* --- lock.c --------------------------------------------------------------------------- */
+
+/* The lock of every launcher in the process (all FMUs' copies share the first loaded one's),
+ * held by fmi2Instantiate and fmi2Reset: starting Python, loading the wrapper, sharing the
+ * model's descriptor. Recursive. */
+void launcher_lock(void);
+void launcher_unlock(void);
 
 /* --- fastpath.c ----------------------------------------------------------------------- */
 
@@ -142,7 +171,7 @@ typedef struct {
     fmi2Real last_successful;       /* ... and ended here (fmi2GetRealStatus) */
 } Launcher;
 
-/* The instance being created (fmi2Instantiate, fmi2Reset hold the load lock meanwhile):
+/* The instance being created (fmi2Instantiate, fmi2Reset hold the launcher lock meanwhile):
  * the model's constructor shares its memory from inside that call. */
 extern Launcher *attaching;
 
@@ -183,6 +212,27 @@ int fast_load_state(Launcher *L, const char *bytes, size_t size, void **state);
 void python_rearm_interrupt(void);
 
 /* --- proxy.c (continued) --------------------------------------------------------------- */
+
+/* pythonfmu's wrapper's functions, resolved once by the first fmi2Instantiate. */
+#define DECLARE_POINTER(name, params, args) fmi2Status(*name) params;
+typedef struct {
+    fmi2InstantiateTYPE *Instantiate;
+    fmi2FreeInstanceTYPE *FreeInstance;
+    fmi2DoStepTYPE *DoStep;
+    FMI2_STATUS_FUNCTIONS(DECLARE_POINTER)
+} Inner;
+extern Inner inner;
+
+/* May this call go to the wrapper (1)? Logs why not; starts the call's status bookkeeping. */
+int usable(Launcher *L, const char *function);
+/* The status the host sees after a call into the wrapper (the worst the model logged; an
+ * interrupt raised again). */
+fmi2Status finish(Launcher *L, fmi2Status s);
+/* A NULL argument the call cannot do without: fmi2Error with a message. */
+fmi2Status null_argument(Launcher *L, const char *argument, size_t nvr);
+/* The checks before a call that pythonfmu would make on NULL arrays, or a NULL result pointer */
+#define CHECK_ARRAYS if (nvr > 0 && (!vr || !value)) return null_argument(L, !vr ? "vr" : "value", nvr);
+#define CHECK_RESULT if (!value) return null_argument(L, "value", 0);
 
 /* A message of the launcher's own, to the host's logger (printf format). */
 void say(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *format, ...)
