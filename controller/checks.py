@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import math
 import numbers
+import sys
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
 __all__ = ["Rule", "above", "at_least", "integer", "one_of", "is_finite", "is_integer", "NUMBER", "NUMBER_OR_INF",
-           "POSITIVE", "NON_NEGATIVE", "COUNT", "FLAG", "TEXT", "NAME", "NUMBERS", "problems", "require"]
+           "POSITIVE", "NON_NEGATIVE", "COUNT", "FLAG", "TEXT", "NAME", "NUMBERS", "plain", "problems", "require"]
 
 
 def is_finite(value) -> bool:
@@ -40,6 +41,25 @@ def _is_inf(value) -> bool:
 def is_integer(value) -> bool:
     """An integer (numpy integers too), not ``bool``."""
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def plain(value):
+    """``value`` with numpy scalars as the Python ``int``, ``float``, ``bool`` or ``str`` they hold.
+
+    Lists, tuples and 1-D numpy arrays become lists of plain values, dicts keep their keys.
+    What is checked by a :class:`Rule` is converted first, so that a numpy value is checked,
+    held and written (JSON, TOML) as Python's own.
+    """
+    np = sys.modules.get("numpy")  # not imported: no value can be numpy's
+    if np is not None and isinstance(value, np.generic):
+        return value.item() if isinstance(value, (np.number, np.bool_, np.str_)) else value
+    if np is not None and isinstance(value, np.ndarray) and value.ndim == 1:
+        return [plain(v) for v in value]
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value] if type(value) in (list, tuple) else value
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    return value
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,8 @@ import json
 import math
 from pathlib import Path
 
-from plant_fmu.build import complete_model_description, finish_fmu, pythonfmu_build, staged_sources
+from plant_fmu.build import (complete_model_description, finish_fmu, masses_arg, new_folder, pythonfmu_build,
+                             staged_sources)
 
 from .parameters import CONFIG_FILE, PARAMETERS, parameter_values
 from .slave import MODEL_NAME
@@ -131,15 +132,13 @@ def build_controller_fmu(out_dir, n_masses: int = 3, start: dict | None = None, 
         Leave the Python runtime out, as ``cosim build --light``: hosts without Python of their
         own then need the Python (with numpy) this build ran with.
     """
-    if not isinstance(n_masses, int) or isinstance(n_masses, bool) or n_masses < 1:
-        raise ValueError(f"n_masses must be an integer >= 1, got {n_masses!r}")
+    n_masses = masses_arg(n_masses)
     unknown = sorted(set(start or {}) - set(PARAMETERS))
     if unknown:
         raise ValueError(f"start: unknown parameters {', '.join(unknown)}; allowed: {', '.join(PARAMETERS)}")
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     config = {"n_masses": n_masses, "start": start or {}}
-    with staged_sources("controller_fmu_", _files(), CONFIG_FILE, config) as (tmp, src):
+    with new_folder(out_dir), staged_sources("controller_fmu_", _files(), CONFIG_FILE, config) as (tmp, src):
         # one communication step only: h (the controller samples at h, CONTRACTS C3)
         raw = pythonfmu_build(src / ENTRY, tmp / "raw", [src / folder for folder, _ in SOURCES] + [src / CONFIG_FILE],
                               [ENTRY[:-3]], needsExecutionTool=light, canHandleVariableCommunicationStepSize=False)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from controller.checks import Rule, above, integer, problems
+from controller.checks import FLAG, Rule, above, integer, is_finite, plain, problems
 
 from .errors import ScenarioError
 from .schema import SCHEMA
@@ -37,6 +37,60 @@ WORKERS = JOBS = optional(integer(1))
 TIMEOUT = above(0.0, "s")
 DOTTED_KEY = Rule("a dotted key such as plant.m_c", is_dotted)
 SET = Rule("a dict of {dotted key: value}, e.g. {'controller.W': 3000.0}", lambda v: v is None or isinstance(v, dict))
+
+
+def _is_path(value) -> bool:
+    """A str or os.PathLike naming a path as text (not bytes), without NUL characters."""
+    if isinstance(value, os.PathLike):
+        try:
+            value = os.fspath(value)
+        except TypeError:
+            return False
+    return isinstance(value, str) and "\x00" not in value
+
+
+# a file or folder the API is given (out=, Run.save's folder, the FMU to validate); the CLI's are text
+PATH = Rule("a path (a str or os.PathLike)", _is_path)
+SCHEDULER = Rule("a dask.distributed address such as 'tcp://10.0.0.5:8786'", lambda v: v is None or isinstance(v, str))
+# the options that are switches (--force, --open-loop, --no-figures, ...): True or False only
+SWITCH = FLAG
+
+
+def checked(*checks):
+    """The values of ``(name, value, rule)`` checks, as plain Python values; one :class:`ScenarioError` for all misses.
+
+    One value gives that value, several a list.
+    """
+    values = [plain(value) for _, value, _ in checks]
+    require([(name, value, rule) for (name, _, rule), value in zip(checks, values)])
+    return values[0] if len(values) == 1 else values
+
+
+def memory_budget(value, name: str = "max_memory") -> int | None:
+    """``max_memory=`` as ``--max-memory`` takes it: a size such as ``"4G"`` or a number of bytes; None: the default."""
+    from .budget import MAX_BUDGET, parse_size
+
+    value = plain(value)
+    if value is None:
+        return None
+    if isinstance(value, str):
+        try:
+            return parse_size(value)
+        except ValueError as e:
+            raise ScenarioError(f"{name}: {e}") from None
+    if not is_finite(value):
+        raise ScenarioError(f"{name}: expected a size such as 512M, 4G or 1T, or a number of bytes, got {value!r}")
+    if not 1 <= value <= MAX_BUDGET:
+        raise ScenarioError(f"{name}: expected a size from 1 byte to 1P (1 PiB), got {value!r}")
+    return int(value)
+
+
+def out_folder(value, name: str = "out", default=None):
+    """An ``out=`` folder as ``--out`` takes it: a path, ``""`` a new folder under ./runs/ (``default``)."""
+    value = checked((name, value, PATH))
+    if default is not None and os.fspath(value) == "":
+        return default()
+    return Path(value)
 
 
 def require(checks) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .api_args import JOBS, MASSES, TIMEOUT, require
+from .api_args import JOBS, MASSES, PATH, SWITCH, TIMEOUT, checked, optional
 from .errors import ScenarioError
 
 
@@ -39,19 +39,27 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
     """
     from .output import folder_problem
 
-    require([("masses", masses, MASSES)])
+    masses, light, cross_check = checked(("masses", masses, MASSES), ("light", light, SWITCH),
+                                         ("cross_check", cross_check, SWITCH), ("out", out, optional(PATH)))[:3]
     if out is None:
         if light:
             raise ScenarioError("light=True needs out: the cache holds the self-contained FMU only")
         from .fmu_cache import ensure_fmu
 
-        return ensure_fmu(masses).resolve()
-    problem = folder_problem(out)
-    if problem is not None:
-        raise ScenarioError(f"out {out}: {problem}")
-    from plant_fmu.build import build_fmu as build
+        def make():
+            return ensure_fmu(masses)
+    else:
+        problem = folder_problem(out)
+        if problem is not None:
+            raise ScenarioError(f"out {out}: {problem}")
+        from plant_fmu.build import build_fmu as build
 
-    return build(out, masses, cross_check=cross_check, light=light).resolve()
+        def make():
+            return build(out, masses, cross_check=cross_check, light=light)
+    from .interrupt import INTERRUPT
+
+    with INTERRUPT.guarded():  # SIGTERM too removes the build's temporary files
+        return make().resolve()
 
 
 class Report:
@@ -129,7 +137,9 @@ def validate(fmu, *, input_csv=None, reference_csv=None, timeout: float = 60.0, 
     from .compliance import UsageError
     from .compliance import validate as check
 
-    require([("timeout", timeout, TIMEOUT), ("jobs", jobs, JOBS)])
+    fmu, input_csv, reference_csv, timeout, jobs = checked(
+        ("fmu", fmu, PATH), ("input_csv", input_csv, optional(PATH)), ("reference_csv", reference_csv, optional(PATH)),
+        ("timeout", timeout, TIMEOUT), ("jobs", jobs, JOBS))
     try:
         return Report(check(fmu, input_csv=input_csv, reference_csv=reference_csv, timeout=timeout, jobs=jobs))
     except UsageError as e:

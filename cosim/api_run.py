@@ -11,7 +11,7 @@ from pathlib import Path
 
 from controller.checks import Rule
 
-from .api_args import given_tables, overrides, pandas_module, require
+from .api_args import SWITCH, checked, given_tables, memory_budget, out_folder, overrides, pandas_module, require
 
 # the aliases of Run.plot's kinds: Figs. 3 and 4a are one figure
 _KIND_ALIASES = {"fig3": "fig3_4a", "fig4a": "fig3_4a"}
@@ -146,7 +146,8 @@ class Run:
         Parameters
         ----------
         folder : str or os.PathLike
-            The run folder: new, or empty (or, with ``force``, holding an earlier run only).
+            The run folder: new, or empty (or, with ``force``, holding an earlier run only);
+            ``""`` is a new folder under ``./runs/``.
         force : bool
             Replace an earlier run there (``cosim run --force``).
         figures : bool
@@ -155,19 +156,22 @@ class Run:
         Returns
         -------
         pathlib.Path
-            ``folder``.
+            The folder written: ``folder``, or its real path where ``folder`` does not lead there.
 
         Raises
         ------
         ScenarioError
             ``folder`` cannot take a run (not writable, not empty, ...): nothing is written.
         """
-        from .output import RunWriter
+        from .interrupt import INTERRUPT
+        from .output import RunWriter, default_out_dir
         from .runner import write_run
 
-        writer = RunWriter(folder, force=force)
-        write_run(writer, self.scenario, self._result, self._companion, self.metrics, figures=figures)
-        self.folder = Path(folder)
+        force, figures = checked(("force", force, SWITCH), ("figures", figures, SWITCH))
+        writer = RunWriter(out_folder(folder, "folder", default=default_out_dir), force=force)
+        with INTERRUPT.guarded():  # SIGTERM too leaves no staging folder
+            write_run(writer, self.scenario, self._result, self._companion, self.metrics, figures=figures)
+        self.folder = writer.out
         return self.folder
 
 
@@ -184,16 +188,20 @@ class RunPlan:
     def execute(self, progress: bool = False) -> Run:
         """Run it (building the FMU its backend needs, or finding it in the cache) and write ``out``."""
         from .backends import needs_fmu
+        from .interrupt import INTERRUPT
         from .runner import simulate, write_run
 
-        fmu = None
-        if needs_fmu(self.scenario.simulation.backend):  # built once, or found in the cache
-            from .fmu_cache import ensure_fmu
+        progress = checked(("progress", progress, SWITCH))
+        # Ctrl-C and SIGTERM stop the loop and leave no staging folder (cosim.interrupt)
+        with INTERRUPT.guarded():
+            fmu = None
+            if needs_fmu(self.scenario.simulation.backend):  # built once, or found in the cache
+                from .fmu_cache import ensure_fmu
 
-            fmu = ensure_fmu(self.scenario.n)
-        result, extra, m = simulate(self.scenario, self.companion, progress=progress, fmu_path=fmu)
-        if self.writer is not None:
-            write_run(self.writer, self.scenario, result, extra, m, figures=self.figures)
+                fmu = ensure_fmu(self.scenario.n)
+            result, extra, m = simulate(self.scenario, self.companion, progress=progress, fmu_path=fmu)
+            if self.writer is not None:
+                write_run(self.writer, self.scenario, result, extra, m, figures=self.figures)
         return Run(result, self.scenario, m, companion=extra, folder=None if self.writer is None else self.writer.out)
 
 
@@ -201,8 +209,12 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
              force=False, figures=True, companion=True, max_memory=None) -> RunPlan:
     """Resolve and check everything :func:`run` needs, in the CLI's order; nothing runs or is written."""
     from .budget import check_run
+    from .output import default_out_dir
+    from .runner import scenario_toml
     from .scenario import load_scenario
 
+    open_loop, force, figures, companion = checked(("open_loop", open_loop, SWITCH), ("force", force, SWITCH),
+                                                   ("figures", figures, SWITCH), ("companion", companion, SWITCH))
     path, tables, source = given_tables(scenario, "run")
     values = overrides(set)
     # open_loop=False is "not given", like a missing --open-loop: the scenario's own setting stands
@@ -213,12 +225,14 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
         extra = load_scenario(path, values, tables=tables, source=source, step=step, stop=stop,
                               backend=backend, open_loop=True)
     # what the run will allocate, against the memory budget, before anything is allocated
-    check_run(resolved, extra, figures=figures and out is not None, budget=max_memory)
+    check_run(resolved, extra, figures=figures and out is not None, budget=memory_budget(max_memory))
     writer = None
     if out is not None:
         from .output import RunWriter
 
-        writer = RunWriter(out, force=force)  # checks out before anything runs
+        # out and what will be written there are checked before anything runs; "" is a new folder under ./runs/
+        writer = RunWriter(out_folder(out, default=default_out_dir), force=force)
+        scenario_toml(resolved)
     return RunPlan(resolved, extra, writer, figures)
 
 
@@ -246,7 +260,8 @@ def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loo
         ``simulation.open_loop``.
     out : str or os.PathLike, optional
         Write the run folder ``cosim run --out`` writes (results.csv, metrics.json,
-        scenario.toml, the figures), published whole. ``None``: nothing is written.
+        scenario.toml, the figures), published whole; ``""`` is a new folder under ``./runs/``,
+        as ``cosim run`` makes with no ``--out``. ``None``: nothing is written.
     progress : bool
         Show a progress bar on runs longer than about 2 s.
     force : bool
@@ -255,8 +270,9 @@ def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loo
         Write the PNG figures into ``out`` (``False``: ``--no-figures``).
     companion : bool
         Also run the open-loop companion of a closed loop (Fig. 2; ``False``: ``--no-companion``).
-    max_memory : int, optional
-        The memory budget in bytes (``--max-memory``; default: half the machine's memory).
+    max_memory : int or str, optional
+        The memory budget in bytes, or a size such as ``"4G"`` (``--max-memory``; default:
+        half the machine's memory).
 
     Returns
     -------

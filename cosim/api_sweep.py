@@ -9,7 +9,7 @@ import json
 import os
 from pathlib import Path
 
-from .api_args import WORKERS, given_tables, pandas_module, require
+from .api_args import SCHEDULER, SWITCH, WORKERS, checked, given_tables, memory_budget, out_folder, pandas_module
 from .errors import CosimError, ScenarioError
 
 
@@ -48,7 +48,7 @@ def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tab
     from .budget import check_sweep_runs
     from .study import plan
 
-    require([(f"{flag}workers", workers, WORKERS)])
+    workers, scheduler = checked((f"{flag}workers", workers, WORKERS), (f"{flag}scheduler", scheduler, SCHEDULER))
     if workers is not None and scheduler:
         raise ScenarioError(f"{flag}workers is for the local pool; with {flag}scheduler the cluster's workers "
                             "run the sweep")
@@ -128,8 +128,8 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
         Show a progress bar.
     figures : bool
         Draw the sweep's figures into ``out`` (never with ``out=None``).
-    max_memory : int, optional
-        The memory budget in bytes (``--max-memory``).
+    max_memory : int or str, optional
+        The memory budget in bytes, or a size such as ``"4G"`` (``--max-memory``).
 
     Returns
     -------
@@ -155,6 +155,9 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
     from .study import SweepLocked, execute
 
     pandas = pandas_module("cosim.sweep()")
+    progress, figures = checked(("progress", progress, SWITCH), ("figures", figures, SWITCH))
+    out = None if out is None else out_folder(out)
+    max_memory = memory_budget(max_memory)
     path, tables, _ = given_tables(spec, "sweep")
     if path is None and tables is None:
         raise ScenarioError("sweep: expected a path, a TOML string or a dict, got None")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from .errors import CosimError, ScenarioError
 from .interrupt import INTERRUPT
 
 log = logging.getLogger("cosim")
+COMMANDS = ("run", "build", "validate", "sweep", "export")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -51,9 +53,11 @@ Writes to --out (default: a new folder under ./runs/, printed as the last line):
 A folder holding metrics.json holds one complete run: files are written into
 .DIR.partial-<pid> beside DIR, which is renamed to DIR when the run is complete.
 A DIR that is not empty is refused (exit 2) unless --force is given; --force first clears
-what an earlier run wrote there (results*.csv, metrics.json, scenario.toml, fig*.png,
-.partial-*) and refuses a DIR that holds anything else. DIR is checked (it must be
-creatable or a writable folder) before anything runs.
+what an earlier run wrote there (the files above, each checked to be a run's by its first
+bytes, and an interrupted run's .partial-<pid>) and refuses a DIR that holds anything else.
+DIR is checked (it must be creatable or a writable folder) before anything runs.
+--stop - start must be a whole number of --step (to within 1e-9 relative); another stop is
+refused, naming the valid stops on either side.
 Exit status: 0 done, 1 the run failed, 2 bad input (nothing written), 130 Ctrl-C,
 143 SIGTERM (interrupted: nothing written).
 """
@@ -85,24 +89,26 @@ def _add_run(sub):
 
 def cmd_run(args) -> int:
     from .api_run import plan_run
-    from .output import default_out_dir
 
     prog = "cosim run"
-    out = Path(args.out) if args.out else default_out_dir()
     try:
-        # the scenario, the memory budget and --out, checked in this order before anything runs
+        # the scenario, the memory budget and --out (no --out, or "": a new folder under ./runs/), checked in
+        # this order before anything runs
         plan = plan_run(args.scenario, set=parse_overrides(args.set), step=args.step, stop=args.stop,
-                        backend=args.backend, open_loop=args.open_loop, out=out, force=args.force,
-                        figures=not args.no_figures, companion=not args.no_companion, max_memory=args.max_memory)
+                        backend=args.backend, open_loop=args.open_loop is True, out=args.out or "",
+                        force=args.force, figures=not args.no_figures, companion=not args.no_companion,
+                        max_memory=args.max_memory)
     except ScenarioError as e:
         return _fail(prog, e.problems)
     writer = plan.writer
+    out = writer.out
     try:
         run = plan.execute(progress=True)  # what cosim.api.run does
         # an interrupt while the run was published or the summary printed still ends as one
         with INTERRUPT.deferred():
             _summary(run.metrics)
-            print(out)
+            out = writer.out  # the path that leads to the folder written
+            print_path(out)
     except KeyboardInterrupt:
         return _interrupted(prog, out, writer)
     except ScenarioError as e:
@@ -128,6 +134,16 @@ def parse_overrides(items) -> dict:
         except (ValueError, RecursionError):  # not TOML (TOMLDecodeError is a ValueError): a bare word
             out[key] = raw
     return out
+
+
+def print_path(path) -> None:
+    """Print ``path`` as its bytes: a name that is not UTF-8 is printed as the shell can open it."""
+    try:
+        print(path)
+    except UnicodeEncodeError:  # stdout is strict UTF-8 (in a UTF-8 locale): the bytes, as the file system has them
+        sys.stdout.flush()
+        sys.stdout.buffer.write(os.fsencode(path) + b"\n")
+        sys.stdout.buffer.flush()
 
 
 def _interrupted(prog: str, out: Path, writer) -> int:
@@ -253,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     _add_run(sub)
     _add_build(sub)
-    for extra in ("validate", "sweep", "export"):
+    for extra in COMMANDS[2:]:
         mod = _optional_command(extra)
         if mod is not None:
             mod.add_parser(sub)
@@ -272,15 +288,22 @@ def _optional_command(name):
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
-    if args.command is None:
-        parser.print_help()
-        return 2
-    # Ctrl-C and SIGTERM are recorded (cosim.interrupt), so that no command reports success after one
+    # Ctrl-C and SIGTERM are recorded (cosim.interrupt), so that no command reports success after one; the
+    # handlers come first, before the commands' modules (numpy, ...) are imported
     with INTERRUPT.handlers():
+        try:
+            parser = build_parser()
+            args = parser.parse_args(argv)
+        except KeyboardInterrupt:
+            words = [w for w in (sys.argv[1:] if argv is None else argv) if w in COMMANDS][:1]
+            print(f"cosim{''.join(' ' + w for w in words)}: interrupted ({INTERRUPT.name}); nothing was written",
+                  file=sys.stderr)
+            return INTERRUPT.status
+        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                            format="%(levelname)s %(name)s: %(message)s")
+        if args.command is None:
+            parser.print_help()
+            return 2
         try:
             status = args.func(args)
             if not INTERRUPT.pending or status == INTERRUPT.status:  # the command told of the interrupt

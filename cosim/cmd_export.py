@@ -35,8 +35,9 @@ that holds anything else.
 Exit status: 0 done, 1 failed, 2 bad input (nothing written), 130 Ctrl-C, 143 SIGTERM.
 """
 
-# what an export writes; --force clears these and nothing else
-EXPORT_FILES = ("CableLoop.ssp", "OspSystemStructure.xml", "plant.fmu", "controller.fmu", ".partial-*")
+# what an export writes, each by the bytes it starts with; --force clears these and nothing else
+_ZIP = b"PK\x03\x04"
+EXPORT_FILES = {"CableLoop.ssp": _ZIP, "OspSystemStructure.xml": b"<", "plant.fmu": _ZIP, "controller.fmu": _ZIP}
 
 
 class ExportWriter(RunWriter):
@@ -86,9 +87,10 @@ def cmd_export(args) -> int:
     except BaseException:
         writer.discard()
         raise
-    out = Path(args.out)
-    for name in EXPORT_FILES[1:4]:
+    out = writer.out  # the path that leads to the folder written
+    system, *others = EXPORT_FILES
+    for name in others:
         print(out / name)
-    print(out / EXPORT_FILES[0])
+    print(out / system)
     sys.stdout.flush()
     return 0

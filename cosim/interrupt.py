@@ -73,6 +73,32 @@ class Interrupt:
             for s, h in previous.items():
                 signal.signal(s, h)
 
+    @contextmanager
+    def guarded(self):
+        """:meth:`handlers` for the API's calls (:func:`cosim.run`): nothing if they are installed already.
+
+        A signal the process ignores stays ignored. On the way out the old handlers come
+        back, and a SIGTERM that arrived is sent again, after the call cleaned up: the
+        process then ends (or the caller's own handler runs) as without this frame. A
+        SIGINT that was only recorded raises ``KeyboardInterrupt``.
+        """
+        if threading.current_thread() is not threading.main_thread() or signal.getsignal(SIGNALS[0]) == self._handle:
+            yield self
+            return
+        self.signum, self._deferred, self._polled = None, 0, 0
+        previous = {s: signal.signal(s, self._handle) for s in SIGNALS
+                    if signal.getsignal(s) not in (signal.SIG_IGN, None)}
+        try:
+            yield self
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+            signum, self.signum = self.signum, None
+            if signum == signal.SIGTERM:
+                signal.raise_signal(signum)
+        if signum is not None:
+            raise KeyboardInterrupt
+
     def polled(self):
         """Inside, the first signal is only recorded, for code that polls :attr:`signum`; a second one raises."""
         return self._within("_polled")

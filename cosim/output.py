@@ -8,10 +8,10 @@ nothing. Where the folder is checked (before any simulation) and how it is repla
 """
 from __future__ import annotations
 
-import fnmatch
 import json
 import os
 import shutil
+import stat
 import time
 from pathlib import Path
 
@@ -20,8 +20,13 @@ import numpy as np
 from .errors import ScenarioError
 from .interrupt import INTERRUPT
 
-# what a run writes into its folder; `cosim run --force` clears these and nothing else
-RUN_FILES = ("results*.csv", "metrics.json", "scenario.toml", "fig*.png", ".partial-*")
+# what a run writes into its folder, each by the bytes it starts with; `cosim run --force` clears these and
+# nothing else (and a staging folder .partial-<pid> of these files, which an interrupted older version left)
+_CSV, _PNG = b'"time",', b"\x89PNG\r\n\x1a\n"
+RUN_FILES = {"results.csv": _CSV, "results_open_loop.csv": _CSV, "metrics.json": b"{", "scenario.toml":
+             b"# Resolved scenario of a cosim run", "fig2_open_loop.png": _PNG, "fig3_4a_tracking.png": _PNG,
+             "fig4b_error.png": _PNG, "fig5a_input.png": _PNG, "fig5b_sigma.png": _PNG}
+STAGE = ".partial-"
 
 
 def default_out_dir(root: str | Path = "runs") -> Path:
@@ -132,11 +137,48 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _is_run_file(path: Path, patterns=RUN_FILES) -> bool:
-    name = path.name
-    if not any(fnmatch.fnmatchcase(name, pattern) for pattern in patterns):
+def _starts_with(path: Path, head: bytes) -> bool:
+    """A regular file (not a link) whose first bytes are ``head``."""
+    try:
+        if not stat.S_ISREG(os.lstat(path).st_mode):
+            return False
+        with open(path, "rb") as f:
+            return f.read(len(head)) == head
+    except OSError:
         return False
-    return name.startswith(".partial-") or path.is_symlink() or path.is_file()
+
+
+def is_stage(name: str) -> bool:
+    """``.partial-<pid>``: the name of a staging folder inside a run folder."""
+    return name.startswith(STAGE) and name[len(STAGE):].isdigit()
+
+
+def _is_run_file(path: Path, files: dict = RUN_FILES) -> bool:
+    """What a run wrote: a file of ``files`` with its first bytes, or a staging folder holding only such names.
+
+    A staging folder's files may be cut short (the run was interrupted): their names and kind are checked.
+    """
+    if path.name in files:
+        return _starts_with(path, files[path.name])
+    return is_stage(path.name) and _holds_run_files(path, files)
+
+
+def _holds_run_files(path: Path, files: dict) -> bool:
+    """A folder (not a link) whose entries are all regular files named as ``files`` (an interrupted run's stage)."""
+    if path.is_symlink() or not path.is_dir():
+        return False
+    try:
+        return all(p.name in files and stat.S_ISREG(os.lstat(p).st_mode) for p in path.iterdir())
+    except OSError:
+        return False
+
+
+def _in_the_way(stage: Path, files: dict) -> str | None:
+    """Why the staging folder ``stage`` cannot be made (something that is not a run's stage is there), or None."""
+    if not (stage.exists() or stage.is_symlink()) or _holds_run_files(stage, files):
+        return None
+    what = "a link" if stage.is_symlink() else "a folder holding other files" if stage.is_dir() else "a file"
+    return f"{stage}, where the run stages its files, is taken by {what}; move it away"
 
 
 class RunWriter:
@@ -144,7 +186,7 @@ class RunWriter:
 
     Made before the simulation, it checks ``out_dir``: a folder that is empty, or that
     does not exist below a writable folder, or, with ``force``, one that holds only what
-    an earlier run wrote (:data:`RUN_FILES`). Otherwise it raises
+    an earlier run wrote (:data:`RUN_FILES`, each checked by its first bytes). Otherwise it raises
     :class:`~cosim.errors.ScenarioError` with one line naming the path and the reason.
 
     :meth:`open` makes the staging folder ``.<name>.partial-<pid>`` beside ``out_dir``;
@@ -170,11 +212,18 @@ class RunWriter:
         self.stage: Path | None = None
         self.published = False
         self._made: list[Path] = []
-        self.check()
         # a folder that is a mount point, the current folder (or holds it), or sits in an unwritable folder stays
         self.beside = not self.existed or (os.access(self.target.parent, os.W_OK | os.X_OK)
                                            and not os.path.ismount(self.target)
                                            and not Path.cwd().resolve().is_relative_to(self.target))
+        self.check()
+
+    @property
+    def planned_stage(self) -> Path:
+        """Where :meth:`open` stages the files: ``.<name>.partial-<pid>`` beside ``out``, or ``out/.partial-<pid>``."""
+        if self.beside:
+            return self.target.parent / f".{self.target.name}.partial-{os.getpid()}"
+        return self.target / f"{STAGE}{os.getpid()}"
 
     def check(self) -> None:
         """Raise :class:`~cosim.errors.ScenarioError` unless a run can be published to ``out``."""
@@ -187,10 +236,15 @@ class RunWriter:
         if names and not self.force:
             raise ScenarioError(f"{where}: the folder is not empty (it holds {names[0]}); give --force to replace "
                                 f"an earlier run there, or choose another folder")
-        other = [n for n in names if not _is_run_file(self.target / n, self.files)]
+        # a name a run never writes first, then a file of a run's name that a run did not write
+        other = sorted((n for n in names if not _is_run_file(self.target / n, self.files)),
+                       key=lambda n: (n in self.files, n))
         if other:
-            raise ScenarioError(f"{where}: --force clears only what a run writes ({', '.join(self.files)}), "
-                                f"but the folder also holds {other[0]}")
+            raise ScenarioError(f"{where}: --force clears only what a run writes ({', '.join(self.files)}, "
+                                f"as a run writes them), but the folder also holds {other[0]}")
+        problem = None if self.stage is not None else _in_the_way(self.planned_stage, self.files)
+        if problem is not None:
+            raise ScenarioError(f"{where}: {problem}")
 
     def open(self) -> Path:
         """Make the staging folder (and the missing parents of ``out``); returns it."""
@@ -199,11 +253,14 @@ class RunWriter:
             for p in reversed(missing):
                 p.mkdir()
                 self._made.append(p)
-            self.stage = self.target.parent / f".{self.target.name}.partial-{os.getpid()}"
-        else:
-            self.stage = self.target / f".partial-{os.getpid()}"
-        shutil.rmtree(self.stage, ignore_errors=True)
-        self.stage.mkdir()
+        stage = self.planned_stage
+        problem = _in_the_way(stage, self.files)  # checked before the run; something may have come since
+        if problem is not None:
+            raise ScenarioError(f"--out {self.out}: {problem}")
+        if stage.is_dir():  # an interrupted run's files, of a process that had our pid
+            shutil.rmtree(stage)
+        stage.mkdir()
+        self.stage = stage
         return self.stage
 
     def path(self, name: str) -> Path:
@@ -211,7 +268,7 @@ class RunWriter:
 
     def write_text(self, name: str, text: str) -> Path:
         p = self.path(name)
-        p.write_text(text)
+        p.write_text(text, encoding="utf-8")
         return p
 
     def write_json(self, name: str, obj) -> Path:
@@ -234,7 +291,20 @@ class RunWriter:
                 os.rename(self.stage, self.target)
             self.published = True
             self._made.clear()
+            self.out = self._reaching()
         return self.out
+
+    def _reaching(self) -> Path:
+        """``out`` as given if it leads to the folder written, else that folder's real path.
+
+        ``a/../b/../c`` with ``b`` missing names ``c`` for :func:`os.path.realpath`, but no shell can open it.
+        """
+        try:
+            if os.path.samefile(self.out, self.target):
+                return self.out
+        except OSError:
+            pass
+        return self.target
 
     def _publish_inside(self) -> None:
         # an earlier run's metrics.json (self.last) goes first, ours comes last

@@ -39,6 +39,30 @@ def time_grid_problems(sim) -> list[str]:
     return []
 
 
+STEPS_TOLERANCE = 1e-9  # relative: (stop - start) / step within this of an integer is that integer
+
+
+def whole_steps_problem(start: float, stop: float, h: float) -> str | None:
+    """``stop - start`` must be a whole number of steps (to within :data:`STEPS_TOLERANCE` relative).
+
+    Asked once the grid is sound (:func:`time_grid_problems`) and the backend takes the step.
+
+    The grid ``t_n = start + n h`` ends at ``stop`` then; otherwise the run would end at
+    another time than the scenario says. The problem names both values and the valid stops
+    on either side.
+    """
+    ratio = (stop - start) / h
+    n = round(ratio)
+    if n >= 1 and abs(ratio - n) <= STEPS_TOLERANCE * n:
+        return None
+    # the valid stops on either side, the nearest first
+    sides = sorted(dict.fromkeys((max(math.floor(ratio), 1), math.floor(ratio) + 1)), key=lambda k: abs(k - ratio))
+    stops = " or ".join(f"{start + k * h:.12g} ({k} step{'s' if k > 1 else ''})" for k in sides)
+    return (f"simulation.stop = {stop!r} is not simulation.start + a whole number of simulation.step = {h!r} "
+            f"((stop - start) / step = {ratio:.12g}); expected a stop such as {stops}, or a step that divides "
+            f"stop - start")
+
+
 def out_of_range(what: str, inputs: dict) -> str:
     """One problem line: ``what`` would overflow float64; the input farthest from unit scale is named first."""
     def scale(v):

@@ -67,10 +67,11 @@ def write_run(writer, scenario, result, extra, m: dict, figures: bool = True) ->
     """
     from .output import write_csv
 
+    text = scenario_toml(scenario)  # before anything is written: it can refuse
     try:
         writer.open()
         write_csv(writer.path("results.csv"), result)
-        writer.write_text("scenario.toml", _toml_header(scenario) + tomli_w.dumps(scenario.to_dict()))
+        writer.write_text("scenario.toml", text)
         if extra is not None:
             write_csv(writer.path("results_open_loop.csv"), extra)
         if figures:
@@ -82,6 +83,41 @@ def write_run(writer, scenario, result, extra, m: dict, figures: bool = True) ->
     except BaseException:
         writer.discard()
         raise
+
+
+def scenario_toml(scenario) -> str:
+    """The text of ``scenario.toml``; :class:`~cosim.errors.ScenarioError` if a value is not UTF-8 text.
+
+    A file name that is not UTF-8 (a disturbance's CSV in such a folder) cannot be written to a
+    TOML file, which is UTF-8: that is found here, before the run (:func:`cosim.api_run.plan_run`).
+    """
+    from .errors import ScenarioError
+
+    tables = scenario.to_dict()
+    text = _toml_header(scenario) + tomli_w.dumps(tables)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        key, value = next(_not_utf8(tables))
+        shown = value.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+        raise ScenarioError(f"{key} = {shown!r} is not UTF-8 text, and scenario.toml (TOML, UTF-8) must hold "
+                            "it; rename the file or its folder") from None
+    return text
+
+
+def _not_utf8(node, key: str = ""):
+    """``(dotted key, string)`` of every string in the tables ``node`` that is not UTF-8 text."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _not_utf8(v, f"{key}.{k}" if key else k)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _not_utf8(v, f"{key}[{i}]")
+    elif isinstance(node, str):
+        try:
+            node.encode("utf-8")
+        except UnicodeEncodeError:
+            yield key, node
 
 
 def _toml_header(scenario) -> str:

@@ -7,6 +7,7 @@ holding them all, each naming the key, the value and what is allowed (:mod:`cosi
 """
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ from plant_fmu.cable_model import CableParams, equilibrium
 
 from .backends import REGISTRY, resolve_input_delay
 from .errors import ScenarioError
-from .probe import MAGNITUDE, number_problems, out_of_range, time_grid_problems
+from .probe import MAGNITUDE, number_problems, out_of_range, time_grid_problems, whole_steps_problem
 from .schema import DISTURBANCE_SCHEMA, MODEL_KEYS, check_table, merge
 from .sections import Actuator, Disturbance, Initial, Noise, Reference, Simulation, table
 from .textfile import read_text
@@ -74,6 +75,11 @@ class Scenario:
         return out
 
 
+def printable(path) -> str:
+    """``path`` as text that any file or terminal takes: bytes that are not UTF-8 as ``\\xff``."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
 def paper_defaults() -> dict:
     """The paper's closed loop (section 4) as nested tables: the sections' defaults."""
     return {
@@ -116,7 +122,7 @@ def load_scenario(path: str | Path | None = None, overrides: dict[str, Any] | No
     label = "paper defaults"
     if path is not None:
         path = Path(path)
-        label = str(path)
+        label = printable(path)
         merge(data, read_toml(path, "scenario file"), problems, base_dir=path.parent)
     elif tables is not None:
         label = "scenario tables"
@@ -177,7 +183,11 @@ def _resolve(data: dict, source: str) -> Scenario:
             problems.append(f"disturbance[{i}].file is required for kind = \"csv\"")
         elif d.get("kind") == "csv" and not Path(d["file"]).is_file():
             problems.append(f"disturbance[{i}].file must be an existing CSV file, got {d['file']!r}")
-    problems += REGISTRY[sim.backend].limits(sim)
+    limits = REGISTRY[sim.backend].limits(sim)
+    problems += limits
+    # the run ends at the stop it is given: a whole number of steps (one problem of the grid at a time)
+    whole = None if grid or limits else whole_steps_problem(sim.start, sim.stop, sim.step)
+    problems += [whole] if whole else []
     sim, found = resolve_input_delay(sim, grid_ok=not grid)
     problems += found
     if problems:

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Callable
 
 from controller.checks import (COUNT, FLAG, NON_NEGATIVE, NUMBER, NUMBER_OR_INF, NUMBERS, POSITIVE, TEXT, Rule,
-                               above, at_least, integer, is_finite, one_of)
+                               above, at_least, integer, is_finite, one_of, plain)
 
 from .backends import BACKEND_NAMES
 
@@ -185,7 +185,8 @@ def controller_fields() -> dict[str, Field]:
 def check_table(name: str, table, schema: dict, problems: list) -> dict | None:
     """The checked, converted entries of ``table``; each bad or missing one is appended to ``problems``.
 
-    ``None`` (and one problem) if ``table`` is not a table.
+    ``None`` (and one problem) if ``table`` is not a table. Values are checked and held as
+    plain Python values (:func:`controller.checks.plain`): ``numpy.int64(3)`` as ``3``.
     """
     if not isinstance(table, dict):
         problems.append(f"{name}: expected a table, got {table!r}")
@@ -198,6 +199,7 @@ def check_table(name: str, table, schema: dict, problems: list) -> dict | None:
         if key not in schema:
             problems.append(f"{name}.{key}: unknown key; allowed: {', '.join(schema)}")
             continue
+        value = plain(value)
         found = schema[key].problems(f"{name}.{key}", value)
         if found:
             problems += found

@@ -18,6 +18,7 @@ import hashlib
 import importlib.metadata
 import json
 import logging
+import numbers
 import os
 import re
 import shutil
@@ -90,12 +91,11 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
     ``CableFmu_in.csv``, ``CableFmu_ref.csv``, ``CableFmu_ref.opt`` and
     ``ReadMe.txt`` are written beside it (:func:`plant_fmu.cross_check.write_cross_check`).
     """
-    if not isinstance(n_masses, int) or isinstance(n_masses, bool) or n_masses < 1:
-        raise ValueError(f"n_masses must be an integer >= 1, got {n_masses!r}")
+    n_masses = masses_arg(n_masses)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     files = [(name, HERE / name) for name in SOURCES]
-    with staged_sources("cable_fmu_", files, "cable_config.json", {"n_masses": n_masses}) as (tmp, src):
+    with new_folder(out_dir), staged_sources("cable_fmu_", files, "cable_config.json", {"n_masses": n_masses}) \
+            as (tmp, src):
         raw = pythonfmu_build(src / "cable_slave.py", tmp / "raw",
                               [src / "cable_fmu.py", src / "cable_core.py", src / "fmi_modes.py",
                                src / "cable_config.json"],
@@ -106,6 +106,33 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
     if cross_check:
         write_cross_check(out_dir, n_masses, MODEL_NAME)
     return dest
+
+
+def masses_arg(n_masses) -> int:
+    """``n_masses`` as an ``int`` (a numpy integer too); ``ValueError`` unless it is an integer >= 1."""
+    if not isinstance(n_masses, numbers.Integral) or isinstance(n_masses, bool) or n_masses < 1:
+        raise ValueError(f"n_masses must be an integer >= 1, got {n_masses!r}")
+    return int(n_masses)
+
+
+@contextmanager
+def new_folder(path):
+    """The folder ``path``, made with its missing parents; those still empty are removed if the build fails.
+
+    An interrupted ``cosim build --out bb`` leaves no empty ``bb/``.
+    """
+    path = Path(path)
+    missing = [p for p in (path, *path.parents) if not (p.exists() or p.is_symlink())]
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        yield path
+    except BaseException:
+        for p in missing:  # the innermost first
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        raise
 
 
 @contextmanager

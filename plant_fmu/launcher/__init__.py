@@ -19,6 +19,7 @@ import platform
 import shlex
 import shutil
 import site
+import signal
 import subprocess
 import sys
 import sysconfig
@@ -84,13 +85,35 @@ def compile_launcher(cc: list[str], out: Path) -> None:
     sources = [str(HERE / name) for name in SOURCES if name.endswith(".c")]
     cmd = [*cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-pthread", "-Wall",
            "-I", str(HERE), *python_include_flags(), "-o", str(out), *sources, "-ldl"]
+    # the compiler's temporary files go to a folder of our own (removed with out's folder, also when interrupted)
+    tmp = out.parent / "cc-tmp"
+    tmp.mkdir(exist_ok=True)
     try:
-        run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        returncode, stderr = _run_alone(cmd, {**os.environ, "TMPDIR": str(tmp)}, timeout=120)
     except (OSError, subprocess.TimeoutExpired) as e:
         raise LauncherError(f"{shlex.join(cmd)} failed: {e}") from None
-    if run.returncode != 0:
-        first = (run.stderr.strip().splitlines() or ["no output"])[0]
-        raise LauncherError(f"{shlex.join(cc)} failed on the launcher (exit {run.returncode}): {first}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if returncode != 0:
+        first = (stderr.strip().splitlines() or ["no output"])[0]
+        raise LauncherError(f"{shlex.join(cc)} failed on the launcher (exit {returncode}): {first}")
+
+
+def _run_alone(cmd: list[str], env: dict, timeout: float) -> tuple[int, str]:
+    """``(exit status, stderr)`` of ``cmd`` in a process group of its own, all of which is killed if we are
+    interrupted or it times out (gcc's cc1, as and ld too: none goes on writing after we cleaned up)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)
+    try:
+        _, stderr = proc.communicate(timeout=timeout)
+    except BaseException:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except OSError:
+            pass
+        proc.wait()
+        raise
+    return proc.returncode, stderr
 
 
 def python_include_flags() -> list[str]:
