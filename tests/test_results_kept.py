@@ -41,9 +41,9 @@ def tree(folder: Path) -> dict:
     return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else None for p in sorted(folder.rglob("*"))}
 
 
-def _sweep(grid=({"key": "plant.m_c", "values": [0.1]},), **kw):
+def _sweep(grid=({"key": "plant.m_c", "values": [0.1]},), tables=None, **kw):
     spec = {"sweep": {"name": "t", "base": str(ROOT / "scenarios" / "paper.toml")},
-            "set": {"simulation.backend": "inprocess", "simulation.stop": 0.3}, "grid": list(grid)}
+            "set": {"simulation.backend": "inprocess", "simulation.stop": 0.3}, "grid": list(grid), **(tables or {})}
     return cosim.sweep(spec, **{"workers": 1, "figures": False, **kw})
 
 
@@ -113,10 +113,12 @@ def test_numpy_options_work_as_python_ones(tmp_path, call):
         fmu = cosim.build_fmu(np.int64(1), tmp_path / "fmu", cross_check=np.bool_(False))
         assert fmu.name == "CableFmu.fmu" and fmu.is_file()
     else:
+        mc = {"samples": np.int64(1), "seed": np.int64(5),
+              "param": [{"key": "plant.k", "dist": "uniform", "low": np.float64(0.9), "high": 1.1}]}
         table = _sweep(grid=[{"key": "plant.m_c", "values": np.array([0.09, 0.1])}], workers=np.int64(1),
-                       out=tmp_path / "sw")
+                       tables={"monte_carlo": mc}, out=tmp_path / "sw")
         assert list(table["plant.m_c"]) == [0.09, 0.1] and set(table["status"]) == {"ok"}
-        json.loads((tmp_path / "sw" / "sweep.json").read_text())
+        assert json.loads((tmp_path / "sw" / "sweep.json").read_text())["spec"]["monte_carlo"]["samples"] == 1
 
 
 # -- --force removes only what a run wrote ---------------------------------------------------

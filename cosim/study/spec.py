@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from controller.checks import COUNT, NAME, TEXT, Rule, integer
+from controller.checks import COUNT, NAME, TEXT, Rule, integer, plain
 
 from ..errors import ScenarioError
 from ..master import SCALAR_METRICS
@@ -167,6 +167,7 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path("."), b
     """
     problems: list[str] = []
     top = {}
+    data = plain(data)  # numpy values given from Python are checked, hashed and written as Python's
     for name, value in data.items():
         if name not in TABLES:
             problems.append(f"{name}: unknown table; allowed: {', '.join(TABLES)}")
