@@ -17,6 +17,7 @@ import os
 import platform
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import sysconfig
@@ -68,13 +69,34 @@ def compile_launcher(cc: list[str], out: Path, src: Path = HERE) -> None:
     cmd = [*cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-pthread", "-Wall",
            "-Wl,-soname," + SONAME, "-I", ".", *python_include_flags(), "-o", str(Path(out).resolve()),
            *C_SOURCES, "-ldl"]
+    # the compiler's temporary files go to a folder of our own, removed also when we are interrupted
+    tmp = Path(tempfile.mkdtemp(prefix="cable-launcher-cc-"))
     try:
-        run = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=src)
+        returncode, stderr = _run_alone(cmd, {**os.environ, "TMPDIR": str(tmp)}, timeout=120, cwd=src)
     except (OSError, subprocess.TimeoutExpired) as e:
         raise LauncherError(f"{shlex.join(cmd)} failed: {e}") from None
-    if run.returncode != 0:
-        first = (run.stderr.strip().splitlines() or ["no output"])[0]
-        raise LauncherError(f"{shlex.join(cc)} failed on the launcher (exit {run.returncode}): {first}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if returncode != 0:
+        first = (stderr.strip().splitlines() or ["no output"])[0]
+        raise LauncherError(f"{shlex.join(cc)} failed on the launcher (exit {returncode}): {first}")
+
+
+def _run_alone(cmd: list[str], env: dict, timeout: float, cwd: Path) -> tuple[int, str]:
+    """``(exit status, stderr)`` of ``cmd`` in a process group of its own, all of which is killed if we are
+    interrupted or it times out (gcc's cc1, as and ld too: none goes on writing after we cleaned up)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=cwd,
+                            start_new_session=True)
+    try:
+        _, stderr = proc.communicate(timeout=timeout)
+    except BaseException:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except OSError:
+            pass
+        proc.wait()
+        raise
+    return proc.returncode, stderr
 
 
 def sources_digest(src: Path = HERE) -> str:
