@@ -14,7 +14,8 @@ from dataclasses import dataclass
 from typing import Callable, Iterable
 
 __all__ = ["Rule", "above", "at_least", "integer", "one_of", "is_finite", "is_integer", "NUMBER", "NUMBER_OR_INF",
-           "POSITIVE", "NON_NEGATIVE", "COUNT", "FLAG", "TEXT", "NAME", "NUMBERS", "problems", "require"]
+           "POSITIVE", "NON_NEGATIVE", "COUNT", "FLAG", "TEXT", "NAME", "NUMBERS", "problems", "require", "shown",
+           "name_shown"]
 
 
 def is_finite(value) -> bool:
@@ -42,6 +43,21 @@ def is_integer(value) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
+SHOWN = 200  # characters of a value a message quotes
+
+
+def shown(value, limit: int = SHOWN) -> str:
+    """``repr(value)``, cut to ``limit`` characters and told how long it was (a TOML key or string may be
+    megabytes long; the message must stay one readable line)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
+
+
+def name_shown(name: str, limit: int = SHOWN) -> str:
+    """A key as a message names it: as it is, unless it is longer than ``limit``."""
+    return name if len(name) <= limit else shown(name, limit)
+
+
 @dataclass(frozen=True)
 class Rule:
     """What a value must be (``want``, the text after "must be") and the test of it (``ok``)."""
@@ -51,7 +67,7 @@ class Rule:
 
     def problem(self, name: str, value) -> str | None:
         """``"<name> must be <want>, got <value>"``, or None if ``value`` passes."""
-        return None if self.ok(value) else f"{name} must be {self.want}, got {value!r}"
+        return None if self.ok(value) else f"{name} must be {self.want}, got {shown(value)}"
 
 
 def _unit(unit: str) -> str:

@@ -200,8 +200,13 @@ def cmd_build(args) -> int:
 
     from .api_args import MASSES
 
+    from .output import folder_problem
+
     masses = 3 if args.masses is None else args.masses
     found = problems([("--masses", masses, MASSES)])
+    problem = folder_problem(args.out)  # before anything is built (build_fmu(out=...) checks the same)
+    if problem is not None:
+        found.append(f"--out {args.out}: {problem}")
     if found:
         return _fail("cosim build", found)
     if args.controller is not None:

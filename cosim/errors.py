@@ -1,5 +1,16 @@
 """The project's small exception hierarchy."""
 
+LINE = 1000  # the longest problem line printed; the middle of a longer one is cut out
+
+
+def cut_line(line: str, limit: int = LINE) -> str:
+    """``line`` kept readable: its middle cut out when it is longer than ``limit`` (its end, which
+    says what is allowed, stays)."""
+    if not isinstance(line, str) or len(line) <= limit:
+        return line
+    head, tail = limit * 2 // 3, limit // 3
+    return f"{line[:head]} ... [{len(line) - head - tail:,} characters cut] ... {line[-tail:]}"
+
 
 class CosimError(RuntimeError):
     """A co-simulation failed: an FMI call returned an error, the loop diverged, ...
@@ -34,5 +45,5 @@ class ScenarioError(ValueError):
     def __init__(self, problems):
         if isinstance(problems, str):
             problems = [problems]
-        self.problems = list(problems)
+        self.problems = [cut_line(p) for p in problems]
         super().__init__("; ".join(self.problems))

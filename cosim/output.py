@@ -82,6 +82,20 @@ def folder_problem(folder: str | Path, must_exist: bool = False) -> str | None:
         return f"the folder {folder} does not exist"
     if not os.access(near, os.W_OK | os.X_OK):
         return _not_writable(near)
+    return _cannot_make_in(near)
+
+
+def _cannot_make_in(folder: Path) -> str | None:
+    """Why nothing can be made in the existing, accessible ``folder`` (/proc, /sys: root may "write"
+    there, yet no file can be made), found by making and removing an empty folder; else None."""
+    import tempfile
+
+    try:
+        probe = tempfile.mkdtemp(prefix=".cosim-probe-", dir=folder)
+    except OSError as e:
+        return f"nothing can be made in {folder} ({e.strerror or e})"
+    with INTERRUPT.deferred():
+        os.rmdir(probe)
     return None
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Callable
 
 from controller.checks import (COUNT, FLAG, NON_NEGATIVE, NUMBER, NUMBER_OR_INF, NUMBERS, POSITIVE, TEXT, Rule,
-                               above, at_least, integer, is_finite, one_of)
+                               above, at_least, integer, is_finite, name_shown, one_of, shown)
 
 from .backends import BACKEND_NAMES
 
@@ -188,7 +188,7 @@ def check_table(name: str, table, schema: dict, problems: list) -> dict | None:
     ``None`` (and one problem) if ``table`` is not a table.
     """
     if not isinstance(table, dict):
-        problems.append(f"{name}: expected a table, got {table!r}")
+        problems.append(f"{name}: expected a table, got {shown(table)}")
         return None
     out = {}
     for key, field in schema.items():
@@ -196,7 +196,7 @@ def check_table(name: str, table, schema: dict, problems: list) -> dict | None:
             problems.append(f"{name}.{key} must be {field.rule.want}, got nothing")
     for key, value in table.items():
         if key not in schema:
-            problems.append(f"{name}.{key}: unknown key; allowed: {', '.join(schema)}")
+            problems.append(f"{name}.{name_shown(key)}: unknown key; allowed: {', '.join(schema)}")
             continue
         found = schema[key].problems(f"{name}.{key}", value)
         if found:
@@ -220,10 +220,11 @@ def merge(data: dict, given, problems: list, base_dir: Path) -> None:
         elif section in SCHEMA:
             schema = SCHEMA[section]
         else:
-            problems.append(f"{section}: unknown section; allowed: " + ", ".join([*SCHEMA, "controller", "disturbance"]))
+            problems.append(f"{name_shown(section)}: unknown section; allowed: "
+                            + ", ".join([*SCHEMA, "controller", "disturbance"]))
             continue
         if not isinstance(table, dict):
-            problems.append(f"{section}: expected a table, got {table!r}")
+            problems.append(f"{section}: expected a table, got {shown(table)}")
             continue
         # [controller.model] is a table of its own
         if section == "controller" and "model" in table:

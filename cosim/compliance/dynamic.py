@@ -27,10 +27,12 @@ MAX_NAN_INPUTS = 10
 def check_default_experiment_run(ctx: Context) -> list[Problem]:
     """A plain run of the DefaultExperiment: every call fmi2OK, every output finite, then terminate."""
     t0, stop, h = ctx.experiment
-    steps = int(round((stop - t0) / h))
+    ratio = (stop - t0) / h  # may be 1e300, or inf (stopTime = 1e308, stepSize = 1e-3)
     cap = int(ctx.options.get("max_steps", 100_000))
+    steps = int(round(ratio)) if ratio <= cap else cap + 1
     if steps > cap:
-        ctx.note = f"the first {cap} of {steps} steps"
+        of = f"{round(ratio)}" if ratio < 1e15 else "more than 1e15" if math.isinf(ratio) else f"{ratio:.3g}"
+        ctx.note = f"the first {cap} of {of} steps"
     with ctx.opened("plain") as inst:
         start(ctx, inst)
         observe(ctx, inst)

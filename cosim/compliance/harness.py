@@ -53,13 +53,23 @@ class Context:
 
     @property
     def experiment(self) -> tuple[float, float, float]:
-        """(startTime, stopTime, stepSize) of the DefaultExperiment, with defaults for what is missing."""
+        """(startTime, stopTime, stepSize) of the DefaultExperiment, with defaults for what is missing.
+
+        Whatever xs:double values the modelDescription holds (1e308, a stop before the start,
+        a step of 1e-300), the three are finite, ``t0 < stop`` and ``0 < h <= stop - t0``; the
+        number of steps ``(stop - t0) / h`` may still be ``inf``.
+        """
         de = self.info.default_experiment or {}
-        t0 = de.get("startTime") or 0.0
-        stop = de.get("stopTime")
-        stop = stop if stop is not None and stop > t0 else t0 + 1.0
-        h = de.get("stepSize")
-        h = h if h is not None and 0 < h <= stop - t0 else (stop - t0) / 500
+        t0 = _finite(de.get("startTime"), 0.0)
+        stop = _finite(de.get("stopTime"), None)
+        if stop is None or not (stop > t0 and math.isfinite(stop - t0)):
+            span = 1.0  # the smallest power of 2 >= 1 that time at t0 resolves
+            while not t0 + span > t0:
+                span *= 2.0
+            t0, stop = (t0, t0 + span) if math.isfinite(t0 + span) else (0.0, 1.0)
+        h = _finite(de.get("stepSize"), None)
+        if h is None or not 0 < h <= stop - t0:
+            h = (stop - t0) / 500
         return t0, stop, h
 
     @property
@@ -89,6 +99,11 @@ class Context:
     @property
     def real_inputs(self):
         return [v for v in self.info.of("input") if v.variability in ("continuous", "discrete")]
+
+
+def _finite(value, default):
+    """``value`` if it is a finite number, else ``default``."""
+    return value if isinstance(value, float) and math.isfinite(value) else default
 
 
 def expect_ok(inst: Instance, status: int, why: str = "") -> None:

@@ -47,6 +47,7 @@ class ModelInfo:
     variables: list[Variable] = field(default_factory=list)
     units: dict = field(default_factory=dict)  # name -> line
     simple_types: dict = field(default_factory=dict)  # name -> {type, unit, min, max, line}
+    malformed: list = field(default_factory=list)  # [check, line, message]: attributes that are not what FMI allows
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -65,9 +66,42 @@ def _bool(text: str | None) -> bool:
     return text in ("true", "1")
 
 
-def _float(element, name: str):
+# how much of an attribute's value a problem quotes
+QUOTE = 60
+
+
+def quoted(text: str) -> str:
+    """``text`` in double quotes, cut to :data:`QUOTE` characters (a value may be megabytes long)."""
+    return f'"{text}"' if len(text) <= QUOTE else f'"{text[:QUOTE]}..." ({len(text):,} characters)'
+
+
+def _float(info: "ModelInfo", element, name: str, check: str):
+    """The attribute ``name`` of ``element`` as an xs:double; ``None`` if absent or not one (a problem of ``check``)."""
     text = element.get(name)
-    return None if text is None else float(text)
+    if text is None:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        info.malformed.append([check, element.sourceline, f"{element.tag} {name} = {quoted(text)} is not a number "
+                                                          f"(xs:double)"])
+        return None
+
+
+def _unsigned(info: "ModelInfo", element, name: str, check: str, default: int = 0) -> int:
+    """The attribute ``name`` of ``element`` as an xs:unsignedInt; ``default`` if absent or not one (a problem)."""
+    text = element.get(name)
+    if text is None:
+        return default
+    try:
+        value = int(text.strip(), 10)
+    except ValueError:  # not digits, or more than 4300 of them
+        value = -1
+    if not 0 <= value < 2**32:
+        info.malformed.append([check, element.sourceline, f"{element.tag} {name} = {quoted(text)} is not an "
+                                                          f"unsigned 32-bit integer (xs:unsignedInt)"])
+        return default
+    return value
 
 
 def read_model_info(xml: bytes) -> ModelInfo:
@@ -76,24 +110,23 @@ def read_model_info(xml: bytes) -> ModelInfo:
 
     try:
         root = etree.fromstring(xml)
-    except etree.XMLSyntaxError as e:
+    except (etree.XMLSyntaxError, ValueError) as e:
         raise ModelError(f"modelDescription.xml is not well-formed XML: {e}") from None
     if root.tag != "fmiModelDescription":
-        raise ModelError(f"modelDescription.xml: the root element is <{root.tag}>, not <fmiModelDescription>")
+        raise ModelError(f"modelDescription.xml: the root element is <{str(root.tag)[:QUOTE]}>, "
+                         f"not <fmiModelDescription>")
     cs = root.find("CoSimulation")
     info = ModelInfo(fmi_version=root.get("fmiVersion", ""), guid=root.get("guid", ""),
                      model_name=root.get("modelName", ""),
                      model_identifier=cs.get("modelIdentifier") if cs is not None else None)
     if cs is not None:
         info.flags = {f: _bool(cs.get(f)) for f in CS_FLAGS}
-        info.max_output_derivative_order = int(cs.get("maxOutputDerivativeOrder", "0") or 0)
+        info.max_output_derivative_order = _unsigned(info, cs, "maxOutputDerivativeOrder", "xml.co-simulation")
         info.cs_line = cs.sourceline
     de = root.find("DefaultExperiment")
     if de is not None:
-        try:
-            info.default_experiment = {k: _float(de, k) for k in ("startTime", "stopTime", "stepSize", "tolerance")}
-        except ValueError as e:
-            raise ModelError(f"modelDescription.xml line {de.sourceline}: DefaultExperiment: {e}") from None
+        info.default_experiment = {k: _float(info, de, k, "xml.default-experiment")
+                                   for k in ("startTime", "stopTime", "stepSize", "tolerance")}
         info.default_experiment["line"] = de.sourceline
     for unit in root.iterfind("UnitDefinitions/Unit"):
         info.units[unit.get("name")] = unit.sourceline
@@ -105,10 +138,7 @@ def read_model_info(xml: bytes) -> ModelInfo:
                                                      "line": st.sourceline}
     for sv in root.iterfind("ModelVariables/ScalarVariable"):
         typed = next((c for c in sv if c.tag in TYPES), None)
-        try:
-            vr = int(sv.get("valueReference"))
-        except (TypeError, ValueError):
-            vr = -1  # the schema check reports it
+        vr = _unsigned(info, sv, "valueReference", "xml.value-references", default=-1)
         v = Variable(name=sv.get("name", ""), vr=vr, type=typed.tag if typed is not None else "",
                      causality=sv.get("causality", "local"), variability=sv.get("variability", "continuous"),
                      initial=sv.get("initial"), line=sv.sourceline)

@@ -11,6 +11,7 @@ import os
 import re
 from pathlib import Path
 
+from ..errors import cut_line
 from .elf import ElfError, exported_symbols
 from .model import ModelInfo
 from .report import CheckResult, Problem
@@ -59,7 +60,8 @@ def check_fmpy(fmu_path: Path) -> CheckResult:
     r = CheckResult("xml.fmpy")
     for message in validate_fmu(str(fmu_path)):
         m = re.search(r"line (\d+)", message)
-        r.problems.append(Problem(r.name, where(int(m.group(1)) if m else 0), message.strip()))
+        # the schema's message quotes the attribute's value whole, which may be megabytes long
+        r.problems.append(Problem(r.name, where(int(m.group(1)) if m else 0), cut_line(message.strip())))
     return r
 
 
@@ -90,6 +92,8 @@ def check_value_references(info: ModelInfo) -> CheckResult:
     r = CheckResult("xml.value-references")
     seen: dict[tuple[str, int], object] = {}
     for v in info.variables:
+        if v.vr < 0:  # missing or malformed: the schema check (or ModelInfo.malformed) reports it
+            continue
         key = ("Integer" if v.type == "Enumeration" else v.type, v.vr)
         first = seen.setdefault(key, v)
         if first is not v:
@@ -244,6 +248,16 @@ def check_binary(root: Path, info: ModelInfo, exports=None) -> CheckResult:
 
 
 def static_checks(fmu_path: Path, root: Path, info: ModelInfo) -> list[CheckResult]:
-    """All static checks on the FMU file ``fmu_path``, extracted into ``root``."""
-    return [check_fmpy(fmu_path), check_capabilities(info), check_units(info), check_value_references(info),
-            check_start_values(info), check_default_experiment(info), check_binary(root, info)]
+    """All static checks on the FMU file ``fmu_path``, extracted into ``root``.
+
+    An attribute that is not what FMI allows (:attr:`ModelInfo.malformed`) is a problem of the
+    check it belongs to, before that check's own problems.
+    """
+    results = [check_fmpy(fmu_path), check_capabilities(info), check_units(info), check_value_references(info),
+               check_start_values(info), check_default_experiment(info), check_binary(root, info)]
+    by_name = {r.name: r for r in results}
+    for check, line, message in reversed(info.malformed):
+        r = by_name[check]
+        r.problems.insert(0, Problem(check, where(line), message))
+        r.skipped, r.note = False, ""
+    return results

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..backends import needs_fmu
+from ..textfile import read_bytes
 from .expand import Run, expand, resolve
 from .spec import SweepSpec, load_spec, parse_spec
 from .store import SweepFolder, fingerprint
@@ -51,7 +52,7 @@ def plan(spec_path: str | Path | None, out: str | Path, budget: int | None = Non
     if tables is None:
         spec_path = Path(spec_path)
         spec = load_spec(spec_path, budget=budget)
-        text = spec_path.read_text()
+        text = read_bytes(spec_path).decode("utf-8", "replace")  # checked by load_spec: a regular file, UTF-8
     else:
         spec = parse_spec(tables, source="spec tables", base_dir=Path.cwd(), budget=budget)
     runs = expand(spec)

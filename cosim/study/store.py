@@ -30,16 +30,20 @@ import os
 import time
 from pathlib import Path
 
+from controller.checks import shown
 from plant_fmu.build import package_version
 
 from ..errors import ScenarioError
 from ..output import write_file
+from ..textfile import read_bytes
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
 MANIFEST = "sweep.json"
 SPEC_COPY = "spec.toml"
 LOCK = ".lock"
 FORMAT = 1
+# the fields of sweep.json a resume reads, and the JSON type each must have
+MANIFEST_FIELDS = {"fingerprint": (str, "a string"), "project_version": (str, "a string"), "spec": (dict, "an object")}
 
 
 class SweepLocked(RuntimeError):
@@ -64,6 +68,28 @@ def fingerprint(spec, runs, scenarios) -> str:
             "runs": [[r.run_id, s.to_dict()] for r, s in zip(runs, scenarios)]}
     text = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def read_manifest(path: Path) -> dict:
+    """``sweep.json`` at ``path`` as a dict whose :data:`MANIFEST_FIELDS` have their types; else one
+    :class:`ScenarioError` line (a damaged manifest is never resumed)."""
+    def damaged(why: str) -> ScenarioError:
+        return ScenarioError(f"--out {path.parent}: {MANIFEST} cannot be read ({why}); choose a new folder")
+
+    try:
+        old = json.loads(read_bytes(path).decode("utf-8"))
+    except OSError as e:
+        raise damaged(e.strerror or e) from None
+    except (ValueError, RecursionError) as e:  # not UTF-8, not JSON, nested too deeply, an int of > 4300 digits
+        raise damaged(f"not JSON: {shown(str(e))}") from None
+    if not isinstance(old, dict):
+        raise damaged(f"expected a JSON object, got {type(old).__name__} {shown(old)}")
+    for key, (kind, what) in MANIFEST_FIELDS.items():
+        if key not in old:
+            raise damaged(f"no field {key!r}")
+        if not isinstance(old[key], kind):
+            raise damaged(f"field {key!r} must be {what}, got {shown(old[key])}")
+    return old
 
 
 def _flatten(d, prefix=""):
@@ -112,14 +138,11 @@ class SweepFolder:
         if not mpath.is_file():
             raise ScenarioError(f"--out {out}: exists and is not a sweep folder (no {MANIFEST}); "
                                 "choose a new or empty folder")
-        try:
-            old = json.loads(mpath.read_text())
-            old_fp, old_spec = old["fingerprint"], old["spec"]
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise ScenarioError(f"--out {out}: {MANIFEST} cannot be read ({e}); choose a new folder")
+        old = read_manifest(mpath)
+        old_fp, old_spec = old["fingerprint"], old["spec"]
         version = package_version()
-        if old.get("project_version") != version:
-            raise ScenarioError(f"--out {out}: written by cable-cosim {old.get('project_version')}, "
+        if old["project_version"] != version:
+            raise ScenarioError(f"--out {out}: written by cable-cosim {shown(old['project_version'])}, "
                                 f"this is {version}; results of two versions are not mixed, choose a new --out")
         if old_fp != self.fp:
             a, b = _flatten(old_spec), _flatten(self.spec.to_dict())
@@ -127,7 +150,7 @@ class SweepFolder:
             diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k not in ignore]
             what = (f"differs in {', '.join(diff[:6])}" + (" ..." if len(diff) > 6 else "")) if diff else \
                 "resolves to different runs (the base scenario or the project's defaults changed)"
-            raise ScenarioError(f"--out {out}: holds sweep {old_spec.get('name')!r} from another spec; this spec "
+            raise ScenarioError(f"--out {out}: holds sweep {shown(old_spec.get('name'))} from another spec; this spec "
                                 f"{what}. Resume with the original (copied to {out / SPEC_COPY}) "
                                 "or choose a new --out")
         if (out / SUMMARY).exists():
