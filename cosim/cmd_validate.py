@@ -19,7 +19,8 @@ arguments), one line per check, and a summary line last, to stdout. With --repor
 also writes the report to FILE: JSON if FILE ends in .json, text otherwise (FILE's folder
 must exist and be writable; this is checked before any check runs).
 Exit status: 0 compliant, 1 not compliant, 2 bad usage (missing file, not FMI 2.0 CS, an
-unwritable --report), 130 Ctrl-C, 143 SIGTERM (interrupted: no report file is written).
+unwritable --report, an --input or --reference that is not a regular UTF-8 cross-check CSV,
+--input with no reference), 130 Ctrl-C, 143 SIGTERM (interrupted: no report file is written).
 """
 
 

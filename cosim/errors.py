@@ -1,6 +1,6 @@
 """The project's small exception hierarchy."""
 
-LINE = 1000  # the longest problem line printed; the middle of a longer one is cut out
+LINE = 10_000  # the longest problem line printed; the middle of a longer one is cut out
 
 
 def cut_line(line: str, limit: int = LINE) -> str:

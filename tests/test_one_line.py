@@ -115,6 +115,7 @@ def test_malformed_fmu_content_is_a_problem_in_the_report(first_order, tmp_path,
     report = validate(fmu, only=only, max_steps=1000)  # raised before: ValueError, OverflowError
     messages = [p.line() for p in report.problems]
     assert not [m for m in messages if "raised" in m], messages
+    assert all(len(m) < 1000 for m in messages), "a value quoted whole"
     if expected is None:
         assert not [m for m in messages if m.startswith(tuple(only))], messages
     else:

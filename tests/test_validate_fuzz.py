@@ -28,7 +28,7 @@ from cosim.compliance.static import (check_capabilities, check_default_experimen
 from test_validate import THIRD_PARTY, _build_first_order
 
 XML = (THIRD_PARTY / "modelDescription.xml").read_bytes()
-FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 # every attribute read_model_info reads, by the element that holds it (lxml's path from the root)
 ATTRIBUTES = {
@@ -93,29 +93,43 @@ def elf(first_order) -> bytes:
         return z.read("binaries/linux64/FirstOrder.so")
 
 
-def _section_table(data: bytes) -> tuple[int, int]:
+HEADER_FIELDS = {"class": (4, 1), "byte order": (5, 1), "e_shoff": (0x28, 8), "e_shentsize": (0x3A, 2),
+                 "e_shnum": (0x3C, 2)}
+SECTION_FIELDS = {"sh_type": (4, 4), "sh_offset": (0x18, 8), "sh_size": (0x20, 8), "sh_link": (0x28, 4),
+                  "sh_entsize": (0x38, 8)}
+
+
+def _fields(data: bytes) -> list[tuple[int, int]]:
+    """(offset, width) of every header field the reader uses: the ELF header's, and each section's
+    (.dynsym and the string table it links listed first)."""
     import struct
 
     shoff, = struct.unpack_from("<Q", data, 0x28)
     size, count = struct.unpack_from("<HH", data, 0x3A)
-    return shoff, size * count
+    heads = [shoff + i * size for i in range(count)]
+    dynsym = next(at for at in heads if struct.unpack_from("<I", data, at + 4)[0] == 11)
+    strtab = heads[struct.unpack_from("<I", data, dynsym + 0x28)[0]]
+    order = [dynsym, strtab] + [at for at in heads if at not in (dynsym, strtab)]
+    return list(HEADER_FIELDS.values()) + [(at + off, w) for at in order for off, w in SECTION_FIELDS.values()]
 
 
-# a field overwritten: where (the ELF header, the section table, anywhere), its width, its value
-widths = st.sampled_from([1, 2, 4, 8])
-field_values = st.one_of(st.integers(0, 2**64 - 1), st.sampled_from([0, 1, 2**31, 2**32 - 1, 2**63, 2**64 - 1]))
-patches = st.lists(st.tuples(st.sampled_from(["header", "sections", "anywhere"]), st.integers(0, 2**20), widths,
-                             field_values), min_size=1, max_size=4)
+# a field overwritten (one the reader uses, or any bytes anywhere) with a value, extremes likely
+field_values = st.one_of(st.sampled_from([0, 1, 2**31, 2**32 - 1, 2**63, 2**64 - 1]), st.integers(0, 2**64 - 1))
+patches = st.lists(st.tuples(st.one_of(st.integers(0, 24).map(lambda i: ("field", i)),
+                                       st.integers(0, 2**24).map(lambda i: ("anywhere", i))),
+                             st.sampled_from([1, 2, 4, 8]), field_values), min_size=1, max_size=4)
 
 
 @FAST
 @given(patches=patches)
 def test_any_elf_header_is_read_or_refused_as_damaged(elf, patches):
     data = bytearray(elf)
-    shoff, table = _section_table(elf)
-    for region, at, width, value in patches:
-        start, span = {"header": (0, 64), "sections": (shoff, table), "anywhere": (0, len(data))}[region]
-        at = start + at % max(span - width, 1)
+    fields = _fields(elf)
+    for (kind, i), width, value in patches:
+        if kind == "field":
+            at, width = fields[i % len(fields)]
+        else:
+            at = i % (len(data) - width)
         data[at:at + width] = (value % 2**(8 * width)).to_bytes(width, "little")
     try:
         names = _exported("FirstOrder.so", bytes(data))

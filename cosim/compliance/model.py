@@ -75,6 +75,14 @@ def quoted(text: str) -> str:
     return f'"{text}"' if len(text) <= QUOTE else f'"{text[:QUOTE]}..." ({len(text):,} characters)'
 
 
+def cut_quotes(message: str) -> str:
+    """``message`` with every single-quoted value longer than :data:`QUOTE` cut (fmpy's schema
+    messages quote an attribute's value whole)."""
+    import re
+
+    return re.sub(r"'([^']{%d,})'" % (QUOTE + 1), lambda m: quoted(m.group(1)).replace('"', "'", 2), message)
+
+
 def _float(info: "ModelInfo", element, name: str, check: str):
     """The attribute ``name`` of ``element`` as an xs:double; ``None`` if absent or not one (a problem of ``check``)."""
     text = element.get(name)

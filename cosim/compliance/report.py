@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 
+from ..errors import cut_line
+
 PASSED, FAILED, SKIPPED = "passed", "failed", "skipped"
 
 
@@ -14,6 +16,11 @@ class Problem:
     check: str
     location: str
     message: str
+
+    def __post_init__(self):
+        # what an FMU names (a variable, a zip entry, an attribute's value) may be megabytes long
+        object.__setattr__(self, "location", cut_line(self.location))
+        object.__setattr__(self, "message", cut_line(self.message))
 
     def line(self) -> str:
         return f"{self.check}: {self.location}: {self.message}"

@@ -11,9 +11,8 @@ import os
 import re
 from pathlib import Path
 
-from ..errors import cut_line
 from .elf import ElfError, exported_symbols
-from .model import ModelInfo
+from .model import ModelInfo, cut_quotes, quoted
 from .report import CheckResult, Problem
 
 MD = "modelDescription.xml"
@@ -60,8 +59,7 @@ def check_fmpy(fmu_path: Path) -> CheckResult:
     r = CheckResult("xml.fmpy")
     for message in validate_fmu(str(fmu_path)):
         m = re.search(r"line (\d+)", message)
-        # the schema's message quotes the attribute's value whole, which may be megabytes long
-        r.problems.append(Problem(r.name, where(int(m.group(1)) if m else 0), cut_line(message.strip())))
+        r.problems.append(Problem(r.name, where(int(m.group(1)) if m else 0), cut_quotes(message.strip())))
     return r
 
 
@@ -126,7 +124,7 @@ def check_start_values(info: ModelInfo) -> CheckResult:
             continue
         start = _number(v.start)
         if start is None or math.isnan(start):
-            r.problems.append(Problem(r.name, line, f'variable "{v.name}": start = "{v.start}" is not a number'))
+            r.problems.append(Problem(r.name, line, f'variable "{v.name}": start = {quoted(v.start)} is not a number'))
             continue
         if lo is not None and start < lo:
             r.problems.append(Problem(r.name, line, f'variable "{v.name}": start = {v.start} is below min = {lo:g}'))
