@@ -105,13 +105,26 @@ MALFORMED = {
     "ELF e_shoff = 2^64 - 1": (_elf(lambda b: _put(b, 0x28, 2**64 - 1)), [], None),
     "ELF .dynsym at 2^63": (_elf(_moved(".dynsym", 2**63)), [], None),
     "ELF .dynstr at 2^63": (_elf(_moved(".dynstr", 2**63)), [], None),
+    "zip64 locator spanning 2 disks": (dict(raw=lambda b: _zip64_locator(b, disk=1, disks=2)), [],
+                                       ("fmu.archive", "the zip archive is corrupt (zipfiles that span multiple")),
+    "zip64 locator, disk 7": (dict(raw=lambda b: _zip64_locator(b, disk=7, disks=1)), [],
+                              ("fmu.archive", "the zip archive is corrupt")),
 }
+
+
+def _zip64_locator(b: bytes, disk: int, disks: int) -> bytes:
+    """``b`` with a zip64 end-of-central-directory locator before its end record."""
+    at = b.rfind(b"PK\x05\x06")
+    return b[:at] + struct.pack("<4sLQL", b"PK\x06\x07", disk, 0, disks) + b[at:]
 
 
 @pytest.mark.parametrize("name", list(MALFORMED))
 def test_malformed_fmu_content_is_a_problem_in_the_report(first_order, tmp_path, name):
     edits, only, expected = MALFORMED[name]
-    fmu = _copy(first_order, tmp_path / "FirstOrder.fmu", **edits)
+    raw = edits.get("raw")
+    fmu = _copy(first_order, tmp_path / "FirstOrder.fmu", **{k: f for k, f in edits.items() if k != "raw"})
+    if raw is not None:
+        fmu.write_bytes(raw(fmu.read_bytes()))
     report = validate(fmu, only=only, max_steps=1000)  # raised before: ValueError, OverflowError
     messages = [p.line() for p in report.problems]
     assert not [m for m in messages if "raised" in m], messages
@@ -121,7 +134,7 @@ def test_malformed_fmu_content_is_a_problem_in_the_report(first_order, tmp_path,
     else:
         check, text = expected
         assert any(text in p.message for p in _failed(report).get(check, [])), messages
-        assert len(report.results) == 8, "the static checks all ran"
+        assert len(report.results) == (1 if check == "fmu.archive" else 8), "the static checks all ran"
 
 
 # -- cosim validate: a file the user named that cannot serve is bad usage (exit 2) -------------

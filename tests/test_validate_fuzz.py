@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import math
+import struct
 import zipfile
 from pathlib import Path
 
@@ -102,8 +103,6 @@ SECTION_FIELDS = {"sh_type": (4, 4), "sh_offset": (0x18, 8), "sh_size": (0x20, 8
 def _fields(data: bytes) -> list[tuple[int, int]]:
     """(offset, width) of every header field the reader uses: the ELF header's, and each section's
     (.dynsym and the string table it links listed first)."""
-    import struct
-
     shoff, = struct.unpack_from("<Q", data, 0x28)
     size, count = struct.unpack_from("<HH", data, 0x3A)
     heads = [shoff + i * size for i in range(count)]
@@ -147,7 +146,7 @@ entries = st.lists(st.tuples(names, st.binary(max_size=64),
                              st.sampled_from([zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2,
                                               zipfile.ZIP_LZMA]),
                              st.integers(0, 2**32 - 1)), max_size=4)
-damage = st.one_of(st.none(), st.tuples(st.sampled_from(["flip", "cut"]), st.integers(0, 2**31)))
+damage = st.one_of(st.none(), st.tuples(st.sampled_from(["flip", "cut", "zip64"]), st.integers(0, 2**31)))
 
 
 @pytest.mark.filterwarnings("ignore:Duplicate name")
@@ -168,8 +167,11 @@ def test_any_zip_is_a_report_or_the_one_usage_error(first_order, tmp_path, extra
         at %= len(data)
         if how == "flip":
             data[at] ^= 0xFF
-        else:
+        elif how == "cut":
             del data[at:]
+        else:  # a zip64 locator before the end record: its disk, offset and disk count from ``at``
+            end = data.rfind(b"PK\x05\x06")
+            data[end:end] = struct.pack("<4sLQL", b"PK\x06\x07", at % 3, at, at % 5)
     fmu = tmp_path / "Fuzzed.fmu"
     fmu.write_bytes(bytes(data))
     try:

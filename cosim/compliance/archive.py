@@ -61,7 +61,10 @@ def open_fmu(fmu: Path):
         return ArchiveError(Problem(CHECK, fmu.name, message + "; nothing extracted"))
 
     with open(fmu, "rb") as f:
-        end = zipfile._EndRecData(f)  # the end record as zipfile reads it, zip64 included
+        try:
+            end = zipfile._EndRecData(f)  # the end record as zipfile reads it, zip64 included
+        except (*DAMAGE, OSError, ValueError) as e:  # a zip64 locator that spans disks, ...
+            raise refuse(f"the zip archive is corrupt ({e})") from None
     if end is None:
         raise refuse("the zip archive has no end record (truncated?)")
     entries, directory = end[zipfile._ECD_ENTRIES_TOTAL], end[zipfile._ECD_SIZE]

@@ -185,6 +185,15 @@ def _tail(log: Path) -> str:
     return line if len(line) <= 200 else line[:200] + "..."
 
 
+def _is_zip(fmu: Path) -> bool:
+    """Whether ``fmu`` ends with a zip end record; one that zipfile refuses to read (a zip64 locator
+    spanning disks) is a zip, whose damage ``fmu.archive`` reports."""
+    try:
+        return zipfile.is_zipfile(fmu)
+    except zipfile.BadZipFile:
+        return True
+
+
 def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_TIMEOUT, jobs: int | None = None,
              max_steps: int = 100_000, only=None) -> Report:
     """Check the FMI 2.0 co-simulation FMU ``fmu`` and return the :class:`Report`.
@@ -196,7 +205,7 @@ def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_T
     fmu = Path(fmu)
     if not fmu.is_file():
         raise UsageError(f"{fmu}: no such file")
-    if not zipfile.is_zipfile(fmu):
+    if not _is_zip(fmu):
         raise UsageError(f"{fmu} is not an FMU (not a zip archive)")
     for given in (input_csv, reference_csv):
         if given is not None and not os.path.lexists(given):  # what else it is: _cross_check_table
