@@ -165,6 +165,9 @@ USAGE = {
                                       "--input {inp}: there is no reference to compare the run with"),
     "--input, no reference": (dict(inp=GOOD_INPUT), ["--input", "inp"],
                               "--input {inp}: there is no reference to compare the run with"),
+    "--reference a FIFO": (dict(), ["--reference", "fifo"], "--reference {fifo}: cannot be read (a FIFO"),
+    "--input /dev/zero": (dict(ref=b'"time","y"\n0.0,0.0\n'), ["--reference", "ref", "--input", "/dev/zero"],
+                          "--input /dev/zero: cannot be read (a character device, not a regular file)"),
 }
 
 
@@ -172,6 +175,7 @@ USAGE = {
 def test_a_cross_check_file_that_cannot_serve_is_bad_usage(first_order, tmp_path, capsys, name):
     files, options, says = USAGE[name]
     paths = _files(tmp_path, first_order, **files)
+    os.mkfifo(paths.setdefault("fifo", tmp_path / "fifo.csv"))
     argv = [str(paths.get(o, o)) for o in options]
     assert main(["validate", str(paths["fmu"]), *argv, "--timeout", "20"]) == 2
     captured = capsys.readouterr()

@@ -203,8 +203,8 @@ def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_T
     (``None``: all of them; empty: none). Raises :class:`UsageError` for what cannot be checked at all.
     """
     fmu = Path(fmu)
-    if not fmu.is_file():
-        raise UsageError(f"{fmu}: no such file")
+    if not fmu.is_file():  # a FIFO or a device is never opened (it could block, or never end)
+        raise UsageError(f"{fmu}: not a regular file" if fmu.exists() else f"{fmu}: no such file")
     if not _is_zip(fmu):
         raise UsageError(f"{fmu} is not an FMU (not a zip archive)")
     for given in (input_csv, reference_csv):
