@@ -36,6 +36,9 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
     ------
     ScenarioError
         A bad ``masses``, ``light`` without ``out``, or an ``out`` that cannot be written.
+    CosimError
+        Without ``light``, the FMU cannot carry its Python runtime (the one line names why and
+        ``--light``): no light FMU is returned instead.
     """
     from .output import folder_problem
 
@@ -51,7 +54,9 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
         raise ScenarioError(f"out {out}: {problem}")
     from plant_fmu.build import build_fmu as build
 
-    return build(out, masses, cross_check=cross_check, light=light).resolve()
+    from .fmu_cache import checked_build
+
+    return checked_build(build, out, masses, cross_check=cross_check, light=light).resolve()
 
 
 class Report:

@@ -190,7 +190,7 @@ class RunPlan:
         if needs_fmu(self.scenario.simulation.backend):  # built once, or found in the cache
             from .fmu_cache import ensure_fmu
 
-            fmu = ensure_fmu(self.scenario.n)
+            fmu = ensure_fmu(self.scenario.n, allow_light=True)
         result, extra, m = simulate(self.scenario, self.companion, progress=progress, fmu_path=fmu)
         if self.writer is not None:
             write_run(self.writer, self.scenario, result, extra, m, figures=self.figures)

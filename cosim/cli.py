@@ -174,7 +174,8 @@ last line of stdout.
 The FMU is self-contained: it carries the Python runtime its model needs, so it runs in any
 FMI host on Linux x86-64 (glibc >= 2.35), with no Python installed. --light leaves the
 runtime out (about 3 MB smaller): hosts without Python of their own then need the Python
-this build ran with, at the same paths.
+this build ran with, at the same paths. A build that cannot carry the runtime writes nothing
+and exits 1 with one line naming the cause; it never turns light by itself.
 
 --controller [SCENARIO] builds the controller FMU instead, CableController.fmu (inputs y1..yN,
 output u; it carries numpy too, about 17 MB): the scenario's controller settings, model,
@@ -208,7 +209,9 @@ def cmd_build(args) -> int:
         return _build_controller(args)
     from plant_fmu.build import build_fmu
 
-    path = build_fmu(args.out, masses, light=args.light)
+    from .fmu_cache import checked_build
+
+    path = checked_build(build_fmu, args.out, masses, light=args.light)
     print(path.resolve())
     return 0
 
@@ -226,7 +229,9 @@ def _build_controller(args) -> int:
                                      f"{scenario.source}; leave --masses out with --controller"])
     from controller_fmu.build import build_controller_fmu, start_values
 
-    path = build_controller_fmu(args.out, scenario.n, start_values(scenario), light=args.light)
+    from .fmu_cache import checked_build
+
+    path = checked_build(build_controller_fmu, args.out, scenario.n, start_values(scenario), light=args.light)
     print(path.resolve())
     return 0
 

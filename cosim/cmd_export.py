@@ -75,7 +75,8 @@ def cmd_export(args) -> int:
         return _fail(prog, e.problems)
     from .fmu_cache import ensure_controller_fmu, ensure_fmu
 
-    plant, controller = ensure_fmu(scenario.n), ensure_controller_fmu(scenario.n)
+    plant = ensure_fmu(scenario.n, allow_light=True)
+    controller = ensure_controller_fmu(scenario.n, allow_light=True)
     try:
         stage = writer.open()
         export_system(scenario, stage, plant, controller)

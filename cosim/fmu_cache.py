@@ -1,9 +1,13 @@
 """The plant and controller FMUs, built on demand into a cache keyed by a hash of their sources."""
 from __future__ import annotations
 
+import logging
 import os
+import sys
 import tempfile
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 
 def cache_dir() -> Path:
@@ -25,20 +29,26 @@ def _intact(path: Path) -> bool:
         return False
 
 
-def ensure_fmu(n_masses: int = 3) -> Path:
+def ensure_fmu(n_masses: int = 3, allow_light: bool = False) -> Path:
     """Path of an up-to-date ``CableFmu.fmu`` for ``n_masses``, building it if missing or stale.
 
     The file name carries a hash of the plant sources, the launcher and the pythonfmu
     version, so an FMU older than the sources is never used; a damaged one is rebuilt. Concurrent callers (sweep
-    workers) may both build; each renames its own complete file into place.
+    workers) may both build; each renames its own complete file into place. The FMU is the
+    self-contained one; when it cannot be built, :class:`~cosim.errors.CosimError` (one line:
+    the cause and ``--light``), or with ``allow_light`` (``cosim run``, ``sweep``, ``export``) the
+    light FMU, with one warning line saying what the run loses.
     """
     from plant_fmu.build import build_fmu, source_digest
 
-    target = cache_dir() / f"CableFmu-n{n_masses}-{source_digest(n_masses)}.fmu"
-    return _cached(target, lambda folder: build_fmu(folder, n_masses, cross_check=False))
+    def cached(light: bool) -> Path:
+        target = cache_dir() / f"CableFmu-n{n_masses}{LIGHT[light]}-{source_digest(n_masses, light)}.fmu"
+        return _cached(target, lambda folder: build_fmu(folder, n_masses, cross_check=False, light=light))
+
+    return _self_contained(cached, allow_light)
 
 
-def ensure_controller_fmu(n_masses: int = 3, start: dict | None = None) -> Path:
+def ensure_controller_fmu(n_masses: int = 3, start: dict | None = None, allow_light: bool = False) -> Path:
     """Path of an up-to-date ``CableController.fmu`` for ``n_masses`` and the parameters' ``start`` values.
 
     ``start`` is :func:`controller_fmu.build.start_values` of a scenario (the paper's when None).
@@ -47,8 +57,54 @@ def ensure_controller_fmu(n_masses: int = 3, start: dict | None = None) -> Path:
     """
     from controller_fmu.build import build_controller_fmu, source_digest
 
-    target = cache_dir() / f"CableController-n{n_masses}-{source_digest(n_masses, start)}.fmu"
-    return _cached(target, lambda folder: build_controller_fmu(folder, n_masses, start))
+    def cached(light: bool) -> Path:
+        target = cache_dir() / f"CableController-n{n_masses}{LIGHT[light]}-{source_digest(n_masses, start, light)}.fmu"
+        return _cached(target, lambda folder: build_controller_fmu(folder, n_masses, start, light=light))
+
+    return _self_contained(cached, allow_light)
+
+
+# a light FMU's cache entries are a kind of their own (kept and pruned apart)
+LIGHT = {False: "", True: "-light"}
+
+
+def checked_build(build, *args, **kwargs) -> Path:
+    """``build(*args, **kwargs)`` (a plant or controller FMU build); a default build that cannot be
+    self-contained raises :class:`~cosim.errors.CosimError` with its one line (exit 1 in the CLI)."""
+    from plant_fmu.build import NotSelfContained
+
+    from .errors import CosimError
+
+    try:
+        return build(*args, **kwargs)
+    except NotSelfContained as e:
+        raise CosimError(str(e)) from None
+
+
+def _self_contained(cached, allow_light: bool) -> Path:
+    """``cached(False)``, the self-contained FMU; else, with ``allow_light``, ``cached(True)`` and one warning."""
+    from plant_fmu.build import NotSelfContained
+
+    if not allow_light:
+        return checked_build(cached, False)
+    try:
+        return cached(False)
+    except NotSelfContained as e:
+        log.warning("%s: this run uses the light FMU, which runs only where this Python (%s) is installed; "
+                    "hosts and machines without it cannot load that FMU", e.cause, sys.executable)
+        return cached(True)
+
+
+def fmu_kind(path) -> str:
+    """What metrics.json records of the plant FMU a run stepped: ``"self-contained"``, ``"light"``,
+    or ``"none"`` (no FMU: the ``inprocess`` backend steps the model's Python directly)."""
+    import zipfile
+
+    if path is None:
+        return "none"
+    with zipfile.ZipFile(path) as z:
+        text = z.read("modelDescription.xml").decode()
+    return "light" if 'needsExecutionTool="true"' in text else "self-contained"
 
 
 KEEP = 4  # cache entries kept per FMU and N: the most recently used

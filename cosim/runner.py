@@ -48,11 +48,14 @@ def simulate(scenario, companion=None, progress: bool = False, fmu_path: str | P
     """
     from plant_fmu.build import package_version
 
+    from .fmu_cache import fmu_kind
+
     result = run_scenario(scenario, progress=progress, fmu_path=fmu_path)
     extra = run_scenario(companion, fmu_path=fmu_path) if companion is not None else None
     m = metrics(result)
     m["scenario_source"] = scenario.source
     m["version"] = package_version()
+    m["fmu"] = fmu_kind(fmu_path)
     if extra is not None:
         m["open_loop_companion"] = {k: v for k, v in metrics(extra).items()
                                     if k in ("residual_oscillation_after_8s", "peak_abs_u", "steps")}

@@ -241,8 +241,8 @@ def run_system(scenario, progress: bool = False, plant_fmu: str | Path | None = 
         raise ScenarioError([f"backend {BACKEND}: {p}" for p in problems])
     from . import fmu_cache
 
-    plant_fmu = plant_fmu or fmu_cache.ensure_fmu(scenario.n)
-    controller_fmu = controller_fmu or fmu_cache.ensure_controller_fmu(scenario.n)
+    plant_fmu = plant_fmu or fmu_cache.ensure_fmu(scenario.n, allow_light=True)
+    controller_fmu = controller_fmu or fmu_cache.ensure_controller_fmu(scenario.n, allow_light=True)
     with tempfile.TemporaryDirectory(prefix="cable-system-") as tmp:
         paths = export_system(scenario, tmp, plant_fmu, controller_fmu)
         engine = LibcosimSystem(paths[source], scenario.simulation.step)

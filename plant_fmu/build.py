@@ -23,6 +23,7 @@ import re
 import shutil
 import sys
 import tempfile
+import time
 import uuid
 import zipfile
 from contextlib import contextmanager
@@ -76,6 +77,18 @@ def package_version() -> str:
     return m.group(1) if m else "0+unknown"
 
 
+class NotSelfContained(RuntimeError):
+    """A default (not ``light``) build cannot carry the Python runtime: no FMU is written.
+
+    The message is one line: the cause, and the way out (``--light``).
+    """
+
+    def __init__(self, cause: str):
+        self.cause = cause
+        super().__init__(f"the FMU cannot carry its Python runtime: {cause}; build with --light for an FMU "
+                         f"that needs this Python installed (hosts without Python cannot load it)")
+
+
 def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool = True,
               light: bool = False) -> Path:
     """Build ``CableFmu.fmu`` for ``n_masses`` masses into ``out_dir`` and return its path.
@@ -83,7 +96,8 @@ def build_fmu(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool =
     By default the FMU is self-contained: it carries the Python runtime its model needs
     (:mod:`plant_fmu.runtime_bundle`) and says ``needsExecutionTool="false"``. With
     ``light`` it relies on the installed Python it was built with, in hosts without one,
-    and says ``needsExecutionTool="true"``.
+    and says ``needsExecutionTool="true"``. A default build that cannot carry the runtime
+    raises :class:`NotSelfContained` and writes nothing: it never turns light silently.
 
     The FMU is written to a temporary name and renamed, so that a reader never
     sees a half-written file. With ``cross_check``, the FMI cross-check files
@@ -152,7 +166,9 @@ def finish_fmu(raw: Path, out_dir: Path, model_name: str, sources: str, light: b
     ``complete(xml, sources) -> xml`` completes the modelDescription; the launcher and the
     runtime (with the third-party ``packages`` the model may import) go in, and, if
     ``documented``, the documentation page. The FMU is written to a temporary name and renamed,
-    so that a reader never sees a half-written file.
+    so that a reader never sees a half-written file. Unless ``light``, the FMU is
+    self-contained, with only the platform it is self-contained on (``binaries/linux64``), or
+    :class:`NotSelfContained` is raised.
     """
     final = Path(raw).parent / f".{model_name}.final.fmu"
     _rewrite(Path(raw), final, sources, light, model_name, complete, packages, documented)
@@ -171,17 +187,15 @@ def _rewrite(raw: Path, dest: Path, sources: str, light: bool, model_name: str, 
         md = complete(zin.read("modelDescription.xml"), sources)
         entries = {i.filename: zin.read(i.filename) for i in zin.infolist() if not i.is_dir()}
     entries["modelDescription.xml"] = md
-    launcher.install(entries, model_name, light=light, packages=packages)
-    if not light and not launcher.is_self_contained(entries):
-        # the runtime could not be bundled (install said why): the FMU needs an installed Python,
-        # and gets the GUID of that modelDescription, in its record too
-        root = ET.fromstring(entries["modelDescription.xml"])
-        root.find("CoSimulation").set("needsExecutionTool", "true")
-        old, new = root.get("guid"), content_guid(root, sources)
-        root.set("guid", new)
-        entries["modelDescription.xml"] = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
-        record = f"resources/{launcher.RECORD_FILE}"
-        entries[record] = entries[record].replace(f"guid={old}\n".encode(), f"guid={new}\n".encode())
+    problem = launcher.install(entries, model_name, light=light, packages=packages)
+    if not light and (problem or not launcher.is_self_contained(entries)):
+        raise NotSelfContained(problem or "the launcher did not add the runtime")
+    if problem and f"{launcher.PLATFORM_DIR}/{launcher.INNER_LIBRARY}" not in entries:
+        log.warning("%s: the FMU keeps pythonfmu's plain binary, which loads only in Python hosts "
+                    "(fmpy, libcosimpy), not in C hosts", problem)
+    if not light:  # only the platform it is self-contained on: pythonfmu's win64 binary needs a Python
+        entries = {name: data for name, data in entries.items()
+                   if not name.startswith("binaries/") or name.startswith(launcher.PLATFORM_DIR + "/")}
     # documentation/index.html and model.png, from the final modelDescription
     if documented:
         entries.update(docs_page.documentation(entries["modelDescription.xml"], launcher.host_requirements(entries)))
@@ -254,9 +268,23 @@ def complete_model_description(xml: bytes, sources: str = "", units: dict | None
         known = [str(index[name]) for name in initial_dependencies(sv.get("name"))]
         ET.SubElement(initial, "Unknown", index=str(index[sv.get("name")]), dependencies=" ".join(known),
                       dependenciesKind=" ".join(["dependent"] * len(known)))
+    _generation_time(root)
     ET.indent(root)
     root.set("guid", content_guid(root, sources))
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _generation_time(root: ET.Element) -> None:
+    """``generationDateAndTime`` from ``$SOURCE_DATE_EPOCH`` (reproducible builds), else none.
+
+    pythonfmu writes the build's clock time, so that two builds of the same sources differed;
+    the attribute is optional (FMI 2.0, section 2.2.1).
+    """
+    stamp = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if stamp.isdigit():
+        root.set("generationDateAndTime", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(int(stamp))))
+    else:
+        root.attrib.pop("generationDateAndTime", None)
 
 
 def content_guid(root: ET.Element, sources: str) -> str:

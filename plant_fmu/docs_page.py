@@ -19,7 +19,7 @@ README_SECTIONS = ("Equations", "What the FMU computes")
 # the default only: build.py passes launcher.host_requirements(), which states the floor
 # measured on the FMU's own binaries (runtime_bundle.host_floor: their GLIBC_/GLIBCXX_ versions)
 HOST_REQUIREMENTS = ("Linux x86-64 with glibc >= 2.35 and libstdc++ from GCC >= 12: Ubuntu 22.04, Debian 12 "
-                     "and newer; Windows 64-bit with pythonfmu's binary and an installed Python")
+                     "and newer")
 
 # how the Python model runs in a host without Python: self-contained (needsExecutionTool="false")
 # or light (needsExecutionTool="true")

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import functools
 import importlib.machinery
-import py_compile
 import re
 import shutil
 import struct
@@ -42,7 +41,7 @@ from pathlib import Path
 
 __all__ = ["BundleError", "Runtime", "add_runtime", "package_dir", "import_closure", "check_bundle", "shared_libpython",
            "runtime_layout", "needed_libraries", "needed_versions", "host_floor", "describe_floor",
-           "unshippable_extensions", "PLATFORM_DIR"]
+           "unshippable_extensions", "compile_sources", "PLATFORM_DIR"]
 
 PLATFORM_DIR = "binaries/linux64"
 # libraries of glibc itself: an extension module that needs only these runs wherever libpython runs
@@ -327,17 +326,43 @@ def _encoding_extensions() -> dict[str, Path]:
     return {n: dynload / f"{n}{suffix}" for n in names if (dynload / f"{n}{suffix}").is_file()}
 
 
-def _pyc(name: str, source: Path, tmp: Path) -> tuple[str, bytes]:
-    """The zip path and contents of ``source`` compiled: an unchecked hash-based .pyc (PEP 552).
+def _pyc_name(name: str, source: Path) -> str:
+    """The zip path of the stdlib module ``name`` (from ``source``) compiled: ``json/__init__.pyc``."""
+    return name.replace(".", "/") + ("/__init__" if source.name == "__init__.py" else "") + ".pyc"
 
-    Its bytes depend on the source only, not on a time stamp, so the same standard
-    library gives the same FMU. Docstrings and asserts are kept (optimisation level 0).
-    """
-    rel = name.replace(".", "/") + ("/__init__" if source.name == "__init__.py" else "") + ".py"
-    out = tmp / "pyc" / (rel + "c")
-    py_compile.compile(str(source), cfile=str(out), dfile=rel, doraise=True, optimize=0,
+
+# Run as `python -S -s -c COMPILER` with a JSON list of [source, cfile, dfile] on stdin
+COMPILER = r'''
+import json, py_compile, sys
+for source, cfile, dfile in json.load(sys.stdin):
+    py_compile.compile(source, cfile=cfile, dfile=dfile, doraise=True, optimize=0,
                        invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH)
-    return rel + "c", out.read_bytes()
+'''
+
+
+def compile_sources(jobs: dict[str, Path], tmp: Path) -> dict[str, bytes]:
+    """``jobs`` (the .pyc's path in the FMU -> source) compiled: unchecked hash-based .pyc files (PEP 552).
+
+    Their bytes depend on the sources only, so that two builds give the same FMU (issue 20):
+    no time stamp, and a fresh child interpreter with ``PYTHONHASHSEED=0`` that has imported
+    nothing else. In the building process they would not: marshal writes a frozenset
+    constant in its iteration order, which depends on the hash seed, and marks an object
+    referenced more than once (``FLAG_REF``) by its reference count, which depends on what that
+    process holds. Docstrings and asserts are kept (optimisation level 0).
+    """
+    import json
+
+    out_dir = tmp / "pyc"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table = [[str(source), str(out_dir / rel), rel[:-1]] for rel, source in sorted(jobs.items())]
+    try:
+        run = subprocess.run([sys.executable, "-S", "-s", "-c", COMPILER], input=json.dumps(table), text=True,
+                             capture_output=True, env={"PYTHONHASHSEED": "0"}, cwd=tmp, timeout=600)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        raise BundleError(f"compiling the FMU's modules in a child Python failed: {e}") from None
+    if run.returncode != 0:
+        raise BundleError(f"compiling the FMU's modules failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}")
+    return {rel: (out_dir / rel).read_bytes() for rel in sorted(jobs)}
 
 
 def _stored_zip(files: dict[str, bytes]) -> bytes:
@@ -405,7 +430,7 @@ def add_runtime(entries: dict[str, bytes], packages: tuple[str, ...] = ()) -> Ru
         pure.update(_all_encodings())
         ext.update(_encoding_extensions())
         # the stdlib, compiled
-        added[layout["stdlib"]] = _stored_zip(dict(_pyc(name, path, tmp) for name, path in pure.items()))
+        added[layout["stdlib"]] = _stored_zip(compile_sources({_pyc_name(n, p): p for n, p in pure.items()}, tmp))
         # extension modules that need glibc only (and libpython itself), stripped
         allowed = GLIBC_LIBRARIES | {soname}
         shipped, left_out = [], []
@@ -458,6 +483,7 @@ def _package_files(package: str, allowed: frozenset[str], tmp: Path, closure: di
     libs = root.parent / f"{package}.libs"
     used = {name.split(".")[1] for name in closure if name.startswith(package + ".")}
     out: dict[str, bytes] = {}
+    sources: dict[str, Path] = {}
     vendored = {p.name: p for p in sorted(libs.iterdir())} if libs.is_dir() else {}
     for path in sorted(root.rglob("*")):
         rel = path.relative_to(root.parent)
@@ -465,14 +491,10 @@ def _package_files(package: str, allowed: frozenset[str], tmp: Path, closure: di
                                                                                 and rel.parts[1] not in used):
             continue
         if path.suffix == ".py":
-            name = ".".join(rel.with_suffix("").parts)
-            name = name[: -len(".__init__")] if name.endswith(".__init__") else name
-            compiled = tmp / "pkg" / rel.with_suffix(".pyc")
-            py_compile.compile(str(path), cfile=str(compiled), dfile=rel.as_posix(), doraise=True, optimize=0,
-                               invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH)
-            out[rel.with_suffix(".pyc").as_posix()] = compiled.read_bytes()
+            sources[rel.with_suffix(".pyc").as_posix()] = path
         elif path.suffix == ".so" and ".".join([*rel.parts[:-1], path.name.split(".")[0]]) in closure:
             out[rel.as_posix()] = path.read_bytes()
+    out.update(compile_sources(sources, tmp / "pkg"))
     # the vendored libraries the shipped modules need, and what those need beyond glibc and the C++ runtime
     base = allowed | CXX_RUNTIME
     queue = sorted({lib for rel in out if rel.endswith(".so") for lib in needed_libraries(root.parent / rel)})

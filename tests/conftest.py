@@ -20,6 +20,14 @@ def fmu3_light(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def ctrl_fmu(tmp_path_factory):
+    """The 3-mass controller FMU of `cosim build --controller`, paper defaults."""
+    from controller_fmu.build import build_controller_fmu
+
+    return build_controller_fmu(tmp_path_factory.mktemp("controller_fmu"), 3)
+
+
+@pytest.fixture(scope="session")
 def fmu5(tmp_path_factory):
     return build_fmu(tmp_path_factory.mktemp("fmu5"), 5, cross_check=False)
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import Harness
-from controller_fmu.build import MODEL_NAME, build_controller_fmu, start_values
+from controller_fmu.build import MODEL_NAME, start_values
 from controller_fmu.parameters import PARAMETERS
 from fmu_hosts import BARE_ENV, extract, host, statuses, trajectory  # noqa: F401 (fixture)
 from plant_fmu import launcher
@@ -26,12 +26,6 @@ from plant_fmu import launcher
 FMI_ERROR = 3
 ROOT = Path(__file__).resolve().parents[1]
 STEPS_SHORT = 2000  # 2 s: the start, and the first move from t = 1 s
-
-
-@pytest.fixture(scope="session")
-def ctrl_fmu(tmp_path_factory):
-    """The 3-mass controller FMU of `cosim build --controller`, paper defaults."""
-    return build_controller_fmu(tmp_path_factory.mktemp("controller_fmu"), 3)
 
 
 @pytest.fixture(scope="session")
@@ -432,7 +426,7 @@ def test_controller_imports_no_scipy():
                     reason="the self-contained FMU is built on Linux with a C compiler")
 def test_runs_in_a_c_host_without_python_and_exits_cleanly(host, ctrl_fmu, ctrl_dir, harness):
     from fmpy import read_model_description
-    from test_self_contained import _namespace_error, python_installations
+    from hidden_python import _namespace_error, python_installations
 
     reason = _namespace_error()
     if reason:

@@ -139,7 +139,7 @@ def test_launcher_exports_every_fmi2_function(fmu_dir):
         assert hasattr(ours, "fmi2" + name), name
 
 
-def test_no_compiler_keeps_plain_binary_with_one_line(monkeypatch, caplog, md):
+def test_no_compiler_keeps_plain_binary_and_says_why(monkeypatch, caplog, md):
     monkeypatch.setattr(launcher, "find_compiler", lambda: None)
     entries = {f"binaries/linux64/{MODEL_NAME}.so": b"plain pythonfmu binary",
                "modelDescription.xml": f'<fmiModelDescription guid="{md.guid}"/>'.encode()}
@@ -148,9 +148,9 @@ def test_no_compiler_keeps_plain_binary_with_one_line(monkeypatch, caplog, md):
     assert entries[f"binaries/linux64/{MODEL_NAME}.so"] == b"plain pythonfmu binary"
     assert f"binaries/linux64/{launcher.INNER_LIBRARY}" not in entries
     assert f"guid={md.guid}" in entries[f"resources/{launcher.RECORD_FILE}"].decode()
-    assert "C compiler" in message and "plain" in message
-    warnings = [r for r in caplog.records if r.levelname == "WARNING"]
-    assert [r.getMessage() for r in warnings] == [message]
+    assert "C compiler" in message
+    # the caller decides: a --light build warns once (plant_fmu.build), a default one fails
+    assert caplog.records == []
 
 
 def test_cc_that_does_not_exist_is_reported(monkeypatch):

@@ -6,8 +6,6 @@ mount namespace where every Python installation of this machine is hidden.
 """
 from __future__ import annotations
 
-import glob
-import os
 import re
 import shutil
 import subprocess
@@ -20,10 +18,11 @@ import numpy as np
 import pytest
 
 from plant_fmu import launcher, runtime_bundle
-from plant_fmu.build import MODEL_NAME, build_fmu
+from plant_fmu.build import MODEL_NAME, NotSelfContained, build_fmu
 from fmu_hosts import BARE_ENV, H, N_MASSES, STEPS, extract, log_lines, run_host, statuses, trajectory
 from fmu_hosts import fmpy_reference, fmu, fmu_dir, host, md, vr  # noqa: F401 (fixtures)
 from test_launcher import _record
+from hidden_python import _namespace_error, run_without_python
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or launcher.find_compiler() is None,
@@ -198,31 +197,32 @@ def test_model_that_needs_numpy_is_refused_by_name(numpy_slave_entries):
     assert entries == numpy_slave_entries  # nothing half-added
 
 
-def test_unbundlable_model_falls_back_to_light_with_one_warning(numpy_slave_entries, caplog):
+def test_unbundlable_model_keeps_the_light_launcher_and_install_says_why(numpy_slave_entries, caplog):
     entries = dict(numpy_slave_entries)
     with caplog.at_level("WARNING", logger="plant_fmu.launcher"):
         message = launcher.install(entries, "NeedsNumpy")
-    assert "numpy" in message and "--light" in message
-    assert [r.getMessage() for r in caplog.records if r.levelname == "WARNING"] == [message]
+    assert "numpy" in message and "\n" not in message
+    assert caplog.records == []  # the caller decides: a default build refuses (tests/test_never_light.py)
     assert not launcher.is_self_contained(entries)
     assert f"binaries/linux64/{launcher.INNER_LIBRARY}" in entries  # the launcher is still there
 
 
-def test_a_build_whose_bundle_fails_is_light_and_has_a_guid_of_its_own(fmu3, tmp_path, monkeypatch):
+def test_a_build_whose_bundle_fails_raises_and_writes_nothing(tmp_path, monkeypatch):
     def refuse(entries):
         raise runtime_bundle.BundleError("no runtime today")
 
     monkeypatch.setattr(runtime_bundle, "add_runtime", refuse)
-    fallback = build_fmu(tmp_path, 3, cross_check=False)
-    text = _md_text(fallback)
-    guid = re.search(r'guid="([^"]+)"', text).group(1)
-    assert 'needsExecutionTool="true"' in text
-    # another modelDescription, so another GUID than the self-contained build's
-    assert guid != re.search(r'guid="([^"]+)"', _md_text(fmu3)).group(1)
-    with zipfile.ZipFile(fallback) as z:
-        record = z.read(f"resources/{launcher.RECORD_FILE}").decode()
-    # the record names the same GUID, which the launcher checks at fmi2Instantiate
-    assert f"\nguid={guid}\n" in record and "runtime=bundled" not in record
+    with pytest.raises(NotSelfContained, match=r"no runtime today; build with --light"):
+        build_fmu(tmp_path, 3)
+    assert list(tmp_path.iterdir()) == []  # neither a light FMU nor cross-check files
+
+
+def test_light_fmu_keeps_the_win64_binary_the_default_only_linux64(fmu3, fmu3_light):
+    def platforms(fmu):
+        return {n.split("/")[1] for n in _names(fmu) if n.startswith("binaries/")}
+
+    assert platforms(fmu3) == {"linux64"}
+    assert platforms(fmu3_light) == {"linux64", "win64"}
 
 
 # -- bundled files missing -----------------------------------------------------------------------
@@ -246,89 +246,14 @@ def test_missing_bundled_file_gives_one_clear_message(host, fmu_dir, md, vr, tmp
 
 # -- on a machine without Python -----------------------------------------------------------------
 
-def _interpreters() -> list[str]:
-    """Every Python interpreter on the PATH, the C host's and the tests' (and the one running them)."""
-    found = {sys.executable}
-    for folder in BARE_ENV["PATH"].split(":") + os.environ.get("PATH", "").split(":"):
-        if folder and Path(folder).is_dir():
-            found |= {str(p) for p in Path(folder).iterdir() if re.fullmatch(r"python[0-9.]*", p.name)}
-    return sorted(found)
-
-
-PROBE = ("import sys, sysconfig, site; print(sys.prefix); print(sys.base_prefix); "
-         "print('\\n'.join(sysconfig.get_paths()[k] for k in ('stdlib', 'platstdlib', 'purelib', 'platlib'))); "
-         "print('\\n'.join(site.getsitepackages())); print(sysconfig.get_config_var('LIBDIR') or '')")
-SYSTEM_DIRS = {"/", "/usr", "/usr/local", "/usr/lib", "/usr/lib64", "/lib", "/lib64", "/usr/local/lib",
-               "/usr/lib/x86_64-linux-gnu", "/lib/x86_64-linux-gnu"}
-
-
-def python_installations() -> tuple[list[str], list[str]]:
-    """Folders and libpython files of every Python on this machine: what the namespace hides.
-
-    Folders: each interpreter's prefixes, standard library and site-packages (not system
-    folders such as /usr, whose Python parts are listed instead), any virtual environment,
-    Debian's python3* library folders. Files: every libpython in those interpreters'
-    LIBDIR, in ``ldconfig -p`` and in the system library folders.
-    """
-    folders, libdirs = set(), set()
-    for exe in _interpreters():
-        try:
-            out = subprocess.run([exe, "-c", PROBE], capture_output=True, text=True, timeout=30)
-        except (OSError, subprocess.TimeoutExpired):
-            continue
-        if out.returncode != 0:
-            continue
-        *paths, libdir = out.stdout.splitlines()
-        folders |= {p for p in paths if p}
-        libdirs.add(libdir)
-    folders |= {sys.prefix, sys.base_prefix, os.environ.get("VIRTUAL_ENV", "")}
-    folders |= set(glob.glob("/usr/lib/python3*") + glob.glob("/usr/local/lib/python3*"))
-    folders = {str(Path(f).resolve()) for f in folders if f and Path(f).is_dir()} - SYSTEM_DIRS
-    # the outermost folders only: a mount over a folder hides what is below it
-    folders = {f for f in folders if not any(f != g and f.startswith(g + "/") for g in folders)}
-    files = set()
-    ldconfig = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True).stdout
-    files |= set(re.findall(r"=> (\S*libpython\S*)", ldconfig))
-    for folder in libdirs | {"/usr/lib", "/usr/local/lib", "/usr/lib/x86_64-linux-gnu", "/lib/x86_64-linux-gnu"}:
-        files |= set(glob.glob(f"{folder}/libpython*"))
-    files = {str(Path(f).resolve()) for f in files if Path(f).exists()}
-    files = {f for f in files if not any(f.startswith(g + "/") for g in folders)}
-    return sorted(folders), sorted(files)
-
-
-def _namespace_error() -> str | None:
-    if os.geteuid() != 0:
-        return "hiding Python needs root (a mount namespace with tmpfs mounts)"
-    if shutil.which("unshare") is None:
-        return "unshare (util-linux) is not installed"
-    probe = subprocess.run(["unshare", "-m", "sh", "-c", "mount -t tmpfs none /mnt"], capture_output=True, text=True)
-    if probe.returncode != 0:
-        return f"mount namespaces are not allowed here: {probe.stderr.strip()}"
-    return None
-
-
 def test_runs_in_a_c_host_on_a_machine_without_python(host, fmu_dir, md, vr, fmpy_reference):
     reason = _namespace_error()
     if reason:
         pytest.skip(reason)
-    folders, files = python_installations()
-    assert folders and files  # this machine has Python: the test hides something
-    interpreters = _interpreters()
-    script = ["set -e"]
-    script += [f"mount --bind /dev/null '{f}'" for f in files]
-    script += [f"mount -t tmpfs none '{d}'" for d in folders]
-    script += ["set +e"]
-    # sanity: no interpreter of this machine imports encodings in the namespace
-    script += [f"'{exe}' -c 'import encodings' >/dev/null 2>&1; echo \"encodings {exe} $?\"" for exe in interpreters]
-    script += ["python3 -c 'import encodings' >/dev/null 2>&1; echo \"encodings python3 $?\""]
     vr_y = ",".join(str(vr[f"y{i + 1}"]) for i in range(N_MASSES))
-    script += [f"exec env -i PATH='{BARE_ENV['PATH']}' '{host}' '{fmu_dir}' {MODEL_NAME} '{md.guid}' {vr['u']} "
-               f"{vr_y} run {STEPS}"]
-    run = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c", "\n".join(script)],
-                         capture_output=True, text=True, timeout=300)
+    run, sanity = run_without_python([str(host), str(fmu_dir), MODEL_NAME, md.guid, str(vr["u"]), vr_y, "run",
+                                      str(STEPS)])
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
-    sanity = re.findall(r"^encodings (\S+) (\d+)$", run.stdout, re.M)
-    assert len(sanity) == len(interpreters) + 1
     assert all(rc != "0" for _, rc in sanity), sanity
     rows = trajectory(run.stdout)
     assert rows.shape == (STEPS, 1 + N_MASSES)

@@ -77,7 +77,7 @@ def in_namespace_without_python(command: list[str]) -> subprocess.CompletedProce
     As tests/test_self_contained.py does; prints ``encodings RC`` first (the sanity check: no
     interpreter imports anything there).
     """
-    from test_self_contained import _namespace_error, python_installations
+    from hidden_python import _namespace_error, python_installations
 
     reason = _namespace_error()
     if reason:

@@ -124,7 +124,7 @@ def _fmus(scenarios) -> dict:
     out = {}
     for s in scenarios:
         if needs_fmu(s.simulation.backend) and s.n not in out:
-            out[s.n] = str(ensure_fmu(s.n))
+            out[s.n] = str(ensure_fmu(s.n, allow_light=True))
     return out
 
 

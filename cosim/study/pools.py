@@ -84,7 +84,7 @@ def _fmu_for(task: Task, blob: tuple | None) -> str | None:
             tmp.write_bytes(data)
             os.replace(tmp, target)
         return str(target)
-    return str(ensure_fmu(task.scenario.n))
+    return str(ensure_fmu(task.scenario.n, allow_light=True))
 
 
 def _init_worker(parent_pid: int):

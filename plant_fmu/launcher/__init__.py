@@ -7,8 +7,8 @@ the FMU's ``binaries/linux64/<modelIdentifier>.so``, ships pythonfmu's wrapper b
 it as ``binaries/linux64/libpythonfmu-export.so``, and records in
 ``resources/python_runtime.txt`` which Python the FMU needs (see ``README.md``): by
 default the one the FMU carries (:mod:`plant_fmu.runtime_bundle`), with ``light`` the
-installed one it was built with. Without a C compiler the FMU keeps pythonfmu's plain
-binary.
+installed one it was built with. Without a C compiler a light FMU keeps pythonfmu's plain
+binary; a default build that cannot be self-contained fails (:func:`plant_fmu.build.finish_fmu`).
 """
 from __future__ import annotations
 
@@ -96,8 +96,18 @@ def compile_launcher(cc: list[str], out: Path) -> None:
 def python_include_flags() -> list[str]:
     """``-I`` for the build Python's headers, which give runtime.c the layout of ``PyConfig``
     (it calls no Python function directly); empty if the headers are not installed."""
-    include = sysconfig.get_paths()["include"]
+    include = _include_dir()
     return ["-I", include] if (Path(include) / "Python.h").is_file() else []
+
+
+def _include_dir() -> str:
+    """The base installation's header folder (a venv's own paths may name the venv, issue 20)."""
+    return sysconfig.get_config_var("INCLUDEPY") or sysconfig.get_paths(vars=_BASE)["include"]
+
+
+# sysconfig's variables of the base installation, whatever environment (venv, --user, --target) runs
+_BASE = {"base": sys.base_prefix, "platbase": sys.base_exec_prefix,
+         "installed_base": sys.base_prefix, "installed_platbase": sys.base_exec_prefix}
 
 
 def _libpython() -> str:
@@ -135,7 +145,7 @@ def runtime_record(model_identifier: str, guid: str) -> str:
         f"python_version={platform.python_version()}",
         f"libpython={_libpython()}",
         f"home={sys.base_prefix}",
-        f"stdlib={sysconfig.get_paths()['stdlib']}",
+        f"stdlib={sysconfig.get_paths(vars=_BASE)['stdlib']}",
         *(f"path={p}" for p in _module_path()),
         f"built_with={sys.executable}",
     ]
@@ -161,7 +171,8 @@ def bundled_record(model_identifier: str, guid: str, runtime, requires: str) -> 
         f"path={runtime.dynload}",
         *([f"path={runtime.site}"] if runtime.site else []),
         f"requires={requires}",
-        f"built_with={sys.executable}",
+        # the base installation, not the environment (venv, --user, --target): built anywhere, the same FMU
+        f"built_with=Python {platform.python_version()} at {sys.base_prefix}",
     ]
     return "\n".join(lines) + "\n"
 
@@ -180,9 +191,9 @@ def _record_of(entries: dict) -> dict[str, str]:
 def host_requirements(entries: dict) -> str:
     """What a machine needs to run the FMU about to be written (plain text, for its documentation)."""
     record = _record_of(entries)
+    if record.get("runtime") == "bundled":  # the only platform it carries (plant_fmu.build.finish_fmu)
+        return f"Linux x86-64 with {record.get('requires', '')}; no Python needed."
     windows = "Windows 64-bit: pythonfmu's own binary, which needs an installed Python that imports the model."
-    if record.get("runtime") == "bundled":
-        return f"Linux x86-64 with {record.get('requires', '')}; no Python needed. {windows}"
     if f"{PLATFORM_DIR}/{INNER_LIBRARY}" in entries:
         return (f"Linux x86-64, in a Python host, or with the Python the FMU was built with "
                 f"({record.get('python_version', '?')}, {record.get('libpython', '?')}) installed at the "
@@ -205,33 +216,33 @@ def install(entries: dict, model_identifier: str, light: bool = False, packages:
     numpy); with ``light`` it relies on the installed Python it was built with. Either way
     ``resources/python_runtime.txt`` records which Python a host without one gets.
 
-    When that cannot be done, the FMU falls back, and the reason is logged as one
-    warning line and returned: without the bundle (e.g. no shared libpython, a model
-    that needs numpy) to the light launcher; without a launcher (no C compiler, not
-    Linux x86-64, compile error) to pythonfmu's binary. Returns ``None`` when the FMU got
-    what was asked for.
+    Returns ``None`` when the FMU got what was asked for, else why not, in one line (nothing
+    is logged: the caller decides, :func:`plant_fmu.build.finish_fmu` refuses a default build
+    that is not self-contained). Then ``entries`` hold the light launcher (the bundle failed:
+    no shared libpython, a model that needs an unshippable module) or pythonfmu's plain binary
+    (no launcher: no C compiler, not Linux x86-64, a compile error).
     """
     binary = f"{PLATFORM_DIR}/{model_identifier}.so"
     guid = _guid(entries)
     entries[f"resources/{RECORD_FILE}"] = runtime_record(model_identifier, guid).encode()
-    if not _libpython():
+    if light and not _libpython():
         log.warning("%s has no shared libpython: the FMU will load only in Python hosts (fmpy, libcosimpy)",
                     sys.executable)
     if binary not in entries:
-        return _fallback(f"the FMU has no {binary}")
+        return f"the FMU has no {binary}"
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
-        return _fallback(f"the launcher is built for Linux x86-64 only, not {sys.platform} {platform.machine()}")
+        return f"the launcher is built for Linux x86-64 only, not {sys.platform} {platform.machine()}"
     cc = find_compiler()
     if cc is None:
         cc_env = os.environ.get("CC", "").strip()
-        return _fallback(f"CC={cc_env} is not found" if cc_env
-                         else f"no C compiler found on the PATH ({', '.join(COMPILERS)}; or set $CC)")
+        return (f"CC={cc_env} is not found" if cc_env
+                else f"no C compiler found on the PATH ({', '.join(COMPILERS)}; or set $CC)")
     with tempfile.TemporaryDirectory(prefix="fmu_launcher_") as tmp:
         out = Path(tmp) / f"{model_identifier}.so"
         try:
             compile_launcher(cc, out)
         except LauncherError as e:
-            return _fallback(str(e))
+            return str(e)
         launcher = out.read_bytes()
     entries[f"{PLATFORM_DIR}/{INNER_LIBRARY}"] = entries[binary]
     entries[binary] = launcher
@@ -239,16 +250,16 @@ def install(entries: dict, model_identifier: str, light: bool = False, packages:
 
 
 def _bundle(entries: dict, model_identifier: str, guid: str, packages: tuple[str, ...] = ()) -> str | None:
-    """Add the Python runtime and its record; on failure keep the light launcher, with one warning."""
+    """Add the Python runtime and its record; on failure keep the light launcher and return why."""
     from .. import runtime_bundle
 
     if not python_include_flags():
-        return _light_fallback(f"Python's headers (Python.h) are not in {sysconfig.get_paths()['include']}")
+        return f"Python's headers (Python.h) are not in {_include_dir()}"
     try:
         # the standard library only, unless the model brings third-party packages
         runtime = runtime_bundle.add_runtime(entries, packages) if packages else runtime_bundle.add_runtime(entries)
     except runtime_bundle.BundleError as e:
-        return _light_fallback(str(e))
+        return " ".join(str(e).split())
     with tempfile.TemporaryDirectory(prefix="fmu_floor_") as tmp:
         for name, data in entries.items():
             if name.startswith(PLATFORM_DIR + "/"):
@@ -257,17 +268,3 @@ def _bundle(entries: dict, model_identifier: str, guid: str, packages: tuple[str
         requires = runtime_bundle.describe_floor(runtime_bundle.host_floor(tmp)["all"])
     entries[f"resources/{RECORD_FILE}"] = bundled_record(model_identifier, guid, runtime, requires).encode()
     return None
-
-
-def _light_fallback(reason: str) -> str:
-    message = (f"{reason}: the FMU does not carry Python; in hosts without Python of their own it needs "
-               f"the installed Python it was built with (as with --light)")
-    log.warning(message)
-    return message
-
-
-def _fallback(reason: str) -> str:
-    message = (f"{reason}: the FMU keeps pythonfmu's plain binary, which loads only in Python hosts "
-               f"(fmpy, libcosimpy), not in C hosts")
-    log.warning(message)
-    return message
