@@ -144,7 +144,9 @@ def _prune(target: Path) -> None:
         except OSError:  # deleted meanwhile
             return -1.0
 
-    others = sorted((p for p in target.parent.glob(f"{kind}*.fmu") if p != target), key=used, reverse=True)
+    # of this kind only: CableFmu-n3-* also matches the light entries CableFmu-n3-light-*
+    others = sorted((p for p in target.parent.glob(f"{kind}*.fmu") if p != target and p.name.rsplit("-", 1)[0] + "-" == kind),
+                    key=used, reverse=True)
     for path in others[KEEP - 1:]:
         try:
             path.unlink()

@@ -6,6 +6,7 @@ tests/test_build_matrix.py.
 """
 from __future__ import annotations
 
+import functools
 import glob
 import os
 import re
@@ -33,6 +34,7 @@ SYSTEM_DIRS = {"/", "/usr", "/usr/local", "/usr/lib", "/usr/lib64", "/lib", "/li
                "/usr/lib/x86_64-linux-gnu", "/lib/x86_64-linux-gnu"}
 
 
+@functools.lru_cache(maxsize=1)  # probing every interpreter takes seconds; the machine does not change
 def python_installations() -> tuple[list[str], list[str]]:
     """Folders and libpython files of every Python on this machine: what the namespace hides.
 

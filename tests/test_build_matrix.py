@@ -28,7 +28,7 @@ import pytest
 
 from fmu_hosts import extract, host  # noqa: F401 (fixture)
 from hidden_python import _namespace_error, run_without_python
-from plant_fmu import launcher, runtime_bundle
+from plant_fmu import launcher
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or launcher.find_compiler() is None,
@@ -109,9 +109,15 @@ def builds(tmp_path_factory) -> dict[str, dict]:
         except pytest.skip.Exception as e:
             out[leg] = {"skip": str(e)}
             continue
-        out[leg] = {"fmus": _build(str(python), tmp / f"out{i}"), "hide": [tmp / f"venv{i}"]}
-    out["the interpreter running the tests"] = {"fmus": _build(sys.executable, tmp / "out-tests"), "hide": []}
+        out[leg] = {"fmus": _build(str(python), tmp / f"out{i}"), "hide": [tmp / f"venv{i}"], "base": _base(python)}
+    out["the interpreter running the tests"] = {"fmus": _build(sys.executable, tmp / "out-tests"), "hide": [],
+                                                "base": sys.base_prefix}
     return out
+
+
+def _base(python) -> str:
+    return subprocess.run([str(python), "-c", "import sys; print(sys.base_prefix)"], capture_output=True,
+                          text=True, check=True).stdout.strip()
 
 
 LEGS = ["venv of /usr/bin/python3", "venv of the default python3", "the interpreter running the tests"]
@@ -193,6 +199,15 @@ def test_two_builds_give_byte_identical_fmus(builds, fmu3, ctrl_fmu):
 PYC_CHILD = ("import sys\nfrom pathlib import Path\nfrom plant_fmu import runtime_bundle\n"
              "data = runtime_bundle.compile_sources({'m.pyc': Path(sys.argv[1])}, Path(sys.argv[2]))['m.pyc']\n"
              "sys.stdout.write(data.hex())\n")
+
+
+def test_one_interpreter_gives_the_same_bytes_in_a_venv_and_out_of_it(builds):
+    """The venv of the default python3 beside the test run's interpreter: where both are one base
+    installation, the same FMUs to the byte (nothing of the environment's paths goes in)."""
+    venv, tests = builds["venv of the default python3"], builds["the interpreter running the tests"]
+    if "skip" in venv or venv["base"] != tests["base"]:
+        pytest.skip(f"the test run's interpreter ({sys.base_prefix}) is not the default python3's")
+    assert {k: _sha(f) for k, f in venv["fmus"].items()} == {k: _sha(f) for k, f in tests["fmus"].items()}
 
 
 def test_pyc_files_do_not_depend_on_the_building_process(tmp_path):

@@ -24,14 +24,16 @@ def test_a_new_entry_keeps_only_the_entries_of_its_kind_used_last(tmp_path):
     old = [_entry(tmp_path / f"CableFmu-n3-{i:016x}.fmu", mtime=1_000_000 + i) for i in range(6)]
     other_n = _entry(tmp_path / "CableFmu-n5-0000000000000000.fmu", mtime=1)
     other_kind = _entry(tmp_path / "CableController-n3-0000000000000000.fmu", mtime=1)
+    light = _entry(tmp_path / "CableFmu-n3-light-0000000000000000.fmu", mtime=1)  # a kind of its own
     calls = []
     target = fmu_cache._cached(tmp_path / "CableFmu-n3-ffffffffffffffff.fmu", _fake_build(calls))
     assert len(calls) == 1 and target.is_file()
-    kept = sorted(p.name for p in tmp_path.glob("CableFmu-n3-*.fmu"))
+    assert light.is_file()
+    kept = sorted(p.name for p in tmp_path.glob("CableFmu-n3-*.fmu") if "-light-" not in p.name)
     assert len(kept) == fmu_cache.KEEP
     # the new one and the KEEP - 1 used last of the others
     assert kept == sorted([target.name] + [p.name for p in old[-(fmu_cache.KEEP - 1):]])
-    assert other_n.is_file() and other_kind.is_file()  # other N, other FMU: untouched
+    assert other_n.is_file() and other_kind.is_file()  # other N, other FMU, the light FMU: untouched
     assert not list(tmp_path.glob(".build-*"))
 
 

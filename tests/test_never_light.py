@@ -16,7 +16,6 @@ import sys
 import pytest
 
 import cosim
-from cosim.fmu_cache import fmu_kind
 from plant_fmu import launcher, runtime_bundle
 
 pytestmark = pytest.mark.skipif(
@@ -81,6 +80,8 @@ def test_cosim_run_falls_back_to_the_light_fmu_with_one_line_and_records_it(bloc
 
 
 def test_metrics_record_which_fmu_ran(fmu3, fmu3_light, tmp_path):
+    from cosim.fmu_cache import fmu_kind
+
     assert (fmu_kind(fmu3), fmu_kind(fmu3_light), fmu_kind(None)) == ("self-contained", "light", "none")
     run = cosim.run(stop=0.01, backend="inprocess", out=tmp_path / "inprocess")
     assert run.metrics["fmu"] == "none"  # the inprocess backend steps the model's Python, no FMU

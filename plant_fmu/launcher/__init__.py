@@ -52,7 +52,10 @@ def digest(light: bool = False) -> bytes:
         h.update((HERE / name).read_bytes())
     if not light:
         h.update(Path(runtime_bundle.__file__).read_bytes())
-    h.update(runtime_record("", "").encode())
+    # a light FMU records the build environment's paths; a self-contained one depends only on the
+    # base installation, so that a venv, --user or --target build of one interpreter gives the same FMU
+    base = f"python={platform.python_version()};base={sys.base_prefix};libpython={_libpython()}"
+    h.update((runtime_record("", "") if light else base).encode())
     h.update(b"cc" if find_compiler() else b"no cc")
     h.update(" ".join(python_include_flags()).encode())
     return h.digest()
