@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+ROOT = Path(__file__).resolve().parents[1]
+
 QUICK = ["--backend", "inprocess", "--stop", "0.3", "--no-figures", "--no-companion"]
 
 # `cosim ARGS...` as the console script runs it, signalling itself with SIG as MODULE is first imported
@@ -113,7 +115,9 @@ def test_an_interrupted_fmu_build_leaves_no_temporary_files_and_no_empty_out(tmp
         pytest.skip("no C compiler: the launcher is not compiled")
     tmp, out = tmp_path / "tmp", tmp_path / "bb"
     tmp.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "build", "--out", str(out)], cwd=tmp_path,
+    # from the source tree (cwd), which carries no prebuilt launcher: the build compiles it (an installed
+    # wheel's package would not, and there would be no compiler to interrupt)
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "build", "--out", str(out)], cwd=ROOT,
                             env={**os.environ, "TMPDIR": str(tmp)}, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:

@@ -70,6 +70,8 @@ class Context:
         h = _finite(de.get("stepSize"), None)
         if h is None or not 0 < h <= stop - t0:
             h = (stop - t0) / 500
+            if not h > 0.0:  # a span of a few subnormals: one step
+                h = stop - t0
         return t0, stop, h
 
     @property

@@ -147,12 +147,16 @@ def prebuilt(src: Path = HERE) -> Path | None:
 
 
 def provenance() -> bytes:
-    """What :func:`launcher_binary` would use, for the FMU cache's key."""
-    binary = prebuilt()
-    if binary:
-        return b"prebuilt " + hashlib.sha256(binary.read_bytes()).digest()
-    cc = find_compiler()
-    return (b"cc " + " ".join(python_include_flags()).encode()) if cc else b"no launcher"
+    """What :func:`launcher_binary` would give, for the FMU cache's key and the content GUID.
+
+    The package's prebuilt launcher and one compiled now are the same: these sources for this
+    Python minor version (:func:`prebuilt` checks both), so an FMU built from a wheel and one
+    built from a checkout get the same key and GUID. What changes them is whether there is a
+    launcher at all.
+    """
+    if prebuilt() is not None or (find_compiler() is not None and python_include_flags()):
+        return f"launcher for python {_python()}".encode()
+    return b"no launcher"
 
 
 def launcher_binary(need_pyconfig: bool = True) -> bytes:
