@@ -72,9 +72,20 @@ def _not_writable(folder: Path) -> str:
     return f"{folder} is not writable (no write permission)"
 
 
+def os_problem(e: OSError) -> str:
+    """An OSError as a reason (``File name too long: PATH``), without its errno."""
+    return f"{e.strerror or e}: {e.filename}" if e.filename is not None else str(e.strerror or e)
+
+
 def folder_problem(folder: str | Path, must_exist: bool = False) -> str | None:
     """Why files cannot be written into ``folder`` (created with its parents unless ``must_exist``), or None."""
-    folder = Path(os.path.abspath(folder))
+    try:
+        return _folder_problem(Path(os.path.abspath(folder)), must_exist)
+    except OSError as e:  # a name too long for the file system, ...
+        return os_problem(e)
+
+
+def _folder_problem(folder: Path, must_exist: bool) -> str | None:
     # the nearest existing path on the way up decides
     near = folder
     while not (near.exists() or near.is_symlink()) and near != near.parent:
@@ -221,8 +232,11 @@ class RunWriter:
     def __init__(self, out_dir: str | Path, force: bool = False):
         self.out = Path(out_dir)
         self.force = force
-        self.target = Path(os.path.realpath(self.out))
-        self.existed = self.target.is_dir()
+        try:
+            self.target = Path(os.path.realpath(self.out))
+            self.existed = self.target.is_dir()
+        except OSError as e:  # a name too long for the file system
+            raise ScenarioError(f"--out {self.out}: {os_problem(e)}") from None
         self.stage: Path | None = None
         self.published = False
         self._made: list[Path] = []
@@ -256,7 +270,10 @@ class RunWriter:
         if other:
             raise ScenarioError(f"{where}: --force clears only what a run writes ({', '.join(self.files)}, "
                                 f"as a run writes them), but the folder also holds {other[0]}")
-        problem = None if self.stage is not None else _in_the_way(self.planned_stage, self.files)
+        try:
+            problem = None if self.stage is not None else _in_the_way(self.planned_stage, self.files)
+        except OSError as e:  # .NAME.partial-<pid> too long where NAME is not
+            problem = os_problem(e)
         if problem is not None:
             raise ScenarioError(f"{where}: {problem}")
 

@@ -159,7 +159,7 @@ def _scenario_in_non_utf8_folder(tmp_path):
 
 @pytest.mark.parametrize("case", ["file at the stage", "link at the stage", "folder of other files at the stage",
                                   "non-UTF-8 scenario name", "non-UTF-8 disturbance path",
-                                  "out through a missing folder"])
+                                  "out through a missing folder", "out name too long", "stage name too long"])
 def test_what_can_be_known_before_the_loop_is_checked_before_it(tmp_path, case):
     out = tmp_path / "out"
     if case.endswith("at the stage"):
@@ -186,6 +186,12 @@ def test_what_can_be_known_before_the_loop_is_checked_before_it(tmp_path, case):
         r = cosim_cli("run", _scenario_in_non_utf8_folder(tmp_path), *QUICK_ARGS, "--out", out, cwd=tmp_path)
         refused(r, "disturbance[0].file", "is not UTF-8 text", "scenario.toml")
         assert not out.exists()
+    elif case.endswith("name too long"):  # the folder's own name, or only its stage's .NAME.partial-<pid>
+        out = tmp_path / ("n" * (300 if case.startswith("out") else 250))
+        with pytest.raises(cosim.ScenarioError, match="File name too long"):
+            cosim.run(**QUICK, out=out)
+        refused(cosim_cli("run", *QUICK_ARGS, "--out", out, cwd=tmp_path), "--out", "File name too long")
+        assert list(tmp_path.iterdir()) == []
     else:
         (tmp_path / "real").mkdir()
         r = cosim_cli("run", *QUICK_ARGS, "--out", "real/../real2/../real3", cwd=tmp_path)

@@ -34,7 +34,7 @@ from controller.checks import shown
 from plant_fmu.build import package_version
 
 from ..errors import ScenarioError
-from ..output import write_file
+from ..output import os_problem, write_file
 from ..textfile import read_bytes
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
@@ -130,9 +130,13 @@ class SweepFolder:
     def check(self) -> bool:
         """Whether ``DIR`` is new (``True``) or this sweep's folder (``False``); raise otherwise."""
         out = self.out
-        if out.exists() and not out.is_dir():
+        try:
+            there = out.exists()
+        except OSError as e:  # a name too long for the file system
+            raise ScenarioError(f"--out {out}: {os_problem(e)}") from None
+        if there and not out.is_dir():
             raise ScenarioError(f"--out {out}: exists and is not a folder")
-        if not out.exists() or not any(not p.name.startswith(".") for p in out.iterdir()):
+        if not there or not any(not p.name.startswith(".") for p in out.iterdir()):
             return True
         mpath = out / MANIFEST
         if not mpath.is_file():
