@@ -109,7 +109,16 @@ MALFORMED = {
                                        ("fmu.archive", "the zip archive is corrupt (zipfiles that span multiple")),
     "zip64 locator, disk 7": (dict(raw=lambda b: _zip64_locator(b, disk=7, disks=1)), [],
                               ("fmu.archive", "the zip archive is corrupt")),
+    "zip: the end record's directory offset 2^31 - 1": (  # zipfile seeks before the file's start: EINVAL
+        dict(raw=lambda b: _directory_at(b, 2**31 - 1)), [], ("fmu.archive", "zip entry modelDescription.xml")),
 }
+
+
+def _directory_at(b: bytes, offset: int) -> bytes:
+    """``b`` with its end record's offset of the central directory set to ``offset``."""
+    b = bytearray(b)
+    struct.pack_into("<L", b, b.rfind(b"PK\x05\x06") + 16, offset)
+    return bytes(b)
 
 
 def _zip64_locator(b: bytes, disk: int, disks: int) -> bytes:

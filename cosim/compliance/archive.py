@@ -101,7 +101,7 @@ def read_model_description(fmu: Path) -> bytes:
         try:
             with z.open(member) as f:
                 xml = f.read(MAX_XML_BYTES + 1)  # one byte more than allowed: a lying header shows
-        except DAMAGE as e:
+        except (*DAMAGE, OSError) as e:  # OSError: an entry's offset before the file's start (EINVAL)
             raise ArchiveError(_damage(fmu, MD, e)) from None
     if len(xml) > MAX_XML_BYTES:
         raise ArchiveError(Problem(CHECK, fmu.name, too_big.format("more bytes than its header declares")))
