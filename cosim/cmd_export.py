@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .output import RunWriter
+from .output import RunWriter, zip_holding
 
 EXPORT_HELP = """\
 Write the closed loop as a standard co-simulation system: the plant FMU and the controller
@@ -35,9 +35,12 @@ that holds anything else.
 Exit status: 0 done, 1 failed, 2 bad input (nothing written), 130 Ctrl-C, 143 SIGTERM.
 """
 
-# what an export writes, each by the bytes it starts with; --force clears these and nothing else
-_ZIP = b"PK\x03\x04"
-EXPORT_FILES = {"CableLoop.ssp": _ZIP, "OspSystemStructure.xml": b"<", "plant.fmu": _ZIP, "controller.fmu": _ZIP}
+# what an export writes, each by what it holds; --force clears these and nothing else (a user's own FMU, zip
+# or XML file of one of these names is refused)
+EXPORT_FILES = {"CableLoop.ssp": zip_holding("SystemStructure.ssd", b"CableLoop"),
+                "OspSystemStructure.xml": b'<?xml version="1.0" encoding="UTF-8"?>\n<OspSystemStructure',
+                "plant.fmu": zip_holding("modelDescription.xml", b'modelName="CableFmu"'),
+                "controller.fmu": zip_holding("modelDescription.xml", b'modelName="CableController"')}
 
 
 class ExportWriter(RunWriter):

@@ -173,6 +173,21 @@ def _starts_with(path: Path, head: bytes) -> bool:
         return False
 
 
+def zip_holding(name: str, text: bytes = b""):
+    """A test of a file: a zip archive (a regular file) with the entry ``name``, whose first 1 MiB holds ``text``."""
+    def check(path: Path) -> bool:
+        import zipfile
+
+        if not _starts_with(path, b"PK\x03\x04"):
+            return False
+        try:
+            with zipfile.ZipFile(path) as z, z.open(name) as f:
+                return text in f.read(2**20)
+        except Exception:  # not a zip, no such entry, damaged: not ours
+            return False
+    return check
+
+
 def is_stage(name: str) -> bool:
     """``.partial-<pid>``: the name of a staging folder inside a run folder."""
     return name.startswith(STAGE) and name[len(STAGE):].isdigit()
@@ -184,7 +199,8 @@ def _is_run_file(path: Path, files: dict = RUN_FILES) -> bool:
     A staging folder's files may be cut short (the run was interrupted): their names and kind are checked.
     """
     if path.name in files:
-        return _starts_with(path, files[path.name])
+        check = files[path.name]  # the bytes it starts with, or a test of the file
+        return check(path) if callable(check) else _starts_with(path, check)
     return is_stage(path.name) and _holds_run_files(path, files)
 
 

@@ -148,6 +148,27 @@ def test_force_clears_only_what_a_run_wrote(tmp_path, name, content):
     assert tree(out) == before
 
 
+@pytest.mark.parametrize("name, content", [
+    ("plant.fmu", "zip"),                       # the user's own FMU, not the one an export writes
+    ("controller.fmu", "zip"),
+    ("CableLoop.ssp", "zip"),                   # another system's archive
+    ("OspSystemStructure.xml", b'<?xml version="1.0"?>\n<thesis/>\n'),
+])
+def test_export_force_clears_only_what_an_export_wrote(tmp_path, name, content):
+    import zipfile
+    out = tmp_path / "ex"
+    out.mkdir()
+    if content == "zip":
+        with zipfile.ZipFile(out / name, "w") as z:
+            z.writestr("modelDescription.xml", '<fmiModelDescription modelName="Mine"/>')
+    else:
+        (out / name).write_bytes(content)
+    before = tree(out)
+    r = cosim_cli("export", "--out", out, "--force", cwd=tmp_path)
+    refused(r, "--force clears only what a run writes", f"holds {name}")
+    assert tree(out) == before
+
+
 # -- found late, after the run ---------------------------------------------------------------
 def _scenario_in_non_utf8_folder(tmp_path):
     folder = Path(os.fsdecode(bytes(tmp_path) + b"/d\xff"))
