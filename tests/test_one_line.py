@@ -258,6 +258,25 @@ def test_build_out_is_checked_first(tmp_path, capsys, name):
     _one_line(capsys.readouterr().err, f"cosim build: error: --out {out}: ", says)
 
 
+SWEEP_OUT = {  # name: (the --out, what the line says); each exited 1 with a raw [Errno N] line
+    "in /proc": (lambda tmp: Path("/proc/x"), "nothing can be made in /proc"),
+    "under a file": (lambda tmp: tmp / "sp.toml" / "x", "is a file, not a folder"),
+    "a broken link": (lambda tmp: tmp / "link", "is a broken symbolic link"),
+    "a name too long": (lambda tmp: tmp / ("n" * 300), "File name too long"),
+}
+
+
+@pytest.mark.parametrize("name", list(SWEEP_OUT))
+def test_sweep_out_is_checked_first(tmp_path, capsys, name):
+    where, says = SWEEP_OUT[name]
+    (tmp_path / "sp.toml").write_text("")
+    (tmp_path / "link").symlink_to(tmp_path / "missing" / "sw")
+    out = where(tmp_path)
+    assert main(["sweep", str(ROOT / "scenarios" / "sweep-smoke.toml"), "--out", str(out), "--no-progress"]) == 2
+    _one_line(capsys.readouterr().err, f"cosim sweep: error: --out {out}: ", says)
+    assert not (tmp_path / "missing").exists()
+
+
 # -- files a user names: regular, bounded, quoted short ----------------------------------------
 def _fifo(tmp: Path, name: str) -> Path:
     path = tmp / name

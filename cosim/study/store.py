@@ -34,7 +34,7 @@ from controller.checks import shown
 from plant_fmu.build import package_version
 
 from ..errors import ScenarioError
-from ..output import os_problem, write_file
+from ..output import folder_problem, os_problem, write_file
 from ..textfile import read_bytes
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
@@ -136,6 +136,9 @@ class SweepFolder:
             raise ScenarioError(f"--out {out}: {os_problem(e)}") from None
         if there and not out.is_dir():
             raise ScenarioError(f"--out {out}: exists and is not a folder")
+        problem = folder_problem(out)  # /proc/x, under a file, a broken link: before anything is written
+        if problem is not None:
+            raise ScenarioError(f"--out {out}: {problem}")
         if not there or not any(not p.name.startswith(".") for p in out.iterdir()):
             return True
         mpath = out / MANIFEST
