@@ -54,7 +54,7 @@ A folder holding metrics.json holds one complete run: files are written into
 .DIR.partial-<pid> beside DIR, which is renamed to DIR when the run is complete.
 A DIR that is not empty is refused (exit 2) unless --force is given; --force first clears
 what an earlier run wrote there (the files above, each checked to be a run's by its first
-bytes, and an interrupted run's .partial-<pid>) and refuses a DIR that holds anything else.
+bytes, metrics.json by its keys, and an interrupted run's .partial-<pid>) and refuses a DIR that holds anything else.
 DIR is checked (it must be creatable or a writable folder) before anything runs.
 --stop - start must be a whole number of --step (to within 1e-9 relative); another stop is
 refused, naming the valid stops on either side.

@@ -20,10 +20,24 @@ import numpy as np
 from .errors import ScenarioError
 from .interrupt import INTERRUPT
 
-# what a run writes into its folder, each by the bytes it starts with; `cosim run --force` clears these and
-# nothing else (and a staging folder .partial-<pid> of these files, which an interrupted older version left)
-_CSV, _PNG = b'"time",', b"\x89PNG\r\n\x1a\n"
-RUN_FILES = {"results.csv": _CSV, "results_open_loop.csv": _CSV, "metrics.json": b"{", "scenario.toml":
+
+def _run_metrics(path: Path) -> bool:
+    """A run's metrics.json: a JSON object (of at most 1 MiB) holding steps, backend and version."""
+    if not _starts_with(path, b"{"):
+        return False
+    try:
+        with open(path, "rb") as f:
+            metrics = json.loads(f.read(2**20))
+    except (OSError, ValueError):
+        return False
+    return isinstance(metrics, dict) and {"steps", "backend", "version"} <= metrics.keys()
+
+
+# what a run writes into its folder, each by the bytes it starts with (metrics.json by its keys); `cosim run
+# --force` clears these and nothing else (and a staging folder .partial-<pid> of these files, which an
+# interrupted older version left)
+_CSV, _PNG = b'"time","y1",', b"\x89PNG\r\n\x1a\n"
+RUN_FILES = {"results.csv": _CSV, "results_open_loop.csv": _CSV, "metrics.json": _run_metrics, "scenario.toml":
              b"# Resolved scenario of a cosim run", "fig2_open_loop.png": _PNG, "fig3_4a_tracking.png": _PNG,
              "fig4b_error.png": _PNG, "fig5a_input.png": _PNG, "fig5b_sigma.png": _PNG}
 STAGE = ".partial-"
@@ -227,7 +241,8 @@ class RunWriter:
 
     Made before the simulation, it checks ``out_dir``: a folder that is empty, or that
     does not exist below a writable folder, or, with ``force``, one that holds only what
-    an earlier run wrote (:data:`RUN_FILES`, each checked by its first bytes). Otherwise it raises
+    an earlier run wrote (:data:`RUN_FILES`, each checked by its first bytes; metrics.json by its keys).
+    Otherwise it raises
     :class:`~cosim.errors.ScenarioError` with one line naming the path and the reason.
 
     :meth:`open` makes the staging folder ``.<name>.partial-<pid>`` beside ``out_dir``;

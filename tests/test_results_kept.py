@@ -129,6 +129,8 @@ def test_numpy_options_work_as_python_ones(tmp_path, call):
     ("results_thesis.csv", b'"time",1\n'),
     ("fig_mine.png", b"\x89PNG\r\n\x1a\n"),
     ("metrics.json", None),                     # a link to the user's file, where a run writes a file
+    ("metrics.json", b'{"my": "notes"}\n'),      # the user's JSON, not a run's metrics
+    ("results.csv", b'"time",my_measurements\n0,1\n'),
 ])
 def test_force_clears_only_what_a_run_wrote(tmp_path, name, content):
     out = tmp_path / "fp"
