@@ -9,6 +9,8 @@ import json
 import os
 from pathlib import Path
 
+from controller.checks import plain
+
 from .api_args import SCHEDULER, SWITCH, WORKERS, checked, given_tables, memory_budget, out_folder, pandas_module
 from .errors import CosimError, ScenarioError
 
@@ -161,7 +163,7 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
     path, tables, _ = given_tables(spec, "sweep")
     if path is None and tables is None:
         raise ScenarioError("sweep: expected a path, a TOML string or a dict, got None")
-    text = "" if tables is None else (spec if isinstance(spec, str) else _toml_text(tables))
+    text = "" if tables is None else (spec if isinstance(spec, str) else _toml_text(plain(tables)))
     scratch = tempfile.TemporaryDirectory(prefix="cosim-sweep-") if out is None else None
     try:
         folder = Path(scratch.name) / "sweep" if scratch is not None else Path(out)

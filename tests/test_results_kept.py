@@ -103,7 +103,7 @@ def test_numpy_values_are_held_as_python_values(tmp_path, key, value, held):
     assert json.loads((out / "metrics.json").read_text())["steps"] == 300
 
 
-@pytest.mark.parametrize("call", ["run fmpy", "build_fmu", "sweep"])
+@pytest.mark.parametrize("call", ["run fmpy", "build_fmu", "sweep", "sweep's spec.toml"])
 def test_numpy_options_work_as_python_ones(tmp_path, call):
     if call == "run fmpy":
         run = cosim.run(set={"plant.n": np.int64(3)}, backend="fmpy", stop=np.float64(0.3), companion=False,
@@ -112,6 +112,11 @@ def test_numpy_options_work_as_python_ones(tmp_path, call):
     elif call == "build_fmu":
         fmu = cosim.build_fmu(np.int64(1), tmp_path / "fmu", cross_check=np.bool_(False))
         assert fmu.name == "CableFmu.fmu" and fmu.is_file()
+    elif call == "sweep's spec.toml":  # the copy of a dict spec is TOML that resumes the same sweep
+        _sweep(grid=[{"key": "controller.law", "values": np.array(["sign", "equivalent"])}], out=tmp_path / "sw")
+        r = cosim_cli("sweep", tmp_path / "sw" / "spec.toml", "--out", tmp_path / "sw", "--no-progress",
+                      "--no-figures", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
     else:
         mc = {"samples": np.int64(1), "seed": np.int64(5),
               "param": [{"key": "plant.k", "dist": "uniform", "low": np.float64(0.9), "high": 1.1}]}
