@@ -22,6 +22,12 @@ from contextlib import contextmanager
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+def _install(handler) -> dict:
+    """``handler`` for each of :data:`SIGNALS` the process does not ignore (``trap '' INT``, a script's
+    background job); the handlers it replaced."""
+    return {s: signal.signal(s, handler) for s in SIGNALS if signal.getsignal(s) not in (signal.SIG_IGN, None)}
+
+
 class Interrupt:
     """The first SIGINT/SIGTERM that reached this process while :meth:`handlers` were installed."""
 
@@ -58,7 +64,8 @@ class Interrupt:
 
     @contextmanager
     def handlers(self):
-        """Record SIGINT and SIGTERM and raise ``KeyboardInterrupt`` on each; restore the old handlers after.
+        """Record SIGINT and SIGTERM (those not ignored) and raise ``KeyboardInterrupt`` on each; restore the old
+        handlers after.
 
         Outside the main thread (where Python cannot set handlers) this does nothing.
         """
@@ -66,7 +73,7 @@ class Interrupt:
             yield self
             return
         self.signum, self._deferred, self._polled = None, 0, 0
-        previous = {s: signal.signal(s, self._handle) for s in SIGNALS}
+        previous = _install(self._handle)
         try:
             yield self
         finally:
@@ -82,12 +89,12 @@ class Interrupt:
         process then ends (or the caller's own handler runs) as without this frame. A
         SIGINT that was only recorded raises ``KeyboardInterrupt``.
         """
-        if threading.current_thread() is not threading.main_thread() or signal.getsignal(SIGNALS[0]) == self._handle:
+        if threading.current_thread() is not threading.main_thread() or \
+                any(signal.getsignal(s) == self._handle for s in SIGNALS):
             yield self
             return
         self.signum, self._deferred, self._polled = None, 0, 0
-        previous = {s: signal.signal(s, self._handle) for s in SIGNALS
-                    if signal.getsignal(s) not in (signal.SIG_IGN, None)}
+        previous = _install(self._handle)
         try:
             yield self
         finally:

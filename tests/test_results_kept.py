@@ -176,6 +176,21 @@ def test_export_force_clears_only_what_an_export_wrote(tmp_path, name, content):
     assert tree(out) == before
 
 
+def test_a_signal_the_caller_ignores_stays_ignored(tmp_path):
+    """``trap '' INT`` (or a script's background job): cosim run does not turn an ignored SIGINT into an interrupt."""
+    import signal
+    import time
+
+    p = subprocess.Popen([*COSIM, "run", "--backend", "inprocess", "--stop", "10", "--no-figures", "--out", "o"],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    while p.poll() is None:  # SIGINT every 50 ms, from the interpreter's start to the run's end
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+    assert p.returncode == 0, p.stderr.read()
+    assert (tmp_path / "o" / "metrics.json").is_file()
+
+
 # -- found late, after the run ---------------------------------------------------------------
 def _scenario_in_non_utf8_folder(tmp_path):
     folder = Path(os.fsdecode(bytes(tmp_path) + b"/d\xff"))
