@@ -20,10 +20,24 @@ import numpy as np
 from .errors import ScenarioError
 from .interrupt import INTERRUPT
 
-# what a run writes into its folder, each by the bytes it starts with; `cosim run --force` clears these and
-# nothing else (and a staging folder .partial-<pid> of these files, which an interrupted older version left)
-_CSV, _PNG = b'"time",', b"\x89PNG\r\n\x1a\n"
-RUN_FILES = {"results.csv": _CSV, "results_open_loop.csv": _CSV, "metrics.json": b"{", "scenario.toml":
+
+def _run_metrics(path: Path) -> bool:
+    """A run's metrics.json: a JSON object (of at most 1 MiB) holding steps, backend and version."""
+    if not _starts_with(path, b"{"):
+        return False
+    try:
+        with open(path, "rb") as f:
+            metrics = json.loads(f.read(2**20))
+    except (OSError, ValueError):
+        return False
+    return isinstance(metrics, dict) and {"steps", "backend", "version"} <= metrics.keys()
+
+
+# what a run writes into its folder, each by the bytes it starts with (metrics.json by its keys); `cosim run
+# --force` clears these and nothing else (and a staging folder .partial-<pid> of these files, which an
+# interrupted older version left)
+_CSV, _PNG = b'"time","y1",', b"\x89PNG\r\n\x1a\n"
+RUN_FILES = {"results.csv": _CSV, "results_open_loop.csv": _CSV, "metrics.json": _run_metrics, "scenario.toml":
              b"# Resolved scenario of a cosim run", "fig2_open_loop.png": _PNG, "fig3_4a_tracking.png": _PNG,
              "fig4b_error.png": _PNG, "fig5a_input.png": _PNG, "fig5b_sigma.png": _PNG}
 STAGE = ".partial-"
@@ -72,9 +86,20 @@ def _not_writable(folder: Path) -> str:
     return f"{folder} is not writable (no write permission)"
 
 
+def os_problem(e: OSError) -> str:
+    """An OSError as a reason (``File name too long: PATH``), without its errno."""
+    return f"{e.strerror or e}: {e.filename}" if e.filename is not None else str(e.strerror or e)
+
+
 def folder_problem(folder: str | Path, must_exist: bool = False) -> str | None:
     """Why files cannot be written into ``folder`` (created with its parents unless ``must_exist``), or None."""
-    folder = Path(os.path.abspath(folder))
+    try:
+        return _folder_problem(Path(os.path.abspath(folder)), must_exist)
+    except OSError as e:  # a name too long for the file system, ...
+        return os_problem(e)
+
+
+def _folder_problem(folder: Path, must_exist: bool) -> str | None:
     # the nearest existing path on the way up decides
     near = folder
     while not (near.exists() or near.is_symlink()) and near != near.parent:
@@ -162,6 +187,21 @@ def _starts_with(path: Path, head: bytes) -> bool:
         return False
 
 
+def zip_holding(name: str, text: bytes = b""):
+    """A test of a file: a zip archive (a regular file) with the entry ``name``, whose first 1 MiB holds ``text``."""
+    def check(path: Path) -> bool:
+        import zipfile
+
+        if not _starts_with(path, b"PK\x03\x04"):
+            return False
+        try:
+            with zipfile.ZipFile(path) as z, z.open(name) as f:
+                return text in f.read(2**20)
+        except Exception:  # not a zip, no such entry, damaged: not ours
+            return False
+    return check
+
+
 def is_stage(name: str) -> bool:
     """``.partial-<pid>``: the name of a staging folder inside a run folder."""
     return name.startswith(STAGE) and name[len(STAGE):].isdigit()
@@ -173,7 +213,8 @@ def _is_run_file(path: Path, files: dict = RUN_FILES) -> bool:
     A staging folder's files may be cut short (the run was interrupted): their names and kind are checked.
     """
     if path.name in files:
-        return _starts_with(path, files[path.name])
+        check = files[path.name]  # the bytes it starts with, or a test of the file
+        return check(path) if callable(check) else _starts_with(path, check)
     return is_stage(path.name) and _holds_run_files(path, files)
 
 
@@ -200,7 +241,8 @@ class RunWriter:
 
     Made before the simulation, it checks ``out_dir``: a folder that is empty, or that
     does not exist below a writable folder, or, with ``force``, one that holds only what
-    an earlier run wrote (:data:`RUN_FILES`, each checked by its first bytes). Otherwise it raises
+    an earlier run wrote (:data:`RUN_FILES`, each checked by its first bytes; metrics.json by its keys).
+    Otherwise it raises
     :class:`~cosim.errors.ScenarioError` with one line naming the path and the reason.
 
     :meth:`open` makes the staging folder ``.<name>.partial-<pid>`` beside ``out_dir``;
@@ -221,8 +263,11 @@ class RunWriter:
     def __init__(self, out_dir: str | Path, force: bool = False):
         self.out = Path(out_dir)
         self.force = force
-        self.target = Path(os.path.realpath(self.out))
-        self.existed = self.target.is_dir()
+        try:
+            self.target = Path(os.path.realpath(self.out))
+            self.existed = self.target.is_dir()
+        except OSError as e:  # a name too long for the file system
+            raise ScenarioError(f"--out {self.out}: {os_problem(e)}") from None
         self.stage: Path | None = None
         self.published = False
         self._made: list[Path] = []
@@ -256,7 +301,10 @@ class RunWriter:
         if other:
             raise ScenarioError(f"{where}: --force clears only what a run writes ({', '.join(self.files)}, "
                                 f"as a run writes them), but the folder also holds {other[0]}")
-        problem = None if self.stage is not None else _in_the_way(self.planned_stage, self.files)
+        try:
+            problem = None if self.stage is not None else _in_the_way(self.planned_stage, self.files)
+        except OSError as e:  # .NAME.partial-<pid> too long where NAME is not
+            problem = os_problem(e)
         if problem is not None:
             raise ScenarioError(f"{where}: {problem}")
 

@@ -109,7 +109,16 @@ MALFORMED = {
                                        ("fmu.archive", "the zip archive is corrupt (zipfiles that span multiple")),
     "zip64 locator, disk 7": (dict(raw=lambda b: _zip64_locator(b, disk=7, disks=1)), [],
                               ("fmu.archive", "the zip archive is corrupt")),
+    "zip: the end record's directory offset 2^31 - 1": (  # zipfile seeks before the file's start: EINVAL
+        dict(raw=lambda b: _directory_at(b, 2**31 - 1)), [], ("fmu.archive", "zip entry modelDescription.xml")),
 }
+
+
+def _directory_at(b: bytes, offset: int) -> bytes:
+    """``b`` with its end record's offset of the central directory set to ``offset``."""
+    b = bytearray(b)
+    struct.pack_into("<L", b, b.rfind(b"PK\x05\x06") + 16, offset)
+    return bytes(b)
 
 
 def _zip64_locator(b: bytes, disk: int, disks: int) -> bytes:
@@ -247,6 +256,25 @@ def test_build_out_is_checked_first(tmp_path, capsys, name):
     extra = ["--controller"] if "--controller" in name else []
     assert main(["build", "--out", str(out), *extra]) == 2
     _one_line(capsys.readouterr().err, f"cosim build: error: --out {out}: ", says)
+
+
+SWEEP_OUT = {  # name: (the --out, what the line says); each exited 1 with a raw [Errno N] line
+    "in /proc": (lambda tmp: Path("/proc/x"), "nothing can be made in /proc"),
+    "under a file": (lambda tmp: tmp / "sp.toml" / "x", "is a file, not a folder"),
+    "a broken link": (lambda tmp: tmp / "link", "is a broken symbolic link"),
+    "a name too long": (lambda tmp: tmp / ("n" * 300), "File name too long"),
+}
+
+
+@pytest.mark.parametrize("name", list(SWEEP_OUT))
+def test_sweep_out_is_checked_first(tmp_path, capsys, name):
+    where, says = SWEEP_OUT[name]
+    (tmp_path / "sp.toml").write_text("")
+    (tmp_path / "link").symlink_to(tmp_path / "missing" / "sw")
+    out = where(tmp_path)
+    assert main(["sweep", str(ROOT / "scenarios" / "sweep-smoke.toml"), "--out", str(out), "--no-progress"]) == 2
+    _one_line(capsys.readouterr().err, f"cosim sweep: error: --out {out}: ", says)
+    assert not (tmp_path / "missing").exists()
 
 
 # -- files a user names: regular, bounded, quoted short ----------------------------------------

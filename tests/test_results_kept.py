@@ -103,7 +103,7 @@ def test_numpy_values_are_held_as_python_values(tmp_path, key, value, held):
     assert json.loads((out / "metrics.json").read_text())["steps"] == 300
 
 
-@pytest.mark.parametrize("call", ["run fmpy", "build_fmu", "sweep"])
+@pytest.mark.parametrize("call", ["run fmpy", "build_fmu", "sweep", "sweep's spec.toml"])
 def test_numpy_options_work_as_python_ones(tmp_path, call):
     if call == "run fmpy":
         run = cosim.run(set={"plant.n": np.int64(3)}, backend="fmpy", stop=np.float64(0.3), companion=False,
@@ -112,6 +112,11 @@ def test_numpy_options_work_as_python_ones(tmp_path, call):
     elif call == "build_fmu":
         fmu = cosim.build_fmu(np.int64(1), tmp_path / "fmu", cross_check=np.bool_(False))
         assert fmu.name == "CableFmu.fmu" and fmu.is_file()
+    elif call == "sweep's spec.toml":  # the copy of a dict spec is TOML that resumes the same sweep
+        _sweep(grid=[{"key": "controller.law", "values": np.array(["sign", "equivalent"])}], out=tmp_path / "sw")
+        r = cosim_cli("sweep", tmp_path / "sw" / "spec.toml", "--out", tmp_path / "sw", "--no-progress",
+                      "--no-figures", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
     else:
         mc = {"samples": np.int64(1), "seed": np.int64(5),
               "param": [{"key": "plant.k", "dist": "uniform", "low": np.float64(0.9), "high": 1.1}]}
@@ -129,6 +134,8 @@ def test_numpy_options_work_as_python_ones(tmp_path, call):
     ("results_thesis.csv", b'"time",1\n'),
     ("fig_mine.png", b"\x89PNG\r\n\x1a\n"),
     ("metrics.json", None),                     # a link to the user's file, where a run writes a file
+    ("metrics.json", b'{"my": "notes"}\n'),      # the user's JSON, not a run's metrics
+    ("results.csv", b'"time",my_measurements\n0,1\n'),
 ])
 def test_force_clears_only_what_a_run_wrote(tmp_path, name, content):
     out = tmp_path / "fp"
@@ -148,6 +155,42 @@ def test_force_clears_only_what_a_run_wrote(tmp_path, name, content):
     assert tree(out) == before
 
 
+@pytest.mark.parametrize("name, content", [
+    ("plant.fmu", "zip"),                       # the user's own FMU, not the one an export writes
+    ("controller.fmu", "zip"),
+    ("CableLoop.ssp", "zip"),                   # another system's archive
+    ("OspSystemStructure.xml", b'<?xml version="1.0"?>\n<thesis/>\n'),
+])
+def test_export_force_clears_only_what_an_export_wrote(tmp_path, name, content):
+    import zipfile
+    out = tmp_path / "ex"
+    out.mkdir()
+    if content == "zip":
+        with zipfile.ZipFile(out / name, "w") as z:
+            z.writestr("modelDescription.xml", '<fmiModelDescription modelName="Mine"/>')
+    else:
+        (out / name).write_bytes(content)
+    before = tree(out)
+    r = cosim_cli("export", "--out", out, "--force", cwd=tmp_path)
+    refused(r, "--force clears only what a run writes", f"holds {name}")
+    assert tree(out) == before
+
+
+def test_a_signal_the_caller_ignores_stays_ignored(tmp_path):
+    """``trap '' INT`` (or a script's background job): cosim run does not turn an ignored SIGINT into an interrupt."""
+    import signal
+    import time
+
+    p = subprocess.Popen([*COSIM, "run", "--backend", "inprocess", "--stop", "10", "--no-figures", "--out", "o"],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    while p.poll() is None:  # SIGINT every 50 ms, from the interpreter's start to the run's end
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+    assert p.returncode == 0, p.stderr.read()
+    assert (tmp_path / "o" / "metrics.json").is_file()
+
+
 # -- found late, after the run ---------------------------------------------------------------
 def _scenario_in_non_utf8_folder(tmp_path):
     folder = Path(os.fsdecode(bytes(tmp_path) + b"/d\xff"))
@@ -159,7 +202,7 @@ def _scenario_in_non_utf8_folder(tmp_path):
 
 @pytest.mark.parametrize("case", ["file at the stage", "link at the stage", "folder of other files at the stage",
                                   "non-UTF-8 scenario name", "non-UTF-8 disturbance path",
-                                  "out through a missing folder"])
+                                  "out through a missing folder", "out name too long", "stage name too long"])
 def test_what_can_be_known_before_the_loop_is_checked_before_it(tmp_path, case):
     out = tmp_path / "out"
     if case.endswith("at the stage"):
@@ -186,6 +229,12 @@ def test_what_can_be_known_before_the_loop_is_checked_before_it(tmp_path, case):
         r = cosim_cli("run", _scenario_in_non_utf8_folder(tmp_path), *QUICK_ARGS, "--out", out, cwd=tmp_path)
         refused(r, "disturbance[0].file", "is not UTF-8 text", "scenario.toml")
         assert not out.exists()
+    elif case.endswith("name too long"):  # the folder's own name, or only its stage's .NAME.partial-<pid>
+        out = tmp_path / ("n" * (300 if case.startswith("out") else 250))
+        with pytest.raises(cosim.ScenarioError, match="File name too long"):
+            cosim.run(**QUICK, out=out)
+        refused(cosim_cli("run", *QUICK_ARGS, "--out", out, cwd=tmp_path), "--out", "File name too long")
+        assert list(tmp_path.iterdir()) == []
     else:
         (tmp_path / "real").mkdir()
         r = cosim_cli("run", *QUICK_ARGS, "--out", "real/../real2/../real3", cwd=tmp_path)
