@@ -141,7 +141,7 @@ def test_any_elf_header_is_read_or_refused_as_damaged(elf, patches):
 names = st.one_of(st.sampled_from(["modelDescription.xml", "binaries/linux64/FirstOrder.so", "binaries/",
                                    "../x", "/abs", "a\\b", "binaries/linux64/FirstOrder.so/x", "resources/./r",
                                    "documentation/" + "d" * 300]),
-                  st.text(st.characters(blacklist_characters="\x00"), min_size=1, max_size=20))
+                  st.text(st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",)), min_size=1, max_size=20))
 entries = st.lists(st.tuples(names, st.binary(max_size=64),
                              st.sampled_from([zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2,
                                               zipfile.ZIP_LZMA]),
