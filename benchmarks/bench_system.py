@@ -34,11 +34,11 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="also write the results to this JSON file")
     args = ap.parse_args()
 
-    from cosim.export import CONTROLLER, PLANT, export_system
+    from cosim.loop.system_export import CONTROLLER, PLANT, export_system
     from cosim.fmu_cache import ensure_controller_fmu, ensure_fmu
-    from cosim.runner import run_scenario
-    from cosim.scenario import load_scenario
-    from cosim.system_run import EcosSystem, LibcosimSystem, ecos_cli, record
+    from cosim.loop.runner import run_scenario
+    from cosim.scenario.load import load_scenario
+    from cosim.loop.system_run import EcosSystem, LibcosimSystem, ecos_cli, record
 
     plant, controller = ensure_fmu(3), ensure_controller_fmu(3)  # built once, outside the timing
     delayed = {"simulation.input_delay": 1, "simulation.stop": args.stop}

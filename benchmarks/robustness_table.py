@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import math
 
-from cosim.master import metrics
-from cosim.cli import parse_overrides
-from cosim.runner import run_scenario
-from cosim.scenario import load_scenario
+from cosim.loop.master import metrics
+from cosim.commands.common import parse_overrides
+from cosim.loop.runner import run_scenario
+from cosim.scenario.load import load_scenario
 
 RATIOS = (0.7, 1.0, 1.3)
 

@@ -34,11 +34,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cosim.backends import REGISTRY, make_backend  # noqa: E402
+from cosim.loop.backends import REGISTRY, make_backend  # noqa: E402
 from cosim.errors import CosimError  # noqa: E402
 from cosim.fmu_cache import ensure_fmu  # noqa: E402
-from cosim.master import metrics, run_loop  # noqa: E402
-from cosim.scenario import load_scenario  # noqa: E402
+from cosim.loop.master import metrics, run_loop  # noqa: E402
+from cosim.scenario.load import load_scenario  # noqa: E402
 from benchmarks.bench_threads import c_host_run, report as report_threads, thread_speedup  # noqa: E402
 
 
@@ -65,7 +65,7 @@ SLOW_RUN = 5.0
 
 
 def closed_loop(fmu, quick: bool) -> dict:
-    """Loop wall time per backend of :data:`cosim.backends.REGISTRY` on the paper run at h = 1e-4.
+    """Loop wall time per backend of :data:`cosim.loop.backends.REGISTRY` on the paper run at h = 1e-4.
 
     Best of three repeats (one for a slow backend). A backend that closes the loop itself
     (an exported system) is not stepped by :func:`run_loop` and is left out; one whose host
@@ -106,9 +106,9 @@ def breakdown(fmu, quick: bool) -> dict:
     import zipfile
     import tempfile
 
-    from cosim.backends import FmpyBackend
+    from cosim.loop.backends import FmpyBackend
     from controller import FlatnessController
-    from cosim.signals import reference_grid, time_grid
+    from cosim.loop.signals import reference_grid, time_grid
 
     n_calls = 20_000 if quick else 200_000
     s = load_scenario()
@@ -231,9 +231,9 @@ def exactness(quick: bool) -> dict:
 MEMORY_CHILD = """
 import resource, sys
 sys.path.insert(0, {root!r})
-from cosim.backends import make_backend
-from cosim.master import metrics, run_loop
-from cosim.scenario import load_scenario
+from cosim.loop.backends import make_backend
+from cosim.loop.master import metrics, run_loop
+from cosim.scenario.load import load_scenario
 steps = int(sys.argv[1])
 r = run_loop(load_scenario(step=10.0 / steps, backend="fmpy"), make_backend("fmpy", sys.argv[2]))
 m = metrics(r)

@@ -2,7 +2,7 @@
 
 The controller's command ``u_cmd[n]`` (held over ``[t_n, t_n+1)``) does not reach the
 cable as it is: a real drive moves its force at most ``du_max`` per second and delivers at
-most ``u_max`` in magnitude. The master (:func:`cosim.master.run_loop`) and the controller
+most ``u_max`` in magnitude. The master (:func:`cosim.loop.master.run_loop`) and the controller
 FMU pass every command through one :class:`Actuator` and tell the controller the result
 (:meth:`controller.FlatnessController.applied`), so that its estimators believe the input
 that was held and nothing winds up.

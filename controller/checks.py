@@ -2,7 +2,7 @@
 
 Every setting of :mod:`controller` (the configuration, the stages' gains, the sampling
 period) is checked through these rules, and so is every key of a scenario file and of a
-sweep spec (:mod:`cosim.schema` builds on them), so that each message reads the same way::
+sweep spec (:mod:`cosim.scenario.schema` builds on them), so that each message reads the same way::
 
     controller.W must be finite and > 0, got -5.0
 """

@@ -104,7 +104,7 @@ def source_digest(n_masses: int, start: dict | None = None, light: bool = False)
 
 
 def start_values(scenario) -> dict:
-    """The parameters' start values of a resolved scenario (:class:`cosim.scenario.Scenario`).
+    """The parameters' start values of a resolved scenario (:class:`cosim.scenario.load.Scenario`).
 
     The controller's settings, its model (``m_c``, ``k``, ``g``), the reference (``F0`` and
     ``segments``), the step ``h`` and start ``t0``, ``initial.u`` (``u0``) and the actuator

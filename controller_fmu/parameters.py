@@ -161,7 +161,7 @@ def defaults():
     """The parameters' start values: the paper's scenario (section 4), as ``cosim run`` resolves it.
 
     The settings and the model are the defaults of ``ControllerConfig`` and ``CableParams``;
-    the reference, step and start those of ``cosim.sections`` (which this package may not import).
+    the reference, step and start those of ``cosim.scenario.sections`` (which this package may not import).
     """
     from plant_fmu.cable_model import CableParams
 

@@ -19,7 +19,7 @@ The names are imported on first use: ``import cosim`` loads neither fmpy nor mat
 from .errors import CosimError, ScenarioError
 
 __all__ = ["run", "Run", "sweep", "build_fmu", "validate", "Report", "CosimError", "ScenarioError"]
-# the names cosim.api re-exports (from cosim.api_run, api_sweep, api_fmu), imported on first use
+# the names cosim.api re-exports (from cosim.api.runs, sweeps, fmus), imported on first use
 _API = ("run", "Run", "sweep", "build_fmu", "validate", "Report")
 
 

@@ -145,7 +145,7 @@ def test_open_loop_and_backends_pass_through():
     # False is "not given": an open-loop scenario file stays open loop
     again = cosim.run(ROOT / "scenarios" / "paper-open-loop.toml", backend="inprocess", stop=3.0, open_loop=False)
     assert again.open_loop and np.array_equal(again.y, run.y)
-    from cosim.backends import REGISTRY
+    from cosim.loop.backends import REGISTRY
 
     assert set(REGISTRY) >= {"fmpy", "inprocess"}  # every registered name is accepted: the schema checks it
 
@@ -188,7 +188,7 @@ def test_bad_api_arguments_are_one_line_scenario_errors(tmp_path):
 
 
 def test_bad_options_are_the_clis_messages_without_the_dashes(tmp_path):
-    """The API's options and the commands' are checked by the same rules (cosim.api_args)."""
+    """The API's options and the commands' are checked by the same rules (cosim.api.arguments)."""
     smoke = ROOT / "scenarios" / "sweep-smoke.toml"
     none = tmp_path / "none.fmu"
     cases = [

@@ -119,7 +119,6 @@ def test_out_of_memory_is_one_line_not_a_traceback(monkeypatch, capsys):
     def exhausted(args):
         raise MemoryError
 
-    monkeypatch.setattr(cli, "cmd_run", exhausted)
     parser = cli.build_parser
     monkeypatch.setattr(cli, "build_parser", lambda: _with_func(parser(), exhausted))
     assert cli.main(["run"]) == 1

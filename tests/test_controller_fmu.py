@@ -34,7 +34,7 @@ def ctrl_dir(ctrl_fmu, tmp_path_factory):
 
 
 def _scenario(path=None, **overrides):
-    from cosim.scenario import load_scenario
+    from cosim.scenario.load import load_scenario
 
     return load_scenario(path, overrides)
 
@@ -213,7 +213,7 @@ def _library_and_fmu(ctrl_dir, scenario, steps):
 
     from controller import FlatnessController
     from controller.actuator import Actuator
-    from cosim.signals import reference_grid, time_grid
+    from cosim.loop.signals import reference_grid, time_grid
     from plant_fmu.cable_model import CableModel
 
     h, n = scenario.simulation.step, scenario.n
@@ -253,7 +253,7 @@ def _quiet_robust(**overrides):
     """scenarios/robust.toml's plant (m_c +30 %, k -30 %) and controller, without noise or disturbance."""
     import tomllib
 
-    from cosim.scenario import load_scenario
+    from cosim.scenario.load import load_scenario
 
     tables = tomllib.loads((ROOT / "scenarios/robust.toml").read_text())
     del tables["disturbance"]

@@ -39,10 +39,10 @@ def fire():
         os.kill(os.getpid(), sig)
 
 
-import cosim.runner
+import cosim.loop.runner
 
 made = []
-make_backend = cosim.runner.make_backend
+make_backend = cosim.loop.runner.make_backend
 
 
 class Probe:
@@ -65,7 +65,7 @@ def probe(*args, **kwargs):
     return made[-1]
 
 
-cosim.runner.make_backend = probe
+cosim.loop.runner.make_backend = probe
 if phase == "figures":  # the second figure: fig2 is in the staging folder, the others are being drawn
     import matplotlib.figure
 

@@ -45,8 +45,8 @@ API_DRIVER = r'''
 import os, signal, sys
 
 import cosim
-import cosim.figures
-import cosim.output
+import cosim.output.figures
+import cosim.output.run_folder
 
 where, out = sys.argv[1], sys.argv[2]
 
@@ -59,14 +59,14 @@ def signalled(f):
 
 
 if where == "csv":
-    cosim.output.write_csv = signalled(cosim.output.write_csv)
+    cosim.output.run_folder.write_csv = signalled(cosim.output.run_folder.write_csv)
 elif where == "publish":
-    cosim.output.RunWriter.publish = signalled(cosim.output.RunWriter.publish)
+    cosim.output.run_folder.RunWriter.publish = signalled(cosim.output.run_folder.RunWriter.publish)
 elif where == "figures":
-    cosim.figures.save = signalled(cosim.figures.save)
+    cosim.output.figures.save = signalled(cosim.output.figures.save)
 if where == "save":
     run = cosim.run(backend="inprocess", stop=0.3, companion=False)
-    cosim.figures.save = signalled(cosim.figures.save)
+    cosim.output.figures.save = signalled(cosim.output.figures.save)
     run.save(out)
 else:
     cosim.run(backend="inprocess", stop=0.3, out=out)
@@ -77,9 +77,9 @@ print("not stopped")
 @pytest.mark.parametrize("sig, module", [
     ("SIGINT", "numpy"),
     ("SIGTERM", "numpy"),
-    ("SIGINT", "cosim.backends"),
-    ("SIGTERM", "cosim.budget"),
-    ("SIGTERM", "cosim.cmd_export"),
+    ("SIGINT", "cosim.loop.backends"),
+    ("SIGTERM", "cosim.scenario.budget"),
+    ("SIGTERM", "cosim.commands.export"),
 ])
 def test_a_signal_while_cosim_imports_is_one_line(tmp_path, sig, module):
     out = tmp_path / "out"

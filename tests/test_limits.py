@@ -82,7 +82,7 @@ def test_a_bad_max_memory_is_a_usage_error(capsys, tmp_path, value):
                                         ("64GiB", 64 << 30), ("4gb", 4 << 30), ("1000", 1000), (" 2 k ", 2048),
                                         ("1P", 1 << 50)])
 def test_sizes_parse_in_units_of_1024(text, size):
-    from cosim.budget import format_size, parse_size
+    from cosim.scenario.budget import format_size, parse_size
 
     assert parse_size(text) == size
     assert format_size(7.11 * 2 ** 50) == "7.11 PiB"
@@ -114,9 +114,9 @@ def test_a_sweep_whose_runs_are_too_large_for_its_workers_is_refused(capsys, tmp
 
 def test_the_estimate_bounds_the_arrays_a_run_allocates(tmp_path):
     """tracemalloc's peak grows per step by at most the estimate, and by more than half of it."""
-    from cosim.budget import run_bytes
-    from cosim.runner import execute
-    from cosim.scenario import load_scenario
+    from cosim.scenario.budget import run_bytes
+    from cosim.loop.runner import execute
+    from cosim.scenario.load import load_scenario
 
     sets = {"simulation.backend": "inprocess", "simulation.stop": 1.0}
     grow = []
@@ -280,8 +280,8 @@ def test_an_error_message_holding_an_array_is_one_line(capsys, tmp_path):
 def test_the_reference_grid_on_many_segments_equals_the_whole_schedule():
     """Evaluating each chunk on the moves that overlap it gives the same numbers, bit for bit."""
     from controller import Schedule
-    from cosim.scenario import load_scenario
-    from cosim.signals import reference_grid, time_grid
+    from cosim.scenario.load import load_scenario
+    from cosim.loop.signals import reference_grid, time_grid
 
     segs = [[0.1, 0.2, 3.0]] + [[0.5 + 0.01 * i, 0.5 + 0.01 * i + 0.004, float(i % 3)] for i in range(300)]
     segs += [[4.0, 4.0 + 1e-4, 7.0], [4.0 + 1e-4, 9.0, -1.0]]

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def run(tmp_path, *sets, scenario=None, name="run"):
     """``cosim run [SCENARIO] --backend inprocess --set ...``: the columns of ``results.csv`` by name,
     the resolved scenario and the metrics."""
-    from cosim.scenario import load_scenario
+    from cosim.scenario.load import load_scenario
 
     out = tmp_path / name
     argv = ["run", *([str(ROOT / scenario)] if scenario else []), "--backend", "inprocess", "--no-figures",
@@ -81,7 +81,7 @@ def test_input_delay_holds_the_command_of_d_steps_before_and_initial_u_until_the
     # the controller accounts for the loop's delay (controller.input_delay follows it): the
     # observer's stages fed with the input the plant held, u_cmd[n - d - 1], give the logged commands
     from controller import FlatnessController
-    from cosim.signals import reference_grid, time_grid
+    from cosim.loop.signals import reference_grid, time_grid
 
     assert s.controller.input_delay == d
     ref = reference_grid(s, time_grid(s))
@@ -96,7 +96,7 @@ def test_a_controller_told_of_no_delay_predicts_with_its_own_last_output(tmp_pat
     cols, s, _ = run(tmp_path, f"simulation.input_delay={d}", "controller.input_delay=0", "simulation.stop=0.02",
                      "initial.u=0.3", "controller.law=\"equivalent\"", "controller.estimator=\"observer\"")
     from controller import FlatnessController
-    from cosim.signals import reference_grid, time_grid
+    from cosim.loop.signals import reference_grid, time_grid
 
     assert (s.simulation.input_delay, s.controller.input_delay) == (d, 0)
     np.testing.assert_array_equal(cols["u"], delayed_by_hand(cols["u_cmd"], 0.3, d))
@@ -129,8 +129,8 @@ def test_a_bad_input_delay_is_one_line_and_exit_2(capsys, tmp_path, value, words
 
 
 def test_a_backend_with_a_fixed_delay_takes_it_as_default_and_refuses_any_other(monkeypatch):
-    from cosim.backends import REGISTRY, BackendInfo, resolve_input_delay
-    from cosim.sections import Simulation
+    from cosim.loop.backends import REGISTRY, BackendInfo, resolve_input_delay
+    from cosim.scenario.sections import Simulation
 
     monkeypatch.setitem(REGISTRY, "closed", BackendInfo("closed", False, None, "a closed system", closes_loop=True,
                                                         input_delay=1))
@@ -184,7 +184,7 @@ def test_the_observer_is_told_the_applied_input(tmp_path):
     """With the saturation active, the observer's stages fed with the applied u give the logged
     commands, and fed with the commands (what a wound-up observer believes) they do not."""
     from controller import FlatnessController
-    from cosim.signals import reference_grid, time_grid
+    from cosim.loop.signals import reference_grid, time_grid
 
     cols, s, _ = run(tmp_path, "actuator.u_max=1.0", "controller.law=\"equivalent\"",
                      "controller.estimator=\"observer\"", "simulation.stop=1.5")

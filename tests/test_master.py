@@ -5,9 +5,9 @@ import pytest
 from cosim.errors import CosimError
 import scipy.linalg
 
-from cosim.backends import make_backend
-from cosim.master import metrics, run_loop
-from cosim.scenario import load_scenario
+from cosim.loop.backends import make_backend
+from cosim.loop.master import metrics, run_loop
+from cosim.scenario.load import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +100,7 @@ def test_disturbance_noise_and_mismatch_change_the_run(fmu3, tmp_path):
 
 @pytest.mark.parametrize("failure", ["diverge", "interrupt"])
 def test_fmu_is_always_freed_after_an_error(fmu3, monkeypatch, failure):
-    from cosim.backends import FmpyBackend
+    from cosim.loop.backends import FmpyBackend
     from cosim.errors import CosimError
     import controller
 
@@ -137,8 +137,8 @@ def test_long_runs_show_a_progress_bar_short_ones_do_not(capsys):
 
 
 def test_every_metric_a_sweep_can_collect_is_a_scalar_of_metrics():
-    """cosim.master.SCALAR_METRICS is the one list: sweep specs check their names against it."""
-    from cosim.master import SCALAR_METRICS
+    """cosim.loop.master.SCALAR_METRICS is the one list: sweep specs check their names against it."""
+    from cosim.loop.master import SCALAR_METRICS
     from cosim.study import METRICS
 
     m = metrics(run_loop(load_scenario(backend="inprocess"), make_backend("inprocess")))
@@ -148,7 +148,7 @@ def test_every_metric_a_sweep_can_collect_is_a_scalar_of_metrics():
 
 def test_an_fmu_backend_without_an_fmu_is_refused_not_built():
     """run_scenario builds nothing: the caller asks for the FMU."""
-    from cosim.runner import run_scenario
+    from cosim.loop.runner import run_scenario
 
     with pytest.raises(CosimError, match="steps the plant FMU"):
         run_scenario(load_scenario(stop=0.01))
@@ -163,7 +163,7 @@ def test_a_diverged_loop_says_where_in_plain_numbers():
     assert "np." not in str(e.value) and " at t = 0." in str(e.value)
 
 
-# -- the polled loop: the frame of run_loop and of the system run (cosim.system_run.record) ----------
+# -- the polled loop: the frame of run_loop and of the system run (cosim.loop.system_run.record) ----------
 
 class _SignalledEngine:
     """An engine for ``record`` in whose third step a signal is recorded (as the handler does inside), or fails."""
@@ -195,7 +195,7 @@ class _SignalledEngine:
 def test_a_signal_in_the_system_run_stops_it_after_the_step_and_closes_the_engine(signalled, fails, expected):
     """An error a recorded signal caused is the interrupt; any other error stays itself; the engine is closed once."""
     from cosim.interrupt import INTERRUPT
-    from cosim.system_run import record
+    from cosim.loop.system_run import record
 
     engine = _SignalledEngine(signalled, fails)
     try:

@@ -9,9 +9,9 @@ from controller.adaptive import AdaptiveFlatness
 from controller.flatness import FlatnessModel
 from controller.joint import JointEstimator
 from cosim.errors import ScenarioError
-from cosim.master import metrics
-from cosim.runner import run_scenario
-from cosim.scenario import load_scenario
+from cosim.loop.master import metrics
+from cosim.loop.runner import run_scenario
+from cosim.scenario.load import load_scenario
 from plant_fmu.cable_model import CableParams
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "robust.toml"

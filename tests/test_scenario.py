@@ -4,9 +4,9 @@ import pytest
 from cosim.errors import ScenarioError
 from plant_fmu.cable_model import CableParams
 
-from cosim.cli import parse_overrides
-from cosim.scenario import load_scenario
-from cosim.sections import Initial
+from cosim.commands.common import parse_overrides
+from cosim.scenario.load import load_scenario
+from cosim.scenario.sections import Initial
 
 import tomli_w
 

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 from cosim.errors import ScenarioError
-from cosim.export import CONTROLLER, PARAMETER_SET, PLANT, export_problems, export_system
-from cosim.runner import run_scenario
-from cosim.scenario import load_scenario
-from cosim.system_run import EcosSystem, LibcosimSystem, ecos_cli, record, run_system
+from cosim.loop.system_export import CONTROLLER, PARAMETER_SET, PLANT, export_problems, export_system
+from cosim.loop.runner import run_scenario
+from cosim.scenario.load import load_scenario
+from cosim.loop.system_run import EcosSystem, LibcosimSystem, ecos_cli, record, run_system
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = ROOT / "tests" / "data" / "ssp" / "SSP10.xsd"
@@ -202,7 +202,7 @@ def test_the_robust_variant_in_the_system_accounts_for_the_delay(fmus, tmp_path)
     The plant is robust.toml's (m_c +30 %, k -30 %) without noise and disturbance, which the
     system cannot carry. The controller FMU gets ``input_delay = 1`` from the export.
     """
-    from cosim.master import metrics
+    from cosim.loop.master import metrics
 
     robust = {"controller.law": "equivalent", "controller.robust": True, "plant.m_c": 0.13, "plant.k": 0.7,
               "controller.model.m_c": 0.1, "controller.model.k": 1.0}

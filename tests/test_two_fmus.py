@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import export
+from cosim.loop import system_export as export
 from fmu_hosts import BARE_ENV, extract, host, log_lines, statuses  # noqa: F401 (fixture)
 from plant_fmu import launcher
 
@@ -200,9 +200,9 @@ def test_ecos_cli_runs_an_export_listing_either_fmu_first(fmus, tmp_path, monkey
     pytest.importorskip("ecospy")
     import zipfile
 
-    from cosim.runner import run_scenario
-    from cosim.scenario import load_scenario
-    from cosim.system_run import ecos_cli
+    from cosim.loop.runner import run_scenario
+    from cosim.scenario.load import load_scenario
+    from cosim.loop.system_run import ecos_cli
 
     monkeypatch.setattr(export, "ORDER", ORDERS[label])
     scenario = load_scenario(None, {"simulation.stop": ECOS_STOP}, backend="libcosim-ssp")

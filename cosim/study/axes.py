@@ -1,6 +1,6 @@
 """The varied parts of a sweep spec: grid axes, Monte Carlo distributions, figure options.
 
-Each table is checked against its schema by :func:`cosim.schema.check_table` (one line per
+Each table is checked against its schema by :func:`cosim.scenario.schema.check_table` (one line per
 problem, naming the item, the value and what is allowed); what ties its keys together is
 checked here. A parser returns ``None`` for an item it cannot use, so that
 :func:`cosim.study.spec.parse_spec` reports every problem at once.
@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 from controller.checks import NUMBER, POSITIVE, Rule, integer, is_finite, one_of
 
-from ..schema import check_table, field_of, number
+from ..scenario.schema import check_table, field_of, number
 
 DISTRIBUTIONS = ("uniform", "normal", "loguniform")
 SCALES = ("linear", "log")

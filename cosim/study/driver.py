@@ -5,7 +5,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..backends import needs_fmu
+from ..loop.backends import needs_fmu
 from ..textfile import read_bytes
 from .expand import Run, expand, resolve
 from .spec import SweepSpec, load_spec, parse_spec
@@ -46,7 +46,7 @@ def plan(spec_path: str | Path | None, out: str | Path, budget: int | None = Non
     ``tables`` (TOML tables, with their ``text`` for ``spec.toml``) is a spec given in place
     of the file at ``spec_path`` (:func:`cosim.sweep`); its ``base`` is relative to the current folder.
     Raises :class:`~cosim.errors.ScenarioError` for a bad spec, a spec whose runs would not
-    fit in the memory ``budget`` (:func:`cosim.budget.default_budget` if ``None``; checked
+    fit in the memory ``budget`` (:func:`cosim.scenario.budget.default_budget` if ``None``; checked
     before it is expanded), or an ``out`` that holds another sweep.
     """
     if tables is None:

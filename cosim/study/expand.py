@@ -114,7 +114,7 @@ def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
     Raises :class:`ScenarioError` naming each bad item (the ``[set]`` table, a case, a grid
     value, a Monte Carlo bound), or else each bad run, one line each.
     """
-    from ..scenario import load_scenario
+    from ..scenario.load import load_scenario
 
     def problems_of(overrides, where):
         try:

@@ -48,8 +48,8 @@ def one_line(e: BaseException, limit: int = 400) -> str:
 
 def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
     """Run one task in this worker process (its own FMU instance) and return its summary row."""
-    from ..master import metrics
-    from ..runner import run_scenario
+    from ..loop.master import metrics
+    from ..loop.runner import run_scenario
 
     begin = time.perf_counter()
     row = {"run_id": task.run_id, "worker": f"{socket.gethostname()}:{os.getpid()}"}
@@ -67,7 +67,7 @@ def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
 
 def _fmu_for(task: Task, blob: tuple | None) -> str | None:
     """The FMU this worker uses: the parent's path if it sees it, else the shipped copy, else a build."""
-    from ..backends import needs_fmu
+    from ..loop.backends import needs_fmu
 
     if not needs_fmu(task.scenario.simulation.backend):
         return None
@@ -137,7 +137,7 @@ class LocalPool:
 
         try:
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["cosim.study.pools", "cosim.runner", "cosim.master", "controller",
+            ctx.set_forkserver_preload(["cosim.study.pools", "cosim.loop.runner", "cosim.loop.master", "controller",
                                         "fmpy"])
         except ValueError:  # pragma: no cover - no forkserver on this platform
             ctx = mp.get_context("spawn")

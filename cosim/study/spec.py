@@ -43,11 +43,11 @@ from typing import Any
 from controller.checks import COUNT, NAME, TEXT, Rule, integer, plain
 
 from ..errors import ScenarioError
-from ..master import SCALAR_METRICS
-from ..schema import PATH, check_table, field_of, names
+from ..loop.master import SCALAR_METRICS
+from ..scenario.schema import PATH, check_table, field_of, names
 from .axes import Axis, Distribution, FigureSpec, fill_axis, parse_axis, parse_distribution, parse_figures, round_sig
 
-# scalar entries of cosim.master.metrics() a sweep can collect
+# scalar entries of cosim.loop.master.metrics() a sweep can collect
 METRICS = SCALAR_METRICS
 DEFAULT_METRICS = ("max_abs_error_after_transient", "final_abs_error", "rms_error_after_transient",
                    "peak_abs_u", "u_total_variation_late", "loop_seconds")
@@ -151,7 +151,7 @@ class SweepSpec:
 # -- parsing --------------------------------------------------------------------------------
 def load_spec(path: str | Path, budget: int | None = None) -> SweepSpec:
     """Parse and check the spec at ``path``; raise :class:`ScenarioError` with every problem."""
-    from ..scenario import read_toml
+    from ..scenario.load import read_toml
 
     path = Path(path)
     return parse_spec(read_toml(path, "sweep spec"), source=str(path), base_dir=path.parent, budget=budget)
@@ -160,9 +160,9 @@ def load_spec(path: str | Path, budget: int | None = None) -> SweepSpec:
 def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path("."), budget: int | None = None) -> SweepSpec:
     """Build a :class:`SweepSpec` from TOML tables; collect every problem before raising.
 
-    Each table is checked against its schema (:func:`cosim.schema.check_table`), then what
+    Each table is checked against its schema (:func:`cosim.scenario.schema.check_table`), then what
     ties tables together. The number of runs (cases x grid points x samples) is checked
-    against the memory ``budget`` (:func:`cosim.budget.default_budget` if ``None``) before any
+    against the memory ``budget`` (:func:`cosim.scenario.budget.default_budget` if ``None``) before any
     ranged axis is filled in, so a spec of 10^9 runs is refused before it is expanded.
     """
     problems: list[str] = []
@@ -244,7 +244,7 @@ def run_count(cases: int, lengths: list, samples: int) -> int:
 
 def _size_problem(cases: int, lengths: list, samples: int, base, fixed, budget) -> str | None:
     """The budget problem of a spec's run count, with how it multiplies; ``None`` if it fits."""
-    from ..budget import sweep_size_problem
+    from ..scenario.budget import sweep_size_problem
 
     runs = run_count(cases, lengths, samples)
     parts = [f"{cases} cases"] if cases else []
@@ -255,7 +255,7 @@ def _size_problem(cases: int, lengths: list, samples: int, base, fixed, budget) 
 
 def _segments(base, fixed) -> int:
     """Reference segments of each run's scenario (its memory grows with them): from [set], the base, or 2."""
-    from ..scenario import read_toml
+    from ..scenario.load import read_toml
 
     segs = dict(fixed).get("reference.segments")
     if segs is None and base is not None:

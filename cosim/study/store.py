@@ -34,7 +34,7 @@ from controller.checks import shown
 from plant_fmu.build import package_version
 
 from ..errors import ScenarioError
-from ..output import write_file
+from ..output.files import write_file
 from ..textfile import read_bytes
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ScenarioError
-from ..output import fsync_dir, write_file
+from ..output.files import fsync_dir, write_file
 
 SUMMARY = "summary.csv"
 DAMAGED = "summary.damaged.csv"

@@ -5,6 +5,9 @@ import argparse
 import os
 import sys
 
+from .common import fail
+
+PROG = "cosim sweep"
 SWEEP_HELP = """\
 Run a robustness study: many closed-loop runs from a sweep spec (a grid and/or seeded
 Monte Carlo samples over any scenario key, on top of a base scenario), on local cores
@@ -30,10 +33,11 @@ workers, rerun to finish), 2 bad input (nothing written), 130 interrupted by Ctr
 
 
 def add_parser(sub) -> None:
-    from .budget import add_max_memory
+    from ..scenario.budget import add_max_memory
 
     p = sub.add_parser("sweep", help="robustness study: many runs, local cores or a dask cluster",
                        description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.set_defaults(func=cmd_sweep)
     p.add_argument("spec", help="sweep spec TOML file, e.g. scenarios/sweep-mismatch.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds this sweep)")
     p.add_argument("--workers", type=int, metavar="N",
@@ -43,32 +47,25 @@ def add_parser(sub) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_max_memory(p)
-    p.set_defaults(func=cmd_sweep)
-
-
-def _fail(problems, status=2) -> int:
-    for line in problems:
-        print(f"cosim sweep: error: {line}", file=sys.stderr)
-    return status
 
 
 def cmd_sweep(args) -> int:
-    from .api_sweep import lost_line, open_pool, plan_sweep
-    from .errors import CosimError, ScenarioError
-    from .interrupt import INTERRUPT
-    from .study import SweepLocked, execute
-    from .study.store import SUMMARY
+    from ..api.sweeps import lost_line, open_pool, plan_sweep
+    from ..errors import CosimError, ScenarioError
+    from ..interrupt import INTERRUPT
+    from ..study import SweepLocked, execute
+    from ..study.store import SUMMARY
 
     try:
         # the options, the spec, --out and the memory, checked before anything is written
         p, workers = plan_sweep(args.spec, args.out, workers=args.workers, scheduler=args.scheduler,
                                 budget=args.max_memory, flag="--")
     except ScenarioError as e:
-        return _fail(e.problems)
+        return fail(PROG, e.problems)
     try:
         pool = open_pool(args.scheduler, workers)
     except CosimError as e:
-        return _fail([str(e)], status=1)
+        return fail(PROG, [str(e)], status=1)
     report = None  # stays None if an interrupt ends execute() outside its loop over the runs
     try:
         todo = len(p.runs)
@@ -76,9 +73,9 @@ def cmd_sweep(args) -> int:
         command = " ".join(["cosim", *sys.argv[1:]])
         report = execute(p, pool, progress=not args.no_progress, figures=not args.no_figures, command=command)
     except ScenarioError as e:
-        return _fail(e.problems)
+        return fail(PROG, e.problems)
     except SweepLocked as e:
-        return _fail([str(e)], status=1)
+        return fail(PROG, [str(e)], status=1)
     except KeyboardInterrupt:  # the CLI's SIGINT/SIGTERM handlers (cosim.interrupt)
         pass
     finally:

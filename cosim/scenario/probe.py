@@ -8,7 +8,7 @@ from __future__ import annotations
 import functools
 import math
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 # the largest position [m] a run may reach in its first steps: the metrics square the error
 MAGNITUDE = 1e150
@@ -29,7 +29,7 @@ def time_grid_problems(sim) -> list[str]:
     if h > span:
         return [f"simulation.step must be <= stop - start = {span}, got {h}"]
     # t_n + h must round to a larger float64 than t_n all along the grid; a step count that could
-    # not fit in the largest memory budget is left to cosim.budget, which names its size
+    # not fit in the largest memory budget is left to cosim.scenario.budget, which names its size
     from .budget import MAX_BUDGET, WORD
 
     ulp = math.ulp(max(abs(start), abs(stop)))
@@ -104,7 +104,7 @@ def number_problems(scenario, model_keys: dict) -> list[str]:
 
     from .schema import MODEL_KEYS
     from .sections import table
-    from .signals import disturbance_bounds, reference_bounds
+    from ..loop.signals import disturbance_bounds, reference_bounds
 
     sim, init = scenario.simulation, scenario.initial
     plant_in = {f"plant.{k}": getattr(scenario.plant, k) for k in ("m_c", "k", "g", "c")}
@@ -128,7 +128,7 @@ def number_problems(scenario, model_keys: dict) -> list[str]:
         stage = "the open-loop input k F* - N(N+1)/2 m_c g"
         try:
             if sim.open_loop:
-                from .master import open_loop_input
+                from ..loop.master import open_loop_input
 
                 u0 = float(open_loop_input(scenario, F_bound[:1])[0])
                 if not abs(u0) <= MAGNITUDE:

@@ -1,6 +1,6 @@
 """A robustness study from a script or a notebook: :func:`sweep`, whose table is ``summary.csv``.
 
-:func:`sweep` and ``cosim sweep`` (:mod:`cosim.cmd_sweep`) start a sweep the same way,
+:func:`sweep` and ``cosim sweep`` (:mod:`cosim.commands.sweep`) start a sweep the same way,
 through :func:`plan_sweep` and :func:`open_pool`, and run it with :func:`cosim.study.execute`.
 """
 from __future__ import annotations
@@ -9,8 +9,8 @@ import json
 import os
 from pathlib import Path
 
-from .api_args import SCHEDULER, SWITCH, WORKERS, checked, given_tables, memory_budget, out_folder, pandas_module
-from .errors import CosimError, ScenarioError
+from .arguments import SCHEDULER, SWITCH, WORKERS, checked, given_tables, memory_budget, out_folder, pandas_module
+from ..errors import CosimError, ScenarioError
 
 
 def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tables=None, text="", flag=""):
@@ -45,8 +45,8 @@ def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tab
     ScenarioError
         A bad option, a bad spec, runs too large for the budget, an ``out`` holding another sweep.
     """
-    from .budget import check_sweep_runs
-    from .study import plan
+    from ..scenario.budget import check_sweep_runs
+    from ..study import plan
 
     workers, scheduler = checked((f"{flag}workers", workers, WORKERS), (f"{flag}scheduler", scheduler, SCHEDULER))
     if workers is not None and scheduler:
@@ -61,7 +61,7 @@ def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tab
 
 def open_pool(scheduler, count: int):
     """The dask.distributed pool at ``scheduler``, else ``count`` local worker processes."""
-    from .study import DaskPool, LocalPool
+    from ..study import DaskPool, LocalPool
 
     return DaskPool(scheduler) if scheduler else LocalPool(count)
 
@@ -84,7 +84,7 @@ def _number(text: str):
 
 def _summary_frame(p, pandas):
     """The rows of ``p``'s ``summary.csv`` in plan order, typed: the parameters as the spec gave them."""
-    from .study.store import columns
+    from ..study.store import columns
 
     header = columns(p.spec)
     rows = p.folder.read_rows()
@@ -152,7 +152,7 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
     """
     import tempfile
 
-    from .study import SweepLocked, execute
+    from ..study import SweepLocked, execute
 
     pandas = pandas_module("cosim.sweep()")
     progress, figures = checked(("progress", progress, SWITCH), ("figures", figures, SWITCH))

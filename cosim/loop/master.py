@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import CosimError
-from .interrupt import INTERRUPT
+from ..errors import CosimError
+from ..interrupt import INTERRUPT
 from .signals import disturbance_grid, noise_grid, reference_grid, time_grid
 
 

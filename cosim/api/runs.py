@@ -1,6 +1,6 @@
 """One run from a script or a notebook: :func:`run` and the :class:`Run` it returns.
 
-:func:`run` does what ``cosim run`` does, through the same code (:mod:`cosim.runner`):
+:func:`run` does what ``cosim run`` does, through the same code (:mod:`cosim.loop.runner`):
 :func:`plan_run` resolves and checks everything (the CLI's seam, so that it can say what
 an interrupted run left), :meth:`RunPlan.execute` runs it and writes ``out``.
 """
@@ -11,7 +11,7 @@ from pathlib import Path
 
 from controller.checks import Rule
 
-from .api_args import SWITCH, checked, given_tables, memory_budget, out_folder, overrides, pandas_module, require
+from .arguments import SWITCH, checked, given_tables, memory_budget, out_folder, overrides, pandas_module, require
 
 # the aliases of Run.plot's kinds: Figs. 3 and 4a are one figure
 _KIND_ALIASES = {"fig3": "fig3_4a", "fig4a": "fig3_4a"}
@@ -25,13 +25,13 @@ class Run:
 
     Parameters
     ----------
-    result : cosim.master.RunResult
+    result : cosim.loop.master.RunResult
         The arrays of the run.
-    scenario : cosim.scenario.Scenario
+    scenario : cosim.scenario.load.Scenario
         The resolved scenario it ran.
     metrics : dict
-        The metrics as ``metrics.json`` holds them (:func:`cosim.runner.simulate`).
-    companion : cosim.master.RunResult, optional
+        The metrics as ``metrics.json`` holds them (:func:`cosim.loop.runner.simulate`).
+    companion : cosim.loop.master.RunResult, optional
         The open-loop companion of a closed-loop run (Fig. 2).
     folder : pathlib.Path, optional
         The run folder it was written to.
@@ -54,7 +54,7 @@ class Run:
         The tracking error of Fig. 4b, ``e_F = F* - F`` [m].
     metrics : dict
         What ``metrics.json`` holds (``loop_seconds`` and ``us_per_step`` are timings).
-    scenario : cosim.scenario.Scenario
+    scenario : cosim.scenario.load.Scenario
         The resolved, typed scenario.
     open_loop : bool
         Whether the run is open loop (Fig. 2).
@@ -99,7 +99,7 @@ class Run:
         ModuleNotFoundError
             Without pandas (install the optional extra ``pandas``).
         """
-        from .output import csv_columns
+        from ..output.run_folder import csv_columns
 
         return pandas_module("Run.to_pandas()").DataFrame(csv_columns(self._result))
 
@@ -123,7 +123,7 @@ class Run:
         ScenarioError
             A kind this run does not have (``fig2`` of a closed-loop run without its companion).
         """
-        from .figures import run_figures
+        from ..output.figures import run_figures
 
         k = self.scenario.plant.k
         if kind is None or kind == "all":
@@ -136,7 +136,7 @@ class Run:
         return run_figures(self._result, self._companion, k=k, kinds=(name,))[name]
 
     def _kinds(self) -> list:
-        from .figures import figure_kinds
+        from ..output.figures import figure_kinds
 
         return list(figure_kinds(self.open_loop, self.open_loop or self._companion is not None))
 
@@ -163,9 +163,9 @@ class Run:
         ScenarioError
             ``folder`` cannot take a run (not writable, not empty, ...): nothing is written.
         """
-        from .interrupt import INTERRUPT
-        from .output import RunWriter, default_out_dir
-        from .runner import write_run
+        from ..interrupt import INTERRUPT
+        from ..output.run_folder import RunWriter, default_out_dir
+        from ..loop.runner import write_run
 
         force, figures = checked(("force", force, SWITCH), ("figures", figures, SWITCH))
         writer = RunWriter(out_folder(folder, "folder", default=default_out_dir), force=force)
@@ -178,7 +178,7 @@ class Run:
 class RunPlan:
     """A checked run with nothing simulated yet: :func:`run` in two steps, the seam ``cosim run`` uses.
 
-    ``writer`` (a :class:`~cosim.output.RunWriter`, or ``None``) is made when ``out`` is
+    ``writer`` (a :class:`~cosim.output.run_folder.RunWriter`, or ``None``) is made when ``out`` is
     checked, so the CLI can say what an interrupted run left there.
     """
 
@@ -187,16 +187,16 @@ class RunPlan:
 
     def execute(self, progress: bool = False) -> Run:
         """Run it (building the FMU its backend needs, or finding it in the cache) and write ``out``."""
-        from .backends import needs_fmu
-        from .interrupt import INTERRUPT
-        from .runner import simulate, write_run
+        from ..loop.backends import needs_fmu
+        from ..interrupt import INTERRUPT
+        from ..loop.runner import simulate, write_run
 
         progress = checked(("progress", progress, SWITCH))
         # Ctrl-C and SIGTERM stop the loop and leave no staging folder (cosim.interrupt)
         with INTERRUPT.guarded():
             fmu = None
             if needs_fmu(self.scenario.simulation.backend):  # built once, or found in the cache
-                from .fmu_cache import ensure_fmu
+                from ..fmu_cache import ensure_fmu
 
                 fmu = ensure_fmu(self.scenario.n, allow_light=True)
             result, extra, m = simulate(self.scenario, self.companion, progress=progress, fmu_path=fmu)
@@ -208,10 +208,10 @@ class RunPlan:
 def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loop=False, out=None,
              force=False, figures=True, companion=True, max_memory=None) -> RunPlan:
     """Resolve and check everything :func:`run` needs, in the CLI's order; nothing runs or is written."""
-    from .budget import check_run
-    from .output import default_out_dir
-    from .runner import scenario_toml
-    from .scenario import load_scenario
+    from ..scenario.budget import check_run
+    from ..output.run_folder import default_out_dir
+    from ..loop.runner import scenario_toml
+    from ..scenario.load import load_scenario
 
     open_loop, force, figures, companion = checked(("open_loop", open_loop, SWITCH), ("force", force, SWITCH),
                                                    ("figures", figures, SWITCH), ("companion", companion, SWITCH))
@@ -228,7 +228,7 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
     check_run(resolved, extra, figures=figures and out is not None, budget=memory_budget(max_memory))
     writer = None
     if out is not None:
-        from .output import RunWriter
+        from ..output.run_folder import RunWriter
 
         # out and what will be written there are checked before anything runs; "" is a new folder under ./runs/
         writer = RunWriter(out_folder(out, default=default_out_dir), force=force)
@@ -246,7 +246,7 @@ def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loo
 
     Parameters
     ----------
-    scenario : str, os.PathLike, dict or cosim.scenario.Scenario, optional
+    scenario : str, os.PathLike, dict or cosim.scenario.load.Scenario, optional
         A scenario file's path, a TOML string, TOML tables as a dict (``{"plant": {"k": 1.2}}``)
         or a resolved scenario (such as ``Run.scenario``). ``None``: the paper's defaults.
     set : dict, optional
@@ -254,7 +254,7 @@ def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loo
     step, stop : float, optional
         The communication step h [s] and the stop time [s] (``--step``, ``--stop``).
     backend : str, optional
-        A name of :data:`cosim.backends.REGISTRY`: ``"fmpy"``, ``"libcosim"``, ``"inprocess"``, ...
+        A name of :data:`cosim.loop.backends.REGISTRY`: ``"fmpy"``, ``"libcosim"``, ``"inprocess"``, ...
     open_loop : bool
         ``True`` runs Fig. 2's open loop (``--open-loop``); ``False`` keeps the scenario's
         ``simulation.open_loop``.

@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 
-from .errors import ScenarioError
-from .textfile import read_text
+from ..errors import ScenarioError
+from ..textfile import read_text
 
 
 def time_grid(scenario) -> np.ndarray:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CosimError
+from ..errors import CosimError
 
 log = logging.getLogger("cosim.fmu")
 
@@ -27,7 +27,7 @@ class FmuInstance:
     """One instance of an FMI 2.0 co-simulation FMU.
 
     Its owner calls :meth:`close`, which calls ``terminate`` and ``freeInstance``
-    whatever state the instance is in: :class:`~cosim.backends.FmpyBackend` does so in
+    whatever state the instance is in: :class:`~cosim.loop.backends.FmpyBackend` does so in
     its ``close``, which the master loop calls in a ``finally``, so also after an FMI
     error, an exception or Ctrl-C.
     """

@@ -1,7 +1,7 @@
 """The typed sections of a resolved scenario, beside ``CableParams`` (plant) and ``ControllerConfig``.
 
 Each is a frozen dataclass whose defaults are the paper's (section 4); the keys, their
-types and ranges are in :mod:`cosim.schema`.
+types and ranges are in :mod:`cosim.scenario.schema`.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ class Simulation:
     """The time grid ``t_n = start + n step`` up to ``stop`` [s], and how the plant is stepped.
 
     ``input_delay = d`` steps: the plant holds ``u_applied[n] = u_act[n - d]`` over
-    ``[t_n, t_n+1)``, ``initial.u`` for ``n < d`` (:func:`cosim.master.run_loop`). ``None``
+    ``[t_n, t_n+1)``, ``initial.u`` for ``n < d`` (:func:`cosim.loop.master.run_loop`). ``None``
     (not given) resolves to the backend's own delay (``BackendInfo.input_delay``).
     """
 

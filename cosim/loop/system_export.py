@@ -33,7 +33,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from .backends import fmu_parameters, libcosim_problems
-from .errors import CosimError, ScenarioError
+from ..errors import CosimError, ScenarioError
 
 PLANT, CONTROLLER = "plant", "controller"
 # the instances in the order of the files; a host without Python may instantiate them in any order (the

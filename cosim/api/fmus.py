@@ -2,14 +2,14 @@
 
 Each does what its command does (``cosim build``, ``cosim validate``), through the same
 code (:mod:`plant_fmu.build`, :mod:`cosim.compliance`), and checks its options by the
-same rules (:mod:`cosim.api_args`).
+same rules (:mod:`cosim.api.arguments`).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-from .api_args import JOBS, MASSES, PATH, SWITCH, TIMEOUT, checked, optional
-from .errors import ScenarioError
+from .arguments import JOBS, MASSES, PATH, SWITCH, TIMEOUT, checked, optional
+from ..errors import ScenarioError
 
 
 def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bool = True) -> Path:
@@ -18,7 +18,7 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
     Parameters
     ----------
     masses : int
-        The number of lumped masses N (``--masses``), 1 to :data:`cosim.schema.MAX_MASSES`.
+        The number of lumped masses N (``--masses``), 1 to :data:`cosim.scenario.schema.MAX_MASSES`.
     out : str or os.PathLike, optional
         The folder to build into, with the FMI cross-check files beside the FMU
         (``--out``). ``None``: the cached FMU ``cosim run`` uses, built if missing or stale.
@@ -40,14 +40,14 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
         Without ``light``, the FMU cannot carry its Python runtime (the one line names why and
         ``--light``): no light FMU is returned instead.
     """
-    from .output import folder_problem
+    from ..output.files import folder_problem
 
     masses, light, cross_check = checked(("masses", masses, MASSES), ("light", light, SWITCH),
                                          ("cross_check", cross_check, SWITCH), ("out", out, optional(PATH)))[:3]
     if out is None:
         if light:
             raise ScenarioError("light=True needs out: the cache holds the self-contained FMU only")
-        from .fmu_cache import ensure_fmu
+        from ..fmu_cache import ensure_fmu
 
         def make():
             return ensure_fmu(masses)
@@ -57,11 +57,11 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
             raise ScenarioError(f"out {out}: {problem}")
         from plant_fmu.build import build_fmu as build
 
-        from .fmu_cache import checked_build
+        from ..fmu_cache import checked_build
 
         def make():
             return checked_build(build, out, masses, cross_check=cross_check, light=light)
-    from .interrupt import INTERRUPT
+    from ..interrupt import INTERRUPT
 
     with INTERRUPT.guarded():  # SIGTERM too removes the build's temporary files
         return make().resolve()
@@ -100,12 +100,12 @@ class Report:
             ``fmu``, ``compliant``, ``summary`` (counts), ``checks`` (name, status, note,
             seconds, problems) and ``problems``.
         """
-        from .compliance.report import to_dict
+        from ..compliance.report import to_dict
 
         return to_dict(self._report)
 
     def __str__(self) -> str:
-        from .compliance import to_text
+        from ..compliance import to_text
 
         return to_text(self._report)
 
@@ -139,8 +139,8 @@ def validate(fmu, *, input_csv=None, reference_csv=None, timeout: float = 60.0, 
         What cannot be checked at all (a missing file, not a zip, not FMI 2.0
         co-simulation) or a bad option: the command's exit status 2.
     """
-    from .compliance import UsageError
-    from .compliance import validate as check
+    from ..compliance import UsageError
+    from ..compliance import validate as check
 
     fmu, input_csv, reference_csv, timeout, jobs = checked(
         ("fmu", fmu, PATH), ("input_csv", input_csv, optional(PATH)), ("reference_csv", reference_csv, optional(PATH)),

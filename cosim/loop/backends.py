@@ -1,6 +1,6 @@
 """Ways to step the plant: through the FMU with fmpy or libcosim, or in-process.
 
-Every backend has the same small interface, used by :func:`cosim.master.run_loop`::
+Every backend has the same small interface, used by :func:`cosim.loop.master.run_loop`::
 
     backend.start(scenario) -> x0            # positions then velocities at t0
     backend.step(n, t, h, u, d) -> x         # hold u (and forces d) over [t, t + h]
@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import CosimError
+from ..errors import CosimError
 
 INT64_MAX = 2 ** 63 - 1
 
@@ -25,7 +25,7 @@ INT64_MAX = 2 ** 63 - 1
 def libcosim_problems(sim) -> list[str]:
     """What libcosim cannot run: it counts time in int64 nanoseconds, from 0.
 
-    ``sim`` is the scenario's :class:`~cosim.sections.Simulation`; each problem is one line naming the key.
+    ``sim`` is the scenario's :class:`~cosim.scenario.sections.Simulation`; each problem is one line naming the key.
     """
     out = []
     if sim.start != 0.0:
@@ -80,7 +80,7 @@ class FmpyBackend:
         self.fmu = None
 
     def start(self, scenario):
-        from .fmu import FmuInstance
+        from .fmu_instance import FmuInstance
 
         n = scenario.n
         self.fmu = FmuInstance(self.fmu_path, logging_on=self.logging_on)
@@ -201,7 +201,7 @@ REGISTRY = {b.name: b for b in (
     BackendInfo("fmpy", True, FmpyBackend, "fmpy (default)"),
     BackendInfo("libcosim", True, LibcosimBackend, "libcosim (libcosimpy)", libcosim_problems),
     BackendInfo("inprocess", False, lambda fmu_path: InprocessBackend(), "inprocess (pure model, no FMI)"),
-    # the exported system (cosim.export) in libcosim, closed by its own master (cosim.system_run);
+    # the exported system (cosim.loop.system_export) in libcosim, closed by its own master (cosim.loop.system_run);
     # an open-loop run (the companion of Fig. 2) steps the plant FMU alone in libcosim
     BackendInfo("libcosim-ssp", True, LibcosimBackend,
                 "libcosim-ssp (the exported SSP system: plant and controller FMUs in libcosim, input delay 1)",

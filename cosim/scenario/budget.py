@@ -1,6 +1,6 @@
 """Memory budgets: what a run or a sweep will allocate, computed before anything is allocated.
 
-A run preallocates its arrays (:func:`cosim.master.run_loop`): their size is the step count
+A run preallocates its arrays (:func:`cosim.loop.master.run_loop`): their size is the step count
 ``(stop - start) / h`` times a number of float64 words per step that depends on ``N`` and on
 what the run logs. A sweep holds, in the parent, one planned run, one resolved scenario and
 one summary row per run. ``cosim run`` and ``cosim sweep`` compare these sizes with a budget
@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import re
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 GiB = 1 << 30
 DEFAULT_UNKNOWN = 4 * GiB
@@ -97,10 +97,10 @@ def _over(what: str, need: int, budget: int) -> str:
 
 # -- one run ------------------------------------------------------------------------------------
 def _loop_words(scenario) -> tuple[int, int]:
-    """Float64 words per step of :func:`cosim.master.run_loop`: ``(peak, kept)``.
+    """Float64 words per step of :func:`cosim.loop.master.run_loop`: ``(peak, kept)``.
 
     ``peak`` is while the loop is set up (the reference grid is alive), ``kept`` what the
-    returned :class:`~cosim.master.RunResult` holds: ``t``, ``x`` (2N), ``u``, ``sigma``, ``F*``
+    returned :class:`~cosim.loop.master.RunResult` holds: ``t``, ``x`` (2N), ``u``, ``sigma``, ``F*``
     and, in closed loop, ``u_cmd``.
     """
     n = scenario.n

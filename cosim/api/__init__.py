@@ -9,16 +9,16 @@ runs the paper's loop (or any scenario) and returns its arrays, metrics and figu
     run.metrics["max_abs_error_after_transient"], run.plot("fig4b")
 
 Every function does what the matching ``cosim`` command does, through the same code
-(:mod:`cosim.runner`, :mod:`cosim.study`, :mod:`cosim.compliance`): a folder given as
+(:mod:`cosim.loop.runner`, :mod:`cosim.study`, :mod:`cosim.compliance`): a folder given as
 ``out`` holds exactly what the command writes there, and an error is the command's
 one-line message. The names are defined in three modules and re-exported here and
 from :mod:`cosim`:
 
-- :mod:`cosim.api_run`: :func:`run` and :class:`Run`;
-- :mod:`cosim.api_sweep`: :func:`sweep`;
-- :mod:`cosim.api_fmu`: :func:`build_fmu`, :func:`validate` and :class:`Report`;
+- :mod:`cosim.api.runs`: :func:`run` and :class:`Run`;
+- :mod:`cosim.api.sweeps`: :func:`sweep`;
+- :mod:`cosim.api.fmus`: :func:`build_fmu`, :func:`validate` and :class:`Report`;
 
-and what they are given (scenarios, overrides, the options' rules) in :mod:`cosim.api_args`.
+and what they are given (scenarios, overrides, the options' rules) in :mod:`cosim.api.arguments`.
 
 Errors
 ------
@@ -32,9 +32,9 @@ CosimError
 ModuleNotFoundError
     :meth:`Run.to_pandas` and :func:`sweep` without pandas (the optional extra ``pandas``).
 """
-from .api_fmu import Report, build_fmu, validate
-from .api_run import Run, run
-from .api_sweep import sweep
-from .errors import CosimError, ScenarioError
+from .fmus import Report, build_fmu, validate
+from .runs import Run, run
+from .sweeps import sweep
+from ..errors import CosimError, ScenarioError
 
 __all__ = ["run", "Run", "sweep", "build_fmu", "validate", "Report", "CosimError", "ScenarioError"]

@@ -2,7 +2,7 @@
 
 Each key is a :class:`Field`: the :class:`controller.checks.Rule` its value must meet (the
 rules the controller checks its own settings with) and the type its section holds. The
-defaults are those of the typed sections the keys fill (:mod:`cosim.sections`,
+defaults are those of the typed sections the keys fill (:mod:`cosim.scenario.sections`,
 :class:`plant_fmu.cable_model.CableParams`, :class:`controller.ControllerConfig`). A
 failed check is one line naming the key, the value and what is allowed::
 
@@ -22,7 +22,7 @@ from typing import Callable
 from controller.checks import (COUNT, FLAG, NON_NEGATIVE, NUMBER, NUMBER_OR_INF, NUMBERS, POSITIVE, TEXT, Rule,
                                above, at_least, integer, is_finite, name_shown, one_of, plain, shown)
 
-from .backends import BACKEND_NAMES
+from ..loop.backends import BACKEND_NAMES
 
 # the largest number of masses N a plant (and its FMU) may have
 MAX_MASSES = 40
@@ -124,7 +124,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "simulation": {
         "start": number(),
-        "stop": number(),   # > start: cosim.probe.time_grid_problems
+        "stop": number(),   # > start: cosim.scenario.probe.time_grid_problems
         "step": number(POSITIVE),
         "backend": field_of(one_of(BACKEND_NAMES)),
         "open_loop": field_of(FLAG),

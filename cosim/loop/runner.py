@@ -14,7 +14,7 @@ def run_scenario(scenario, progress: bool = False, fmu_path: str | Path | None =
 
     Nothing is built here: the caller asks for the FMU (:func:`cosim.fmu_cache.ensure_fmu`). A
     backend that closes the loop itself (``libcosim-ssp``) runs a closed-loop scenario as the
-    exported system (:func:`cosim.system_run.run_system`, which takes the controller FMU from
+    exported system (:func:`cosim.loop.system_run.run_system`, which takes the controller FMU from
     the cache); an open-loop one steps the plant FMU alone in that backend's ``make``.
     """
     if REGISTRY[scenario.simulation.backend].closes_loop and not scenario.simulation.open_loop:
@@ -28,12 +28,12 @@ def execute(scenario, out_dir, figures: bool = True, companion=None, progress: b
             fmu_path: str | Path | None = None, force: bool = False) -> dict:
     """Run ``scenario`` (and its open-loop ``companion``, for Fig. 2) and write ``out_dir``.
 
-    ``out_dir`` is a folder or a :class:`~cosim.output.RunWriter`; it is checked before
+    ``out_dir`` is a folder or a :class:`~cosim.output.run_folder.RunWriter`; it is checked before
     anything runs (``force``: an earlier run there may be replaced). Returns the metrics.
     Nothing is published unless the runs finish and no interrupt arrived
     (:mod:`cosim.interrupt`); then ``KeyboardInterrupt`` is raised.
     """
-    from .output import RunWriter
+    from ..output.run_folder import RunWriter
 
     writer = out_dir if isinstance(out_dir, RunWriter) else RunWriter(out_dir, force=force)
     result, extra, m = simulate(scenario, companion, progress=progress, fmu_path=fmu_path)
@@ -48,7 +48,7 @@ def simulate(scenario, companion=None, progress: bool = False, fmu_path: str | P
     """
     from plant_fmu.build import package_version
 
-    from .fmu_cache import fmu_kind
+    from ..fmu_cache import fmu_kind
 
     result = run_scenario(scenario, progress=progress, fmu_path=fmu_path)
     extra = run_scenario(companion, fmu_path=fmu_path) if companion is not None else None
@@ -63,12 +63,12 @@ def simulate(scenario, companion=None, progress: bool = False, fmu_path: str | P
 
 
 def write_run(writer, scenario, result, extra, m: dict, figures: bool = True) -> None:
-    """Write one run's folder through ``writer`` (a :class:`~cosim.output.RunWriter`) and publish it.
+    """Write one run's folder through ``writer`` (a :class:`~cosim.output.run_folder.RunWriter`) and publish it.
 
     ``extra`` is the open-loop companion's result or ``None``; ``m`` the metrics of :func:`simulate`.
     On any error, or an interrupt, the staged files are discarded and ``out`` stays as it was.
     """
-    from .output import write_csv
+    from ..output.run_folder import write_csv
 
     text = scenario_toml(scenario)  # before anything is written: it can refuse
     try:
@@ -78,7 +78,7 @@ def write_run(writer, scenario, result, extra, m: dict, figures: bool = True) ->
         if extra is not None:
             write_csv(writer.path("results_open_loop.csv"), extra)
         if figures:
-            from .figures import run_figures, save
+            from ..output.figures import run_figures, save
 
             save(run_figures(result, extra, k=scenario.plant.k), writer.stage)
         writer.write_json("metrics.json", m)
@@ -92,9 +92,9 @@ def scenario_toml(scenario) -> str:
     """The text of ``scenario.toml``; :class:`~cosim.errors.ScenarioError` if a value is not UTF-8 text.
 
     A file name that is not UTF-8 (a disturbance's CSV in such a folder) cannot be written to a
-    TOML file, which is UTF-8: that is found here, before the run (:func:`cosim.api_run.plan_run`).
+    TOML file, which is UTF-8: that is found here, before the run (:func:`cosim.api.runs.plan_run`).
     """
-    from .errors import ScenarioError
+    from ..errors import ScenarioError
 
     tables = scenario.to_dict()
     text = _toml_header(scenario) + tomli_w.dumps(tables)

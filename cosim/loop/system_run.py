@@ -1,4 +1,4 @@
-"""The exported system (:mod:`cosim.export`) run by a C++ co-simulation engine, with no Python master.
+"""The exported system (:mod:`cosim.loop.system_export`) run by a C++ co-simulation engine, with no Python master.
 
 Backend ``libcosim-ssp`` runs it in libcosim (:func:`run_system`); :class:`EcosSystem` and
 :func:`ecos_cli` run it in Ecos (tests, benchmarks). libcosim's fixed-step master steps the plant FMU and the controller FMU over
@@ -14,7 +14,7 @@ it reads
   ``[actuator]`` sets no limit (then the two are equal) and ``u_cmd`` is ``None`` otherwise.
 
 Row ``steps`` (the next command, and the input that would be held next, as in
-:func:`cosim.master.run_loop`) takes one step more, whose plant state is dropped.
+:func:`cosim.loop.master.run_loop`) takes one step more, whose plant state is dropped.
 """
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CosimError, ScenarioError
-from .export import CONTROLLER, PARAMETER_SET, PLANT, export_problems, export_system
+from ..errors import CosimError, ScenarioError
+from .system_export import CONTROLLER, PARAMETER_SET, PLANT, export_problems, export_system
 from .master import RunResult, polled_loop
 from .signals import reference_grid, time_grid
 
@@ -91,7 +91,7 @@ class EcosSystem:
     """The exported ``.ssp`` in Ecos, through ecospy (values named ``instance::variable``).
 
     Ecos applies an SSP parameter set only when it is named at ``init``, here
-    :data:`cosim.export.PARAMETER_SET`. It shows an input after the outputs were moved
+    :data:`cosim.loop.system_export.PARAMETER_SET`. It shows an input after the outputs were moved
     (``inputs_ahead = True``): the value held over the next step.
     """
 
@@ -175,7 +175,7 @@ def record(engine, scenario, progress: bool = False) -> RunResult:
     from the controller's output (Ecos), i.e. the value held over the *next* step, rather
     than the one held over the step just taken (libcosim). ``engine`` is closed afterwards.
     A Ctrl-C or SIGTERM raises ``KeyboardInterrupt`` after the step it arrived in, in the
-    frame :func:`cosim.master.run_loop` uses too (:func:`cosim.master.polled_loop`).
+    frame :func:`cosim.loop.master.run_loop` uses too (:func:`cosim.loop.master.polled_loop`).
     """
     n, steps = scenario.n, scenario.steps
     t = time_grid(scenario)
@@ -234,12 +234,12 @@ def run_system(scenario, progress: bool = False, plant_fmu: str | Path | None = 
         (``from_osp_config_file``).
 
     A scenario the system cannot express raises :class:`~cosim.errors.ScenarioError`
-    (:func:`cosim.export.export_problems`) before anything is built.
+    (:func:`cosim.loop.system_export.export_problems`) before anything is built.
     """
     problems = export_problems(scenario)
     if problems:
         raise ScenarioError([f"backend {BACKEND}: {p}" for p in problems])
-    from . import fmu_cache
+    from .. import fmu_cache
 
     plant_fmu = plant_fmu or fmu_cache.ensure_fmu(scenario.n, allow_light=True)
     controller_fmu = controller_fmu or fmu_cache.ensure_controller_fmu(scenario.n, allow_light=True)

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from controller.checks import FLAG, Rule, above, integer, is_finite, plain, problems
 
-from .errors import ScenarioError
-from .schema import SCHEMA
+from ..errors import ScenarioError
+from ..scenario.schema import SCHEMA
 
 
 def optional(rule: Rule) -> Rule:
@@ -68,7 +68,7 @@ def checked(*checks):
 
 def memory_budget(value, name: str = "max_memory") -> int | None:
     """``max_memory=`` as ``--max-memory`` takes it: a size such as ``"4G"`` or a number of bytes; None: the default."""
-    from .budget import MAX_BUDGET, parse_size
+    from ..scenario.budget import MAX_BUDGET, parse_size
 
     value = plain(value)
     if value is None:
@@ -112,7 +112,7 @@ def pandas_module(what: str):
 
 def given_tables(given, what: str):
     """``(path, tables, source)`` of a scenario or spec given as a path, TOML text or a dict."""
-    from .scenario import Scenario, tomllib
+    from ..scenario.load import Scenario, tomllib
 
     if given is None:
         return None, None, None

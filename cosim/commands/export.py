@@ -1,11 +1,12 @@
-"""``cosim export [SCENARIO] --out DIR``: the closed loop as an SSP 1.0 system and an OSP file (:mod:`cosim.export`)."""
+"""``cosim export [SCENARIO] --out DIR``: the closed loop as an SSP 1.0 system and an OSP file (:mod:`cosim.loop.system_export`)."""
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
 
-from .output import RunWriter
+from ..output.run_folder import RunWriter
+from .common import fail, parse_overrides
 
 EXPORT_HELP = """\
 Write the closed loop as a standard co-simulation system: the plant FMU and the controller
@@ -41,7 +42,7 @@ EXPORT_FILES = {"CableLoop.ssp": _ZIP, "OspSystemStructure.xml": b"<", "plant.fm
 
 
 class ExportWriter(RunWriter):
-    """:class:`~cosim.output.RunWriter` for an export folder: the system archive is the last file in."""
+    """:class:`~cosim.output.run_folder.RunWriter` for an export folder: the system archive is the last file in."""
 
     files = EXPORT_FILES
     last = "CableLoop.ssp"
@@ -59,10 +60,9 @@ def add_parser(sub) -> None:
 
 
 def cmd_export(args) -> int:
-    from .cli import _fail, parse_overrides
-    from .errors import ScenarioError
-    from .export import export_problems, export_system
-    from .scenario import load_scenario
+    from ..errors import ScenarioError
+    from ..loop.system_export import export_problems, export_system
+    from ..scenario.load import load_scenario
 
     prog = "cosim export"
     try:
@@ -73,8 +73,8 @@ def cmd_export(args) -> int:
             raise ScenarioError(problems)
         writer = ExportWriter(Path(args.out), force=args.force)  # checks --out before anything is built
     except ScenarioError as e:
-        return _fail(prog, e.problems)
-    from .fmu_cache import ensure_controller_fmu, ensure_fmu
+        return fail(prog, e.problems)
+    from ..fmu_cache import ensure_controller_fmu, ensure_fmu
 
     plant = ensure_fmu(scenario.n, allow_light=True)
     controller = ensure_controller_fmu(scenario.n, allow_light=True)
@@ -84,7 +84,7 @@ def cmd_export(args) -> int:
         writer.publish()
     except ScenarioError as e:
         writer.discard()
-        return _fail(prog, e.problems)
+        return fail(prog, e.problems)
     except BaseException:
         writer.discard()
         raise

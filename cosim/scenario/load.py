@@ -3,7 +3,7 @@
 Values come from the paper's defaults, then the file, then CLI flags and ``{dotted key:
 value}`` overrides. :func:`load_scenario` collects every problem it finds (unknown key,
 wrong type, out-of-range value) and raises one :class:`~cosim.errors.ScenarioError`
-holding them all, each naming the key, the value and what is allowed (:mod:`cosim.schema`).
+holding them all, each naming the key, the value and what is allowed (:mod:`cosim.scenario.schema`).
 """
 from __future__ import annotations
 
@@ -21,12 +21,12 @@ else:  # pragma: no cover
 from controller import ControllerConfig
 from plant_fmu.cable_model import CableParams, equilibrium
 
-from .backends import REGISTRY, resolve_input_delay
-from .errors import ScenarioError
+from ..loop.backends import REGISTRY, resolve_input_delay
+from ..errors import ScenarioError
 from .probe import MAGNITUDE, number_problems, out_of_range, time_grid_problems, whole_steps_problem
 from .schema import DISTURBANCE_SCHEMA, MODEL_KEYS, check_table, merge
 from .sections import Actuator, Disturbance, Initial, Noise, Reference, Simulation, table
-from .textfile import read_text
+from ..textfile import read_text
 
 # the paper's closed-loop initial positions (section 4), y1..y3
 PAPER_INITIAL_Y = (2.95, 4.95, 6.05)

@@ -33,7 +33,7 @@ def open_loop_figure(result, k: float):
 
     Parameters
     ----------
-    result : cosim.master.RunResult
+    result : cosim.loop.master.RunResult
         An open-loop run.
     k : float
         The spring stiffness [N/m] that turns the input into the position ``y0 = u/k``.
@@ -59,7 +59,7 @@ def closed_loop_figure(result, kind: str):
 
     Parameters
     ----------
-    result : cosim.master.RunResult
+    result : cosim.loop.master.RunResult
         A closed-loop run.
     kind : str
         One of :data:`CLOSED_LOOP`.
@@ -103,9 +103,9 @@ def run_figures(result, open_loop=None, k: float = 1.0, kinds=None) -> dict:
 
     Parameters
     ----------
-    result : cosim.master.RunResult
+    result : cosim.loop.master.RunResult
         The run: its closed-loop figures, or Fig. 2 if it is an open-loop run.
-    open_loop : cosim.master.RunResult, optional
+    open_loop : cosim.loop.master.RunResult, optional
         The open-loop companion of a closed-loop run, for Fig. 2.
     k : float
         The spring stiffness [N/m] for Fig. 2's ``y0 = u/k``.

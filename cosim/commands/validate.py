@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .common import fail
+
 VALIDATE_HELP = """\
 Check an FMI 2.0 co-simulation FMU, ours or any other, beyond fmpy's validator.
 
@@ -44,26 +46,24 @@ def add_parser(sub) -> None:
 
 def cmd_validate(args) -> int:
     from controller.checks import problems
-    from cosim.api_args import JOBS, TIMEOUT
-    from cosim.compliance import UsageError, render, to_text, validate
-    from cosim.interrupt import INTERRUPT
-    from cosim.output import file_problem, write_file
+
+    from ..api.arguments import JOBS, TIMEOUT
+    from ..compliance import UsageError, render, to_text, validate
+    from ..interrupt import INTERRUPT
+    from ..output.files import file_problem, write_file
 
     prog = "cosim validate"
     found = problems([("--timeout", args.timeout, TIMEOUT), ("--jobs", args.jobs, JOBS)])
     problem = file_problem(args.report) if args.report else None
     if problem is not None:
         found.append(f"--report {args.report}: {problem}")
-    for line in found:
-        print(f"{prog}: error: {line}", file=sys.stderr)
     if found:
-        return 2
+        return fail(prog, found)
     try:
         report = validate(args.fmu, input_csv=args.input, reference_csv=args.reference, timeout=args.timeout,
                           jobs=args.jobs)
     except UsageError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return fail(prog, [str(e)])
     INTERRUPT.check()  # an interrupt is never reported as a verdict
     sys.stdout.write(to_text(report))
     if args.report:
