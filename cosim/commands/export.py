@@ -1,4 +1,4 @@
-"""``cosim export [SCENARIO] --out DIR``: the closed loop as an SSP 1.0 system and an OSP file (:mod:`cosim.loop.system_export`)."""
+"""``cosim export [SCENARIO] --out DIR``: the loop as an SSP 1.0 system and an OSP file (:mod:`cosim.loop.system_export`)."""
 from __future__ import annotations
 
 import argparse
