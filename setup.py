@@ -1,8 +1,8 @@
 """The package's one build step beyond pyproject.toml (which holds all metadata): the FMU launcher.
 
-``pip wheel .`` and ``pip install .`` (also from the sdist) compile plant_fmu/launcher's C
-sources once, into the package (``plant_fmu/launcher/cable-launcher.so``; see
-plant_fmu/launcher/compile.py), so that building an FMU later needs no C compiler. The
+``pip wheel .`` and ``pip install .`` (also from the sdist) compile fmu_kit/launcher's C
+sources once, into the package (``fmu_kit/launcher/cable-launcher.so``; see
+fmu_kit/launcher/compile.py), so that building an FMU later needs no C compiler. The
 launcher links no libpython and needs glibc only, but takes ``PyConfig``'s layout from this
 Python's headers: the wheel is tagged for this CPython minor version, no ABI, and the
 manylinux floor of the glibc symbol versions the binary really needs, e.g.
@@ -30,7 +30,7 @@ except ImportError:  # pragma: no cover
         bdist_wheel = None
 
 HERE = Path(__file__).parent
-LAUNCHER = Path("plant_fmu", "launcher")
+LAUNCHER = Path("fmu_kit", "launcher")
 
 
 def _load(name: str, path: Path):
@@ -80,8 +80,8 @@ class BdistWheel(bdist_wheel or object):
         binary = Path(self.get_finalized_command("build_py").build_lib) / LAUNCHER / compile_.PREBUILT
         if not binary.is_file():  # an editable install: build_py compiled nothing (a failed compile raised)
             return super().get_tag()
-        bundle = _load("_cable_runtime_bundle", Path("plant_fmu", "runtime_bundle.py"))
-        glibc = [tuple(map(int, re.findall(r"\d+", v))) for lib, versions in bundle.needed_versions(binary).items()
+        elf = _load("_cable_elf", Path("fmu_kit", "elf.py"))
+        glibc = [tuple(map(int, re.findall(r"\d+", v))) for lib, versions in elf.needed_versions(binary).items()
                  for v in versions if v.startswith("GLIBC_")]
         major, minor = max(glibc, default=(2, 5))[:2]
         return f"cp{sys.version_info[0]}{sys.version_info[1]}", "none", f"manylinux_{major}_{minor}_x86_64"

@@ -37,7 +37,7 @@ def c_host_run(fmu, host: str, scenario: list[str], flags: tuple[str, ...] = (),
     arguments (folder, identifier, GUID, u, y); None without a C compiler."""
     from fmpy import read_model_description
 
-    from plant_fmu import launcher
+    from fmu_kit import launcher
 
     cc = launcher.find_compiler()
     if cc is None:

@@ -167,7 +167,8 @@ def breakdown(fmu, quick: bool) -> dict:
             inner_us = per_call(slave_steps)
         finally:
             sys.path.remove(res)
-            for name in ("cable_fmu", "cable_core", "cable_model"):
+            for name in ("cable_fmu", "cable_core", "cable_model", "cable_descriptor", "cable_state",
+                         "cable_variables", "fmi_slave", "fmi_modes"):
                 sys.modules.pop(name, None)
 
     t = time_grid(s)

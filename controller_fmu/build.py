@@ -1,10 +1,10 @@
-"""Build the controller FMU, ``CableController.fmu``, with the plant FMU's build steps, launcher and runtime.
+"""Build the controller FMU, ``CableController.fmu``, with :mod:`fmu_kit`'s build steps, launcher and runtime.
 
 pythonfmu packs the slave (:mod:`controller_fmu.slave` with its parameter table
 :mod:`controller_fmu.parameters`, entry module ``controller_slave.py``) with the
-:mod:`controller` library and the two plant modules it imports (``plant_fmu/cable_model.py``,
-``cable_core.py``) in ``resources/``, staged by :func:`plant_fmu.build.staged_sources`;
-:func:`plant_fmu.build.finish_fmu` then completes the modelDescription (units, initial
+:mod:`controller` library, the two plant modules it imports (``plant_fmu/cable_model.py``,
+``cable_core.py``) and the FMI glue (``fmu_kit/fmi_slave.py``, ``fmi_modes.py``) in ``resources/``,
+staged by :func:`fmu_kit.build.staged_sources`; :func:`fmu_kit.build.finish_fmu` then completes the modelDescription (units, initial
 dependencies, content GUID, version), installs the launcher (the generic proxy: the
 controller shares no fast-path descriptor) and the self-contained runtime, which here also
 carries numpy (``numpy.libs``: OpenBLAS, libgfortran, libquadmath, and libz; no scipy). The
@@ -18,8 +18,8 @@ import json
 import math
 from pathlib import Path
 
-from plant_fmu.build import (complete_model_description, finish_fmu, masses_arg, new_folder, pythonfmu_build,
-                             staged_sources)
+from fmu_kit.build import (complete_model_description, finish_fmu, masses_arg, new_folder, pythonfmu_build,
+                           staged_sources)
 
 from .parameters import CONFIG_FILE, PARAMETERS, parameter_values
 from .slave import MODEL_NAME
@@ -31,7 +31,8 @@ ROOT = HERE.parent
 ENTRY = "controller_slave.py"
 # what goes into resources/ besides the entry module: (folder, files; None for every .py)
 SOURCES = (("controller_fmu", ("__init__.py", "parameters.py", "slave.py")), ("controller", None),
-           ("plant_fmu", ("__init__.py", "cable_model.py", "cable_core.py", "fmi_modes.py")))
+           ("plant_fmu", ("__init__.py", "cable_model.py", "cable_core.py")),
+           ("fmu_kit", ("__init__.py", "fmi_slave.py", "fmi_modes.py")))
 # third-party packages the model imports, carried by the self-contained FMU
 PACKAGES = ("numpy",)
 UNITS = {
@@ -91,14 +92,14 @@ def source_digest(n_masses: int, start: dict | None = None, light: bool = False)
     """Hash of everything that goes into the FMU (sources, start values, launcher, numpy): stale caches are rebuilt."""
     import numpy
     import pythonfmu
-    from plant_fmu import launcher
+    from fmu_kit import launcher
 
     h = hashlib.sha256(f"n={n_masses};pythonfmu={pythonfmu.__version__};numpy={numpy.__version__}".encode())
     h.update(json.dumps(start or {}, sort_keys=True).encode())
     for _, path in _files():
         h.update(path.read_bytes())
     h.update((HERE / "build.py").read_bytes())
-    h.update((ROOT / "plant_fmu" / "build.py").read_bytes())
+    h.update((ROOT / "fmu_kit" / "build.py").read_bytes())
     h.update(launcher.digest(light))
     return h.hexdigest()[:16]
 
@@ -149,4 +150,4 @@ def build_controller_fmu(out_dir, n_masses: int = 3, start: dict | None = None, 
                                               initial_dependencies=lambda name: INITIAL_DEPENDENCIES.get(name, []))
 
         return finish_fmu(raw, out_dir, MODEL_NAME, source_digest(n_masses, start, light), light,
-                          complete, packages=PACKAGES, documented=False)
+                          complete, packages=PACKAGES)

@@ -16,8 +16,10 @@ a fixed-step master moves to the plant for the next step ``[t_n+1, t_n+2)``: ins
 The parameter ``input_delay`` (0 by default, as in the paper's loop) tells the estimators so;
 ``cosim export`` sets it to 1.
 
-As the plant FMU (``plant_fmu/cable_fmu.py``): nothing raises (pythonfmu would turn an
-exception into ``fmi2Fatal``); a refused call logs one error naming the variable and value
+As the plant FMU (``plant_fmu/cable_fmu.py``), it derives from :class:`fmu_kit.fmi_slave.FmiSlave`,
+the FMI glue of both (the call-order check, the value-reference lookup, the all-or-nothing set,
+the refusals), and supplies its variable table and its step: nothing raises (pythonfmu would turn
+an exception into ``fmi2Fatal``); a refused call logs one error naming the variable and value
 and has no effect, and the FMU's launcher turns the logged error into ``fmi2Error``. The
 number of masses and the parameters' start values come from ``resources/controller_config.json``
 (written by :func:`controller_fmu.build.build_controller_fmu`); the parameters themselves, their
@@ -30,13 +32,12 @@ import sys
 # the FMU's resources first on sys.path (see CableController._resources_last)
 import controller  # noqa: F401
 import plant_fmu.cable_model  # noqa: F401
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
-from pythonfmu.default_experiment import DefaultExperiment
-from pythonfmu.enums import Fmi2Initial, Fmi2Status
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Initial
 
-# the call-order table (FMI 2.0.4, section 4.2.4), the plant FMU's
-from plant_fmu.fmi_modes import ERROR, INITIALIZATION, INSTANTIATED, MODE_NAMES, PARAMETER_MODES, STEPPING, \
-    TERMINATED, refusal, unsigned
+# the FMI glue and the call-order table (FMI 2.0.4, section 4.2.4), shared with the plant FMU
+from fmu_kit.fmi_modes import ERROR, INITIALIZATION, INSTANTIATED, STEPPING, TERMINATED
+from fmu_kit.fmi_slave import FmiSlave, fmi_call, rejected
 
 # the parameter table and what the values mean
 from .parameters import PARAMETERS, config_of, parse_segments, read_config, reference_rows
@@ -69,14 +70,11 @@ class JointVelocities:
 MAX_REFERENCE_VALUES = 50_000_000
 
 
-class CableController(Fmi2Slave):
+class CableController(FmiSlave):
 
-    author = "cable-cosim developers"
     description = ("Flatness-based sliding-mode controller of the lumped-mass cable (Ochoa et al.): "
                    "inputs the sampled positions y1..yN, output the force u held over the next step. "
                    "Step it with communication step h; u_n = f(y(t_n)).")
-    license = "MIT"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -101,7 +99,7 @@ class CableController(Fmi2Slave):
     def _resources_last(self):
         """Move the FMU's resources folder, which pythonfmu puts first on ``sys.path``, to the end.
 
-        It holds the FMU's copies of ``controller``, ``plant_fmu`` (a subset) and
+        It holds the FMU's copies of ``controller``, ``plant_fmu`` and ``fmu_kit`` (subsets) and
         ``controller_fmu``, imported already (above). First on a Python host's path they would
         shadow the host's own packages for every later import, and in every process the host
         spawns, which inherits its ``sys.path`` (a dask worker then found no ``plant_fmu.build``).
@@ -145,108 +143,89 @@ class CableController(Fmi2Slave):
                                     description=description, getter=lambda: self._values[name], setter=None))
 
     # -- helpers ---------------------------------------------------------------------------
-    def _error(self, msg):
-        self.log(msg, Fmi2Status.error)
-        return False
-
-    def _allowed(self, call):
-        problem = refusal(call, self._mode)
-        return True if problem is None else self._error(problem)
-
-    def _names(self, vrs, kind, call):
-        """The variable names of ``vrs`` if all are of ``kind``; else None, after one error each."""
-        names, problems = [], []
-        for vr in map(unsigned, vrs):
-            var = self.vars.get(vr)
-            if var is None or not isinstance(var, kind):
-                problems.append(f"{call}: valueReference {vr} is not a {kind.__name__} "
-                                f"variable of this FMU")
-            else:
-                names.append(var.name)
-        for p in problems:
-            self._error(p)
-        return None if problems else names
+    def fmi_mode(self):
+        return self._mode
 
     # -- variables -------------------------------------------------------------------------
     def _get(self, vrs, kind, call, fallback):
-        if not self._allowed(call):
+        found = self.variables(vrs, call, kind)
+        if found is None:
             return [fallback] * len(vrs)
-        names = self._names(vrs, kind, call)
-        if names is None:
-            return [fallback] * len(vrs)
-        return [self._values[name] for name in names]
+        return [self._values[var.name] for var in found]
 
+    @fmi_call("fmi2GetReal", refused=None)
     def get_real(self, vrs):
         return self._get(vrs, Real, "fmi2GetReal", math.nan)
 
+    @fmi_call("fmi2GetBoolean", refused=None)
     def get_boolean(self, vrs):
         return self._get(vrs, Boolean, "fmi2GetBoolean", False)
 
+    @fmi_call("fmi2GetString", refused=None)
     def get_string(self, vrs):
         return self._get(vrs, String, "fmi2GetString", "")
 
+    @fmi_call("fmi2GetInteger", refused=None)
     def get_integer(self, vrs):
         return self._get(vrs, Integer, "fmi2GetInteger", 0)
 
     def _set(self, vrs, values, kind, call):
         """All the values or none: any refused value leaves every variable as it was."""
-        if not self._allowed(call):
+        found = self.variables(vrs, call, kind)
+        if found is None:
             return
-        names = self._names(vrs, kind, call)
-        if names is None:
-            return
-        problems = [p for p in (self._problem(name, value) for name, value in zip(names, values)) if p]
-        for p in problems:
-            self._error(p)
-        if problems:
-            return
-        for name, value in zip(names, values):
-            self._values[name] = value if kind is not Real else float(value)
+        names = [var.name for var in found]
+        if self.all_or_nothing(zip(found, values), self._problem):
+            for name, value in zip(names, values):
+                self._values[name] = value if kind is not Real else float(value)
 
-    def _problem(self, name, value):
-        """Why ``name = value`` is refused now, or None."""
-        causality = self._causality[name]
+    def _problem(self, var, value):
+        """Why ``var = value`` is refused now, or None."""
+        name, causality = var.name, self._causality[var.name]
         if causality == Fmi2Causality.output:
-            return f"{name} = {value!r} rejected: {name} is a calculated output and cannot be set"
+            return self.calculated_refusal(var, value)
         if causality == Fmi2Causality.input:
             if not math.isfinite(value):
-                return f"{name} = {value!r} rejected: a measured position must be finite"
+                return rejected(name, value, "a measured position must be finite")
             return None
-        if self._mode not in PARAMETER_MODES:
-            return f"{name} = {value!r} rejected: a fixed parameter cannot be set in {MODE_NAMES[self._mode]}"
+        fixed = self.fixed_refusal(name, value, self._mode)
+        if fixed:
+            return fixed
         inf_ok = PARAMETERS[name].inf_ok
         if self._kind[name] is Real and not (math.isfinite(value) or (inf_ok and value == math.inf)):
-            return f"{name} = {value!r} rejected: parameters must be finite" + (" (or inf)" if inf_ok else "")
+            return rejected(name, value, "parameters must be finite" + (" (or inf)" if inf_ok else ""))
         return None
 
+    @fmi_call("fmi2SetReal", refused=None)
     def set_real(self, vrs, values):
         self._set(vrs, values, Real, "fmi2SetReal")
 
+    @fmi_call("fmi2SetBoolean", refused=None)
     def set_boolean(self, vrs, values):
         self._set(vrs, [bool(v) for v in values], Boolean, "fmi2SetBoolean")
 
+    @fmi_call("fmi2SetString", refused=None)
     def set_string(self, vrs, values):
         self._set(vrs, [str(v) for v in values], String, "fmi2SetString")
 
+    @fmi_call("fmi2SetInteger", refused=None)
     def set_integer(self, vrs, values):
         self._set(vrs, values, Integer, "fmi2SetInteger")
 
     # -- state machine ---------------------------------------------------------------------
+    @fmi_call("fmi2SetupExperiment", refused=None)
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        if not self._allowed("fmi2SetupExperiment"):
-            return
         if not math.isfinite(start_time):
             return self._error(f"fmi2SetupExperiment: startTime = {start_time!r} must be finite")
         self._time = float(start_time)
         self._stop = float(stop_time) if stop_time is not None and math.isfinite(stop_time) else None
 
+    @fmi_call("fmi2EnterInitializationMode", refused=None)
     def enter_initialization_mode(self):
-        if self._allowed("fmi2EnterInitializationMode"):
-            self._mode = INITIALIZATION
+        self._mode = INITIALIZATION
 
+    @fmi_call("fmi2ExitInitializationMode", refused=None)
     def exit_initialization_mode(self):
-        if not self._allowed("fmi2ExitInitializationMode"):
-            return
         try:
             built = self._build()
         except Exception as e:  # the library's refusals (ValueError) and anything else: never fmi2Fatal
@@ -302,9 +281,8 @@ class CableController(Fmi2Slave):
             velocity = BackwardDifference(self.n, h, order=1 if config.estimator == "backward1" else 2)
         return ctrl, actuator, velocity, reference
 
+    @fmi_call("fmi2DoStep", refused=False)
     def do_step(self, current_time, step_size):
-        if not self._allowed("fmi2DoStep"):
-            return False
         v = self._values
         h, t0 = float(v["h"]), float(v["t0"])
         if not abs(step_size - h) <= TIME_TOLERANCE * h:
@@ -346,6 +324,6 @@ class CableController(Fmi2Slave):
         self._time = current_time + step_size
         return True
 
+    @fmi_call("fmi2Terminate", refused=None)
     def terminate(self):
-        if self._allowed("fmi2Terminate"):
-            self._mode = TERMINATED
+        self._mode = TERMINATED

@@ -31,7 +31,7 @@ def __getattr__(name):
         value = globals()[name] = getattr(api, name)
         return value
     if name == "__version__":
-        from plant_fmu.build import package_version
+        from fmu_kit.build import package_version
 
         return package_version()
     raise AttributeError(f"module 'cosim' has no attribute {name!r}")

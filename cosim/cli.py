@@ -265,7 +265,7 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser, namespace, values, option_string=None):
-        from plant_fmu.build import package_version
+        from fmu_kit.build import package_version
 
         print(f"cosim (cable-cosim) {package_version()}")
         parser.exit(0)

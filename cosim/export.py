@@ -152,7 +152,7 @@ def system_structure(scenario, values: dict, variables: dict) -> ET.ElementTree:
     variables : dict
         ``{instance: {name: ScalarVariable}}`` (:func:`fmu_variables`), to type the connectors.
     """
-    from plant_fmu.build import package_version
+    from fmu_kit.build import package_version
 
     for prefix, uri in NS.items():
         ET.register_namespace(prefix, uri)

@@ -71,7 +71,7 @@ LIGHT = {False: "", True: "-light"}
 def checked_build(build, *args, **kwargs) -> Path:
     """``build(*args, **kwargs)`` (a plant or controller FMU build); a default build that cannot be
     self-contained raises :class:`~cosim.errors.CosimError` with its one line (exit 1 in the CLI)."""
-    from plant_fmu.build import NotSelfContained
+    from fmu_kit.build import NotSelfContained
 
     from .errors import CosimError
 
@@ -83,7 +83,7 @@ def checked_build(build, *args, **kwargs) -> Path:
 
 def _self_contained(cached, allow_light: bool) -> Path:
     """``cached(False)``, the self-contained FMU; else, with ``allow_light``, ``cached(True)`` and one warning."""
-    from plant_fmu.build import NotSelfContained
+    from fmu_kit.build import NotSelfContained
 
     if not allow_light:
         return checked_build(cached, False)

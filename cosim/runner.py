@@ -46,7 +46,7 @@ def simulate(scenario, companion=None, progress: bool = False, fmu_path: str | P
 
     Returns ``(result, companion_result, metrics)``: the metrics are those of metrics.json.
     """
-    from plant_fmu.build import package_version
+    from fmu_kit.build import package_version
 
     from .fmu_cache import fmu_kind
 

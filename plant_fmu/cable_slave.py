@@ -10,11 +10,11 @@ faults of that second run shape this file:
   ``cable_fmu.py`` itself, any of its classes or imported enums would be found. Here the
   class is bound by the last statement, after which only the return runs, so a run cut
   short binds no class, and the wrapper fails cleanly: ``fmi2Instantiate`` returns NULL
-  with a message (see plant_fmu/launcher/README.md, "Interrupts").
+  with a message (see fmu_kit/launcher/README.md, "Interrupts").
 * At each ``fmi2Instantiate`` the wrapper releases a reference to this module's namespace
   that it never took (``Py_DECREF`` of the borrowed ``PyModule_GetDict``). The FMU's launcher
   takes one for it right after the call, whenever the module is imported by then, so also at
-  the instantiation that imports it (``pay_for_namespace`` in plant_fmu/launcher/fastpath.c,
+  the instantiation that imports it (``pay_for_namespace`` in fmu_kit/launcher/fastpath.c,
   ``tests/test_fmu_namespace.py``). ``_held`` keeps the namespace alive where a plain
   pythonfmu binary runs without the launcher; it pays for nothing (it is released with the
   module).

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_fmu import launcher
+from fmu_kit import launcher
 
 HERE = Path(__file__).parent
 HOST_SOURCE = HERE / "c_host" / "host.c"

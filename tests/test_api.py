@@ -12,7 +12,7 @@ import pytest
 
 import cosim
 from cosim.study.summary import cell
-from plant_fmu.build import package_version
+from fmu_kit.build import package_version
 
 ROOT = Path(__file__).resolve().parents[1]
 # the CLI of this source tree, whatever copy of the package is installed
@@ -348,10 +348,10 @@ def test_cosim_sweep_stays_the_function_when_the_machinery_is_imported():
 def test_the_fmu_does_not_import_cosim():
     import ast
 
-    from plant_fmu.build import HERE, SOURCES
+    from plant_fmu.build import _files
 
-    for name in SOURCES:
-        tree = ast.parse((HERE / name).read_text())
+    for name, path in _files():
+        tree = ast.parse(path.read_text())
         imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
         imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
         assert not imported & {"cosim", "controller"}, (name, imported)

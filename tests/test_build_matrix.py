@@ -28,7 +28,7 @@ import pytest
 
 from fmu_hosts import extract, host  # noqa: F401 (fixture)
 from hidden_python import _namespace_error, run_without_python
-from plant_fmu import launcher
+from fmu_kit import launcher
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or launcher.find_compiler() is None,
@@ -196,7 +196,7 @@ def test_two_builds_give_byte_identical_fmus(builds, fmu3, ctrl_fmu):
     assert _sha(child[CONTROLLER]) == _sha(ctrl_fmu)
 
 
-PYC_CHILD = ("import sys\nfrom pathlib import Path\nfrom plant_fmu import runtime_bundle\n"
+PYC_CHILD = ("import sys\nfrom pathlib import Path\nfrom fmu_kit import runtime_bundle\n"
              "data = runtime_bundle.compile_sources({'m.pyc': Path(sys.argv[1])}, Path(sys.argv[2]))['m.pyc']\n"
              "sys.stdout.write(data.hex())\n")
 

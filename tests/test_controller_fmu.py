@@ -21,7 +21,7 @@ from conftest import Harness
 from controller_fmu.build import MODEL_NAME, start_values
 from controller_fmu.parameters import PARAMETERS
 from fmu_hosts import BARE_ENV, extract, host, statuses, trajectory  # noqa: F401 (fixture)
-from plant_fmu import launcher
+from fmu_kit import launcher
 
 FMI_ERROR = 3
 ROOT = Path(__file__).resolve().parents[1]
@@ -461,7 +461,7 @@ def test_runs_in_a_c_host_without_python_and_exits_cleanly(host, ctrl_fmu, ctrl_
 
 
 def test_a_python_host_keeps_its_own_packages_first_on_sys_path(ctrl_fmu, tmp_path):
-    """The FMU's copies of controller/ and plant_fmu/ (a subset) do not shadow the host's packages.
+    """The FMU's copies of controller/, plant_fmu/ and fmu_kit/ (subsets) do not shadow the host's packages.
 
     pythonfmu puts the FMU's resources first on the host's ``sys.path``; a process the host
     spawns inherits that path (a dask worker then failed on ``import plant_fmu.build``). After
@@ -482,7 +482,7 @@ def test_a_python_host_keeps_its_own_packages_first_on_sys_path(ctrl_fmu, tmp_pa
             s.instantiate()
             slaves.append(s)
         assert [p for p in sys.path if p == resources] == [resources] and sys.path[-1] == resources
-        child = subprocess.run([sys.executable, "-c", "import plant_fmu.build, controller_fmu.build"],
+        child = subprocess.run([sys.executable, "-c", "import plant_fmu.build, fmu_kit.build, controller_fmu.build"],
                                cwd=tmp_path, capture_output=True, text=True,
                                env={"PATH": "/usr/bin:/bin", "PYTHONPATH": ":".join(sys.path)})
         assert child.returncode == 0, child.stderr

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_fmu import launcher
+from fmu_kit import launcher
 
 from fmu_hosts import FMI_ERROR, H, N_MASSES, U, Messages, fmpy_slave
 from fmu_hosts import fmu, fmu_dir, fmpy_reference, md, vr  # noqa: F401 (fixtures)

@@ -2,7 +2,7 @@
 
 pythonfmu 0.7.0's wrapper releases, at every fmi2Instantiate that imports the entry module
 (``resources/slavemodule.txt``), a reference to that module's namespace it never took. The
-launcher takes one for it after the call (plant_fmu/launcher/fastpath.c, ``pay_for_namespace``).
+launcher takes one for it after the call (fmu_kit/launcher/fastpath.c, ``pay_for_namespace``).
 Taken only when the module was already imported, the first instantiation went unpaid: the
 namespace had one reference fewer than its holders (the module and ``_held``), so releasing them
 (a module dropped from ``sys.modules``, the interpreter's exit) freed it while ``_held`` still

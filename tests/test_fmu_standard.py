@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_fmu import cable_core, launcher
+from fmu_kit import launcher
+from plant_fmu import cable_core
 
 from fmu_hosts import (FMI_ERROR, H, N_MASSES, U, Messages, extract, fmpy_slave, log_lines, run_host, statuses,
                        trajectory)

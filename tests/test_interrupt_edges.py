@@ -107,7 +107,7 @@ def _compiler_files(tmp: Path) -> list[str]:
 
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
 def test_an_interrupted_fmu_build_leaves_no_temporary_files_and_no_empty_out(tmp_path, sig):
-    from plant_fmu.launcher import find_compiler
+    from fmu_kit.launcher import find_compiler
 
     if find_compiler() is None:
         pytest.skip("no C compiler: the launcher is not compiled")

@@ -1,4 +1,4 @@
-"""The FMU's launcher binary (plant_fmu/launcher): C hosts, Python hosts, errors.
+"""The FMU's launcher binary (fmu_kit/launcher): C hosts, Python hosts, errors.
 
 A minimal FMI host written in C (tests/c_host/host.c) runs the extracted FMU in a
 subprocess with a bare environment; fmpy and libcosimpy run it in this process,
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_fmu import launcher
+from fmu_kit import launcher
 from plant_fmu.build import MODEL_NAME, build_fmu
 
 from fmu_hosts import (H, N_MASSES, STEPS, U, Messages, extract, fmpy_trajectory, guid_of,  # noqa: F401
@@ -140,26 +140,26 @@ def test_launcher_exports_every_fmi2_function(fmu_dir):
 
 
 def test_no_launcher_and_no_compiler_keeps_plain_binary_and_says_why(monkeypatch, caplog, md):
-    from plant_fmu.launcher import compile as launcher_compile
+    from fmu_kit.launcher import compile as launcher_compile
 
     monkeypatch.setattr(launcher_compile, "find_compiler", lambda: None)
     monkeypatch.setattr(launcher_compile, "prebuilt", lambda: None)
     entries = {f"binaries/linux64/{MODEL_NAME}.so": b"plain pythonfmu binary",
                "modelDescription.xml": f'<fmiModelDescription guid="{md.guid}"/>'.encode()}
-    with caplog.at_level("WARNING", logger="plant_fmu.launcher"):
+    with caplog.at_level("WARNING", logger="fmu_kit.launcher"):
         message = launcher.install(entries, MODEL_NAME)
     assert entries[f"binaries/linux64/{MODEL_NAME}.so"] == b"plain pythonfmu binary"
     assert f"binaries/linux64/{launcher.INNER_LIBRARY}" not in entries
     assert f"guid={md.guid}" in entries[f"resources/{launcher.RECORD_FILE}"].decode()
     assert "C compiler" in message
-    # the caller decides: a --light build warns once (plant_fmu.build), a default one fails
+    # the caller decides: a --light build warns once (fmu_kit.build), a default one fails
     assert caplog.records == []
 
 
 def test_prebuilt_launcher_is_used_only_for_its_python_and_sources(tmp_path):
     """The package's compiled launcher (setup.py) serves the Python minor version and the sources it was
     built for; another Python, or edited sources beside it, compile afresh (tests/test_wheel.py builds one)."""
-    from plant_fmu.launcher import compile as launcher_compile
+    from fmu_kit.launcher import compile as launcher_compile
 
     for name in launcher_compile.SOURCES:
         shutil.copy(launcher_compile.HERE / name, tmp_path / name)
@@ -177,7 +177,7 @@ def test_prebuilt_launcher_is_used_only_for_its_python_and_sources(tmp_path):
 
 
 def test_cc_that_does_not_exist_is_reported(monkeypatch):
-    from plant_fmu.launcher import compile as launcher_compile
+    from fmu_kit.launcher import compile as launcher_compile
 
     monkeypatch.setattr(launcher_compile, "prebuilt", lambda: None)  # as in a checkout: none compiled
     monkeypatch.setenv("CC", "/nonexistent/bin/cc")

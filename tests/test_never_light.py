@@ -16,7 +16,7 @@ import sys
 import pytest
 
 import cosim
-from plant_fmu import launcher, runtime_bundle
+from fmu_kit import launcher, runtime_bundle
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or launcher.find_compiler() is None,

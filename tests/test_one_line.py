@@ -201,7 +201,7 @@ def test_a_process_the_fmu_leaves_running_is_reported_as_such(forking, check):
 
 # -- a damaged sweep.json ----------------------------------------------------------------------
 def _manifest(**fields) -> str:
-    from plant_fmu.build import package_version
+    from fmu_kit.build import package_version
 
     return json.dumps({"format": 1, "fingerprint": "0" * 64, "project_version": package_version(),
                        "spec": {"name": "old"}, **fields})

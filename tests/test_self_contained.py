@@ -1,6 +1,6 @@
 """The self-contained FMU (issue 11): it carries its Python and runs where no Python is installed.
 
-What the build puts in (plant_fmu/runtime_bundle.py), what it keeps out, the host floor
+What the build puts in (fmu_kit/runtime_bundle.py), what it keeps out, the host floor
 its binaries need, the ``--light`` build beside it, and the FMU run by the C host in a
 mount namespace where every Python installation of this machine is hidden.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_fmu import launcher, runtime_bundle
+from fmu_kit import launcher, runtime_bundle
 from plant_fmu.build import MODEL_NAME, NotSelfContained, build_fmu
 from fmu_hosts import BARE_ENV, H, N_MASSES, STEPS, extract, log_lines, run_host, statuses, trajectory
 from fmu_hosts import fmpy_reference, fmu, fmu_dir, host, md, vr  # noqa: F401 (fixtures)
@@ -199,7 +199,7 @@ def test_model_that_needs_numpy_is_refused_by_name(numpy_slave_entries):
 
 def test_unbundlable_model_keeps_the_light_launcher_and_install_says_why(numpy_slave_entries, caplog):
     entries = dict(numpy_slave_entries)
-    with caplog.at_level("WARNING", logger="plant_fmu.launcher"):
+    with caplog.at_level("WARNING", logger="fmu_kit.launcher"):
         message = launcher.install(entries, "NeedsNumpy")
     assert "numpy" in message and "\n" not in message
     assert caplog.records == []  # the caller decides: a default build refuses (tests/test_never_light.py)

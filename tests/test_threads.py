@@ -7,7 +7,7 @@ hashes mean bit-identical trajectories. Checked here: 4 plant instances on 2 thr
 the same 4 stepped by one thread, on the launcher's C fast path and on the model's Python path,
 also instantiated by both threads at the same instant; the controller FMU (all Python) likewise;
 and the plant and the controller FMU instantiated at the same instant on two threads, the first
-instantiation of a host without Python, which starts Python (plant_fmu/launcher/lock.c).
+instantiation of a host without Python, which starts Python (fmu_kit/launcher/lock.c).
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from fmu_hosts import BARE_ENV
-from plant_fmu import launcher
+from fmu_kit import launcher
 from test_two_fmus import fmus  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.skipif(

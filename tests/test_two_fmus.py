@@ -4,7 +4,7 @@ The plant FMU (its runtime: the standard-library modules the plant imports) and 
 FMU (its runtime: a few more of them, and numpy) each carry a libpython. In a host without
 Python the first FMU instantiated starts its own; the second finds that interpreter running,
 loads no libpython of its own and adds its runtime to the interpreter's ``sys.path``
-(plant_fmu/launcher/runtime.c, ``join_running``). Checked with the C host of tests/c_host
+(fmu_kit/launcher/runtime.c, ``join_running``). Checked with the C host of tests/c_host
 (scenario ``loop``, a Jacobi master of the closed loop) where every Python installation is
 hidden, and with the Ecos command line on an export listing either FMU first; a Python host's
 own ``sys.path`` stays as it is.
@@ -22,7 +22,7 @@ import pytest
 
 from cosim import export
 from fmu_hosts import BARE_ENV, extract, host, log_lines, statuses  # noqa: F401 (fixture)
-from plant_fmu import launcher
+from fmu_kit import launcher
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or launcher.find_compiler() is None,

@@ -1,6 +1,6 @@
 """The wheel carries the compiled launcher: an FMU built from it with no C compiler is the self-contained one (issue 20).
 
-``pip wheel .`` compiles plant_fmu/launcher once (setup.py); the wheel is tagged for the
+``pip wheel .`` compiles fmu_kit/launcher once (setup.py); the wheel is tagged for the
 CPython minor version whose ``PyConfig`` layout it holds and for the glibc symbol versions the
 binary needs. Installed in a fresh venv (``--no-deps``, plus the three packages a build imports)
 and run with a PATH that holds no ``cc``, ``gcc`` or ``clang``, the build must give the
@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 
 from fmu_hosts import N_MASSES, extract, fmu, fmu_dir, guid_of, host, md, run_host, trajectory, vr  # noqa: F401 (fixtures)
-from plant_fmu import launcher, runtime_bundle
-from plant_fmu.launcher import compile as launcher_compile
+from fmu_kit import launcher, runtime_bundle
+from fmu_kit.launcher import compile as launcher_compile
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or launcher.find_compiler() is None,
@@ -36,7 +36,7 @@ TOOLS = ("strip", "ldconfig")
 BUILD = """
 import json, shutil, sys
 from plant_fmu.build import build_fmu
-from plant_fmu import launcher
+from fmu_kit import launcher
 compilers = {name: shutil.which(name) for name in ("cc", "gcc", "clang")}
 fmu = build_fmu(sys.argv[1], %d, cross_check=False)
 print(json.dumps({"compilers": compilers, "fmu": str(fmu), "launcher": launcher.__file__}))
@@ -85,8 +85,8 @@ def built_without_compiler(wheel, tmp_path_factory) -> dict:
 def test_wheel_is_tagged_for_what_its_launcher_needs(wheel):
     with zipfile.ZipFile(wheel) as z:
         names = z.namelist()
-        binary = z.read(f"plant_fmu/launcher/{launcher_compile.PREBUILT}")
-    assert f"plant_fmu/launcher/{launcher_compile.PREBUILT_INFO}" in names
+        binary = z.read(f"fmu_kit/launcher/{launcher_compile.PREBUILT}")
+    assert f"fmu_kit/launcher/{launcher_compile.PREBUILT_INFO}" in names
     tmp = wheel.parent / "launcher.so"
     tmp.write_bytes(binary)
     needs = runtime_bundle.needed_versions(tmp)
@@ -106,7 +106,7 @@ def test_fmu_built_from_the_wheel_without_a_compiler_is_self_contained(built_wit
     assert "runtime=bundled" in record.splitlines()
     assert 'needsExecutionTool="false"' in (built / "modelDescription.xml").read_text()
     with zipfile.ZipFile(wheel) as z:
-        prebuilt = z.read(f"plant_fmu/launcher/{launcher_compile.PREBUILT}")
+        prebuilt = z.read(f"fmu_kit/launcher/{launcher_compile.PREBUILT}")
     assert (built / "binaries" / "linux64" / "CableFmu.so").read_bytes() == prebuilt
     # the same trajectory, bit for bit, as the FMU built from the source tree with a compiler
     vr_y = [vr[f"y{i + 1}"] for i in range(N_MASSES)]

@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 from controller.checks import shown
-from plant_fmu.build import package_version
+from fmu_kit.build import package_version
 
 from ..errors import ScenarioError
 from ..output import write_file

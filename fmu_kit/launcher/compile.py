@@ -25,8 +25,8 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).parent
-C_SOURCES = ("runtime.c", "record.c", "proxy.c", "states.c", "fastpath.c", "lock.c")
-SOURCES = C_SOURCES + ("launcher.h", "fmi2.h")
+C_SOURCES = ("log.c", "runtime.c", "record.c", "proxy.c", "states.c", "fastpath.c", "lock.c")
+SOURCES = C_SOURCES + ("launcher.h", "log.h", "fmi2.h")
 SONAME = "libcable-cosim-launcher.so.1"  # LAUNCHER_SONAME in launcher.h
 PREBUILT = "cable-launcher.so"  # not importable (the hyphen): a data file of the package
 PREBUILT_INFO = "cable-launcher.txt"

@@ -1,7 +1,7 @@
 """The call-order table of an FMI 2.0 co-simulation slave: which call may reach the model in which mode.
 
 Shared by the plant's slave (``cable_fmu.py``, which imports it flat inside its FMU) and the
-controller's (``controller_fmu/slave.py``, as ``plant_fmu.fmi_modes``); standard library only.
+controller's (``controller_fmu/slave.py``, as ``fmu_kit.fmi_modes``); standard library only.
 """
 # state-machine modes (FMI 2.0 co-simulation, section 4.2.4); a refused call keeps the mode
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED, ERROR = range(5)

@@ -42,6 +42,7 @@
 #include <wchar.h>
 
 #include "launcher.h"
+#include "log.h"
 
 char root_dir[PATH_MAX];
 

@@ -19,6 +19,7 @@
 #include <stdint.h>
 
 #include "fmi2.h"
+#include "log.h"
 
 #define EXPORT __attribute__((visibility("default")))
 
@@ -172,7 +173,7 @@ typedef struct {
 } Launcher;
 
 /* The instance being created (fmi2Instantiate, fmi2Reset hold the launcher lock meanwhile):
- * the model's constructor shares its memory from inside that call. */
+ * the model's constructor shares its memory from inside that call. Defined in log.c. */
 extern Launcher *attaching;
 
 /* The fast path: each returns 1 when it answered the call (fmi2OK), 0 when the call must
@@ -233,13 +234,5 @@ fmi2Status null_argument(Launcher *L, const char *argument, size_t nvr);
 /* The checks before a call that pythonfmu would make on NULL arrays, or a NULL result pointer */
 #define CHECK_ARRAYS if (nvr > 0 && (!vr || !value)) return null_argument(L, !vr ? "vr" : "value", nvr);
 #define CHECK_RESULT if (!value) return null_argument(L, "value", 0);
-
-/* A message of the launcher's own, to the host's logger (printf format). */
-void say(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *format, ...)
-    __attribute__((format(printf, 4, 5)));
-
-/* The file path of an FMI 2.0 resource URI (file:/p, file://localhost/p, file:///p,
- * %-escapes decoded): 1, or 0 if it is not a local file URI. */
-int uri_to_path(const char *uri, char *out, size_t n);
 
 #endif

@@ -39,6 +39,7 @@
 #include <sys/types.h>
 
 #include "launcher.h"
+#include "log.h"
 
 /* --- the Python C API, found in the process ------------------------------------------- */
 

@@ -3,14 +3,14 @@
 pythonfmu's wrapper binary does not link libpython, so it loads only into a process
 that already holds a Python interpreter. :func:`install` puts the launcher (the C sources
 ``runtime.c``, ``proxy.c``, ``fastpath.c``, ``lock.c``, see ``README.md``; compiled when the
-package was built, else now, :mod:`plant_fmu.launcher.compile`) into
+package was built, else now, :mod:`fmu_kit.launcher.compile`) into
 the FMU's ``binaries/linux64/<modelIdentifier>.so``, ships pythonfmu's wrapper beside
 it as ``binaries/linux64/libpythonfmu-export.so``, and records in
 ``resources/python_runtime.txt`` which Python the FMU needs (see ``README.md``): by
-default the one the FMU carries (:mod:`plant_fmu.runtime_bundle`), with ``light`` the
+default the one the FMU carries (:mod:`fmu_kit.runtime_bundle`), with ``light`` the
 installed one it was built with. Without a launcher (none in the package, no C compiler) a
 light FMU keeps pythonfmu's plain binary, and :func:`install` says why; a default build that
-cannot be self-contained fails (:func:`plant_fmu.build.finish_fmu`).
+cannot be self-contained fails (:func:`fmu_kit.build.finish_fmu`).
 """
 from __future__ import annotations
 
@@ -46,8 +46,9 @@ def digest(light: bool = False) -> bytes:
     h = hashlib.sha256(b"light" if light else b"self-contained")
     for name in SOURCES + ("__init__.py", "compile.py"):
         h.update((HERE / name).read_bytes())
-    if not light:
-        h.update(Path(runtime_bundle.__file__).read_bytes())
+    if not light:  # the bundler and what it reads with
+        for module in ("runtime_bundle.py", "closure.py", "elf.py"):
+            h.update((Path(runtime_bundle.__file__).parent / module).read_bytes())
     # a light FMU records the build environment's paths; a self-contained one depends only on the
     # base installation, so that a venv, --user or --target build of one interpreter gives the same FMU
     base = f"python={platform.python_version()};base={sys.base_prefix};libpython={_libpython()}"
@@ -106,7 +107,7 @@ def runtime_record(model_identifier: str, guid: str) -> str:
 def bundled_record(model_identifier: str, guid: str, runtime, requires: str) -> str:
     """``resources/python_runtime.txt`` of a self-contained FMU: the Python it carries.
 
-    ``runtime`` is the :class:`~plant_fmu.runtime_bundle.Runtime` that was added; its
+    ``runtime`` is the :class:`~fmu_kit.runtime_bundle.Runtime` that was added; its
     paths are relative to the FMU's folder, wherever the host extracts it.
     """
     lines = [
@@ -142,7 +143,7 @@ def _record_of(entries: dict) -> dict[str, str]:
 def host_requirements(entries: dict) -> str:
     """What a machine needs to run the FMU about to be written (plain text, for its documentation)."""
     record = _record_of(entries)
-    if record.get("runtime") == "bundled":  # the only platform it carries (plant_fmu.build.finish_fmu)
+    if record.get("runtime") == "bundled":  # the only platform it carries (fmu_kit.build.finish_fmu)
         return f"Linux x86-64 with {record.get('requires', '')}; no Python needed."
     windows = "Windows 64-bit: pythonfmu's own binary, which needs an installed Python that imports the model."
     if f"{PLATFORM_DIR}/{INNER_LIBRARY}" in entries:
@@ -162,13 +163,13 @@ def install(entries: dict, model_identifier: str, light: bool = False, packages:
 
     Moves pythonfmu's Linux binary to ``binaries/linux64/libpythonfmu-export.so`` and
     puts the compiled launcher in its place. By default the FMU then carries the Python
-    runtime its model needs (:func:`plant_fmu.runtime_bundle.add_runtime`; the standard
+    runtime its model needs (:func:`fmu_kit.runtime_bundle.add_runtime`; the standard
     library, and the third-party ``packages`` the build allows, e.g. the controller FMU's
     numpy); with ``light`` it relies on the installed Python it was built with. Either way
     ``resources/python_runtime.txt`` records which Python a host without one gets.
 
     Returns ``None`` when the FMU got what was asked for, else why not, in one line (nothing
-    is logged: the caller decides, :func:`plant_fmu.build.finish_fmu` refuses a default build
+    is logged: the caller decides, :func:`fmu_kit.build.finish_fmu` refuses a default build
     that is not self-contained). Then ``entries`` hold the light launcher (the bundle failed:
     no shared libpython, a model that needs an unshippable module) or pythonfmu's plain binary
     (no launcher: no C compiler, not Linux x86-64, a compile error).

@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include "launcher.h"
+#include "log.h"
 
 Record record;
 
