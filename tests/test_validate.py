@@ -137,8 +137,8 @@ def test_an_fmu_whose_do_step_raises_fails_the_run(fmu3, tmp_path):
 def test_an_fmu_that_accepts_nan_fails_the_nan_check(fmu3, tmp_path):
     def patch(source: bytes) -> bytes:
         # drop the input check, and the step's own guard against a non-finite state
-        text = _sub(r"            if not math\.isfinite\(value\):\n                return f\"\{name\} = "
-                    r"\{value!r\} rejected: an input force must be finite\"\n", "", source.decode())
+        text = _sub(r"            if not math\.isfinite\(value\):\n                return rejected\(name, value, "
+                    r"\"an input force must be finite\"\)\n", "", source.decode())
         return _sub(r"if not (step_into\(phi, s\.z\(cur\), s\.z\(1 - cur\), self\._desc\.rows, self\._desc\.width\)):",
                     r"if not [\1]:", text).encode()
 
