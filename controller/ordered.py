@@ -12,8 +12,9 @@ plain Python floats, in an order written out below:
   rounded, then summed in ``k``; a vector on either side is a one-row or one-column matrix;
 - :func:`solve` and :func:`inv`: Gaussian elimination with partial pivoting,
   :func:`plant_fmu.cable_core.solve`, the plant's own (row operations in plain floats);
-- :func:`ordered_product`: the per-step ``M w`` in that same order, by the plant's pattern
-  (:func:`plant_fmu.cable_model.ordered_product`), two numpy calls.
+- :func:`ordered_view`: a matrix as the strided view that ``np.matmul`` multiplies with numpy's
+  own loop, in that same order (:func:`plant_fmu.cable_model.ordered_view`, the plant's step):
+  the per-step ``M w`` in one numpy call.
 
 The results agree with numpy's to rounding (``tests/test_ordered.py``); what they add is that
 they are the same on every processor. ``benchmarks/cpu_independence.md`` says how to check a
@@ -26,9 +27,9 @@ import math
 import numpy as np
 
 from plant_fmu.cable_core import solve as _solve_rows
-from plant_fmu.cable_model import ordered_product
+from plant_fmu.cable_model import ordered_view
 
-__all__ = ["matmul", "lane_dot", "solve", "inv", "norm", "ordered_product"]
+__all__ = ["matmul", "lane_dot", "solve", "inv", "norm", "ordered_view"]
 
 
 def matmul(A, B) -> np.ndarray:

@@ -29,7 +29,7 @@ import numpy as np
 from .adaptive import AdaptiveFlatness, ChainParameterEstimator
 from .estimators import BackwardDifference, KalmanObserver, positions
 from .flatness import FlatnessModel
-from .ordered import lane_dot, matmul
+from .ordered import lane_dot, matmul, ordered_view
 from .smc import FlatCombination, SlidingSurface, equivalent_control_combination
 
 __all__ = ["DifferencePipeline", "ObserverPipeline", "AdaptivePipeline", "reference_terms"]
@@ -264,21 +264,13 @@ class ObserverPipeline(_HeldInput):
 
 
 def _strided_square(M: np.ndarray, outputs: np.ndarray) -> np.ndarray:
-    """``S`` of :class:`ObserverPipeline`: ``[M; outputs; 0; ...; e_last]``, square, as a strided view.
-
-    Every other column of a buffer twice as wide: numpy's ``matmul`` hands a matrix whose
-    columns are not adjacent to its own loop, which sums in order, not to BLAS.
-    """
+    """``S`` of :class:`ObserverPipeline`: ``[M; outputs; 0; ...; e_last]``, square, as an :func:`ordered_view`."""
     width = M.shape[1]
     S = np.zeros((width, width))
     S[: len(M)] = M
     S[len(M): len(M) + len(outputs)] = outputs
     S[-1, -1] = 1.0  # 1 = 0 + 0 x_0 + ... + 1 * 1: the constant's slot stays 1
-    buffer = np.zeros((width, 2 * width))
-    buffer[:, ::2] = S
-    view = buffer[:, ::2]
-    view.flags.writeable = False
-    return view
+    return ordered_view(S)
 
 
 class AdaptivePipeline(_HeldInput):

@@ -60,6 +60,9 @@ class InprocessBackend:
         from plant_fmu.cable_model import CableModel
 
         self.model = CableModel(scenario.plant, scenario.initial.y, scenario.initial.v)
+        model_step = self.model.step
+        # the master's call goes straight to the model's step: one Python call a step less
+        self.step = lambda n, t, h, u, d: model_step(u, h, d)
         return self.model.x.copy()
 
     def step(self, n, t, h, u, d):

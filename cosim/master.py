@@ -140,7 +140,9 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                     j = k % delay
                     u, ring[j] = ring[j], u
                 U[k] = u
-            X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
+            else:
+                u = U[k]
+            X[k + 1] = backend.step(k, t[k], h, u, None if dist is None else dist[k])
             if interrupt.signum is not None:
                 raise KeyboardInterrupt
             if bar is not None and k % 2000 == 1999:

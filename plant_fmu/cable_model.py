@@ -10,8 +10,9 @@ derived form is the numpy step of :class:`CableModel` and :meth:`ZohStepper.step
     x^+ = \\phi z, \\quad z = [x, u, d_1..d_n, 1], \\quad
     \\phi = [A_d \\; B_d \\; D_d \\; G_d] = \\left(e^{M h}\\right)_{1..2n},
 
-written so that it sums in :func:`cable_core.step_into`'s order and is bit-identical
-to it (``tests/test_plant_forms.py``).
+one ``np.matmul`` on the strided view of :func:`ordered_view`, which numpy sums with its own
+loop in :func:`cable_core.step_into`'s order: bit-identical to it
+(``tests/test_plant_forms.py``), and as fast as ``np.dot``'s BLAS call it replaced.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ __all__ = [
     "expm",
     "ZohStepper",
     "Propagator",
-    "ordered_product",
+    "ordered_view",
     "equilibrium",
     "CableModel",
 ]
@@ -64,38 +65,46 @@ def equilibrium(p: CableParams, F: float) -> tuple[np.ndarray, float]:
     return np.array(y), u
 
 
-def ordered_product(phi_t: np.ndarray, z_col: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
-    """``out = phi z`` summed in :func:`cable_core.step_into`'s order, bit for bit.
+def ordered_view(phi: np.ndarray) -> np.ndarray:
+    """``phi`` as a read-only strided view, which ``np.matmul`` multiplies in order, never with BLAS.
 
-    ``tmp[j, i] = phi[i, j] z[j]`` (one rounding per product), then ``add.reduce`` over
-    the outer axis ``j`` of a C-contiguous array, which numpy does as
-    ``out = tmp[0]; out += tmp[1]; ...``: sequential in ``j``, with no pairwise
-    summation and no fused multiply-add (``np.dot`` guarantees neither).
-    ``phi_t`` is ``phi.T`` C-contiguous, ``z_col`` is ``z[:, None]``, ``tmp`` has
-    ``phi_t``'s shape.
+    The view is every other column of a buffer twice as wide. numpy hands a matrix whose
+    columns are not adjacent to its own loop, ``out_i = 0 + phi_i0 z_0 + phi_i1 z_1 + ...``:
+    each product rounded, summed in ``j``, no fused multiply-add, the order of
+    :func:`cable_core.step_into` (whose first sum is ``phi_i0 z_0`` itself: the two differ
+    only in the sign of an exact zero, ``0.0`` where the definition may give ``-0.0``). BLAS,
+    whose kernel the CPU picks, is never called (issue 27); one numpy call a step.
     """
-    np.multiply(phi_t, z_col, out=tmp)
-    np.add.reduce(tmp, axis=0, out=out)
+    phi = np.asarray(phi, dtype=float)
+    rows, cols = phi.shape
+    buffer = np.zeros((rows, 2 * cols))
+    buffer[:, ::2] = phi
+    view = buffer[:, ::2]
+    view.flags.writeable = False
+    return view
 
 
 class Propagator(NamedTuple):
-    """One step size's ``phi = [Ad Bd Dd Gd]``, in the two layouts the steps read."""
+    """One step size's ``phi = [Ad Bd Dd Gd]``, as an array and as the step's view."""
 
     phi: np.ndarray
     """``(2n, 3n + 2)``, C-contiguous."""
-    phi_t: np.ndarray
-    """``phi.T``, C-contiguous: the numpy step's layout."""
+    ordered: np.ndarray
+    """``phi`` as :func:`ordered_view`: ``np.matmul(ordered, z, out=x)`` is the step."""
     finite: bool
     """False for an absurd ``h`` whose exponential overflowed."""
 
-    def product(self, z_col: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
-        """``out = phi z`` by :func:`ordered_product`, bit-identical to :func:`cable_core.step_into`."""
+    def product(self, z: np.ndarray, out: np.ndarray) -> None:
+        """``out = phi z`` in :func:`cable_core.step_into`'s order (:func:`ordered_view`)."""
         if self.finite:
-            ordered_product(self.phi_t, z_col, tmp, out)
+            _matmul(self.ordered, z, out=out)
             return
         # inf * 0 is nan: the caller refuses the non-finite state, numpy need not warn
         with np.errstate(over="ignore", invalid="ignore"):
-            ordered_product(self.phi_t, z_col, tmp, out)
+            _matmul(self.ordered, z, out=out)
+
+
+_matmul = np.matmul  # on an ordered_view: numpy's own loop, in order (not BLAS)
 
 
 class ZohStepper:
@@ -125,7 +134,7 @@ class ZohStepper:
             if hit is None:
                 n = self.p.n
                 phi = np.array(core.propagator(self.p, key), dtype=float).reshape(core.ROWS(n), core.WIDTH(n))
-                hit = Propagator(phi, np.ascontiguousarray(phi.T), bool(np.isfinite(phi).all()))
+                hit = Propagator(phi, ordered_view(phi), bool(np.isfinite(phi).all()))
             while len(self._cache) >= self.max_cached:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = hit
@@ -151,7 +160,7 @@ class ZohStepper:
         z = np.concatenate([x, [u], np.zeros(n) if d is None else d, [1.0]])
         P = self.propagator(h)
         out = np.empty(P.phi.shape[0])
-        P.product(z[:, None], np.empty_like(P.phi_t), out)
+        P.product(z, out)
         return out
 
 
@@ -175,11 +184,10 @@ class CableModel:
         if buffers.shape != (2, w) or buffers.dtype != np.float64 or not buffers.flags.c_contiguous:
             raise ValueError(f"buffers must be a C-contiguous float64 array of shape (2, {w})")
         self._z = (buffers[0], buffers[1])
-        self._zcol = (buffers[0][:, None], buffers[1][:, None])
         self._xv = (self._z[0][:m], self._z[1][:m])
         self._dv = (self._z[0][m + 1:m + 1 + n], self._z[1][m + 1:m + 1 + n])
         self._d_on = [False, False]
-        self._tmp = np.empty((w, m))
+        self._h = self._ordered = None  # the last (finite) step size and its propagator's ordered_view
         for z in self._z:
             z[m + 1:] = 0.0
             z[-1] = 1.0
@@ -220,7 +228,14 @@ class CableModel:
             self._dv[cur][:] = 0.0
             self._d_on[cur] = False
         nxt = 1 - cur
-        self.stepper.propagator(h).product(self._zcol[cur], self._tmp, self._xv[nxt])
+        if h != self._h:  # another step size than the last
+            P = self.stepper.propagator(h)
+            if not P.finite:  # an absurd h: a non-finite state, quietly, and nothing kept
+                P.product(z, self._xv[nxt])
+                self.current = nxt
+                return self._xv[nxt]
+            self._h, self._ordered = h, P.ordered
+        _matmul(self._ordered, z, out=self._xv[nxt])  # ordered_view: numpy's loop, in order
         self.current = nxt
         return self._xv[nxt]
 
