@@ -36,10 +36,10 @@ from plant_fmu.cable_model import CableParams
 from .checks import POSITIVE, above, require
 from .flatness import FlatnessModel
 
-__all__ = ["ChainParameterEstimator", "AdaptiveFlatness"]
+__all__ = ["ChainParameterEstimator", "AdaptiveFlatness", "unit_maps"]
 
 
-def _unit_maps(n: int) -> FlatnessModel:
+def unit_maps(n: int) -> FlatnessModel:
     """The flatness maps at ``k = m_c = g = 1``: ``T_j = ell_j``, ``gamma_j = c_j``, ``stiffness = L``."""
     return FlatnessModel(CableParams(n=n, m_c=1.0, k=1.0, g=1.0, c=0.0))
 
@@ -98,7 +98,7 @@ class ChainParameterEstimator:
                 prefix="estimator ")
         self.n = n = model.n
         # (L y)_i = sum_j L_ij y_j over the nonzero L_ij of each row
-        self._chain_rows = _nonzero_terms(_unit_maps(n).stiffness)
+        self._chain_rows = _nonzero_terms(unit_maps(n).stiffness)
         self.h = float(h)
         self.g = float(model.g)
         self.w0 = model.k / model.m_c
@@ -194,7 +194,7 @@ class AdaptiveFlatness:
 
     def __init__(self, n: int, g: float):
         # the maps at w = 1 and g = 1: T_j = ell_j, gamma_j = c_j, a_j = alpha_j, d = delta_0
-        unit = _unit_maps(n)
+        unit = unit_maps(n)
         self.n = n
         self.g = float(g)
         self.ell = tuple(tuple(float(x) for x in row) for row in unit.T)

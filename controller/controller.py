@@ -81,28 +81,37 @@ class FlatnessController:
         self.mu_r = config.mu_r if config.mu_r is not None else config.mu_r_steps * config.W_r * h
         self.law = _law(config, self.mu_r)
         self.adaptation = None
+        delay = config.input_delay or 0
         if config.robust:
             self._pipeline = robust_pipeline(config, model, h, self.surface, self.law, ref)
             self.estimator = self._pipeline.estimator
         elif config.estimator == "observer":
             self.estimator = KalmanObserver(model, h, config.observer_q, config.observer_r)
-            self._pipeline = ObserverPipeline(self.estimator, self.flat, self.surface, self.law, ref)
+            self._pipeline = ObserverPipeline(self.estimator, self.flat, self.surface, self.law, ref, delay)
         else:
             self.estimator = BackwardDifference(n, h, order=1 if config.estimator == "backward1" else 2)
             if config.adaptive:
                 self.adaptation = ChainParameterEstimator(model, h, config.adapt_tau, config.adapt_prior,
                                                           config.adapt_clip)
                 self._pipeline = AdaptivePipeline(self.estimator, self.adaptation, AdaptiveFlatness(n, model.g),
-                                                  self.surface, self.law, ref)
+                                                  self.surface, self.law, ref, delay)
             else:
-                self._pipeline = DifferencePipeline(self.estimator, self.flat, self.surface, self.law, ref)
-        self._pipeline.input_delay = config.input_delay or 0
+                self._pipeline = DifferencePipeline(self.estimator, self.flat, self.surface, self.law, ref, delay)
         self.reset(np.zeros(n))
 
     @property
     def u_prev(self) -> float:
         """The input held before the last sample (``u0`` of :meth:`reset` before the first step)."""
         return self._pipeline.u_prev
+
+    @property
+    def v_hat(self) -> list:
+        """The velocities (``N`` floats) the controller estimated at the last sample; zero after :meth:`reset`.
+
+        Those its law used: the backward differences, the observer's or the joint estimate's
+        (:class:`controller.interface.Pipeline`).
+        """
+        return self._pipeline.v_hat
 
     def reset(self, y0: np.ndarray, u0: float = 0.0) -> None:
         """Start a run: the cable is at rest at ``y0`` at ``t0``; ``u0`` is the input held before ``t0``.

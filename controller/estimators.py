@@ -33,7 +33,7 @@ from plant_fmu.cable_model import CableParams, ZohStepper
 from .checks import POSITIVE, one_of, require
 from .ordered import inv, matmul, solve
 
-__all__ = ["VelocityEstimator", "BackwardDifference", "KalmanObserver", "STENCILS", "positions",
+__all__ = ["VelocityEstimator", "BackwardDifference", "KalmanObserver", "STENCILS", "backward_sum", "positions",
            "solve_discrete_are"]
 
 
@@ -73,6 +73,23 @@ def positions(y, n: int) -> list:
     return out
 
 
+def backward_sum(weights: tuple, samples, n: int) -> list:
+    """``v = sum_l weights[l] samples[l]`` per mass, term by term in ``l``, in plain floats.
+
+    ``(w_0 y_n + w_1 y_(n-1)) + w_2 y_(n-2) + ...`` with ``samples`` the positions newest first
+    (lists of ``n``); no weights (the first sample: no history) gives zero velocity. The one
+    place the velocity of a backward difference is summed (:class:`BackwardDifference`,
+    :attr:`controller.pipeline.DifferencePipeline.v_hat`).
+    """
+    if not weights:
+        return [0.0] * n
+    w0, w1 = weights[0], weights[1]
+    v = [w0 * a + w1 * b for a, b in zip(samples[0], samples[1])]
+    for wl, earlier in zip(weights[2:], samples[2:]):
+        v = [acc + wl * b for acc, b in zip(v, earlier)]
+    return v
+
+
 class BackwardDifference(VelocityEstimator):
     """Backward differences of each mass's sampled position, in plain floats.
 
@@ -101,9 +118,7 @@ class BackwardDifference(VelocityEstimator):
         self.stencils = STENCILS[order]
         #: ``s_l / h`` per start-up stage: v_n = sum_l weights[l] y_(n-l)
         self.weights = tuple(tuple(s / self.h for s in stencil) for stencil in self.stencils)
-        # the same as (w_0, w_1, the rest) for the step (None: no history yet), and how many
-        # past samples the last stencil reads
-        self._split = tuple((w[0], w[1], w[2:]) if w else None for w in self.weights)
+        # how many past samples the last stencil reads
         self._keep = len(self.stencils[-1]) - 1
         self._past: list[list] = []  # the last samples, newest first
 
@@ -115,16 +130,7 @@ class BackwardDifference(VelocityEstimator):
         """Velocities (a list of floats) at the sample of ``y`` (``u_prev`` is ignored)."""
         y = positions(y, self.n)
         past = self._past
-        split = self._split[min(len(past), self._keep)]
-        if split is None:
-            v = [0.0] * self.n
-        else:
-            # sum_l (s_l / h) y_(n-l), term by term in l
-            w0, w1, rest = split
-            v = [w0 * a + w1 * b for a, b in zip(y, past[0])]
-            if rest:
-                for wl, earlier in zip(rest, past[1:]):
-                    v = [acc + wl * b for acc, b in zip(v, earlier)]
+        v = backward_sum(self.weights[min(len(past), self._keep)], [y] + past, self.n)
         past.insert(0, y)
         del past[self._keep:]
         return v

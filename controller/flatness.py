@@ -35,7 +35,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import numpy as np
 
-from plant_fmu.cable_model import CableParams, state_space
+from plant_fmu.cable_model import CableParams, equilibrium, state_space
 
 from .ordered import inv, matmul
 
@@ -205,17 +205,13 @@ class FlatnessModel:
         return y, (float(u) if np.ndim(u) == 0 else u)
 
     def equilibrium(self, F_bar: float) -> tuple[np.ndarray, float]:
-        """Rest positions and input holding ``F = F_bar``, eqs. (11)-(14).
+        """Rest positions and input holding ``F = F_bar``, eqs. (11)-(14): the model's own.
 
-        .. math::
-
-            \\bar y = T^{-1}(\\bar F e_1 - \\gamma), \\qquad \\bar u = (-a_0 \\bar F - d)/b,
-
+        :func:`plant_fmu.cable_model.equilibrium` at :attr:`params` (the one formula), the
+        rest point of the maps too: ``y = T^{-1}(F_bar e_1 - gamma)``, ``u = (-a_0 F_bar - d)/b``,
         i.e. ``y_2 = F - (m_c/k) g``, ``y_1 = F - 3 (m_c/k) g``, ``u = k F - 6 m_c g`` for ``N = 3``.
         """
-        F_even = np.zeros(self.n + 1)
-        F_even[0] = F_bar
-        return self.parametrisation(F_even)
+        return equilibrium(self.params, F_bar)
 
     def delta(self, F_even) -> float | np.ndarray:
         """The lumped term ``delta`` of eqs. (22)-(23) without ``eta``, ``F^(2N) = b u + delta``.

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .adaptive import _unit_maps
+from .adaptive import unit_maps
 from .checks import POSITIVE, above, require
 
 __all__ = ["JointEstimator", "NOISE_FLOOR"]
@@ -120,7 +120,7 @@ class JointEstimator:
         r = self.noise_std ** 2
         # q_a of eq. (bandwidth): the disturbances' random-walk intensity
         self.q_a = r * h * self.bandwidth ** 6
-        self.L = np.array(_unit_maps(n).stiffness)
+        self.L = np.array(unit_maps(n).stiffness)
         m = self.m = 3 * n + 2
         self.R = r * np.eye(n)
         self.Qh = np.zeros((m, m))

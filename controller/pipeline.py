@@ -15,24 +15,24 @@ a system's matrices), and only the law is called as it stands. Three forms:
 - :class:`controller.robust.RobustPipeline` (``robust = true``): the joint estimator, a planned
   transition and the maps at the estimate, also in turn (its own module).
 
-Each has ``reset(y0, u0)``, ``step(n, y) -> (u, sigma)``, ``u_prev``, the input held
-before the next sample (the last ``u``), and ``applied(u_act)``, which replaces it by the
-input an actuator actually held.
+Each declares the interface of :class:`controller.interface.Pipeline`: ``reset(y0, u0)``,
+``step(n, y) -> (u, sigma)``, ``applied(u_act)``, ``u_prev`` and ``v_hat``, the velocities
+estimated at the last sample; ``input_delay`` is given at construction.
 """
 from __future__ import annotations
 
 from array import array
-from collections import deque
 
 import numpy as np
 
 from .adaptive import AdaptiveFlatness, ChainParameterEstimator
-from .estimators import BackwardDifference, KalmanObserver, positions
+from .estimators import BackwardDifference, KalmanObserver, backward_sum, positions
 from .flatness import FlatnessModel
+from .interface import Pipeline
 from .ordered import lane_dot, matmul, ordered_view
 from .smc import FlatCombination, SlidingSurface, equivalent_control_combination
 
-__all__ = ["DifferencePipeline", "ObserverPipeline", "AdaptivePipeline", "reference_terms"]
+__all__ = ["DifferencePipeline", "ObserverPipeline", "AdaptivePipeline", "at_estimate", "reference_terms"]
 
 
 def reference_terms(reference: np.ndarray, on_ref: np.ndarray, constant: float, chunk: int = 1 << 16) -> array:
@@ -73,7 +73,7 @@ def _filter(P: np.ndarray, Q: np.ndarray, weights: tuple) -> tuple:
     return tuple(x for row in rows for x in row)
 
 
-def _at_estimate(surface: SlidingSurface, n: int, reference: np.ndarray):
+def at_estimate(surface: SlidingSurface, n: int, reference: np.ndarray):
     """``sigma``'s combination (24) and ``u_eq``'s without ``delta`` and ``b``, with their reference parts.
 
     The variants that evaluate the maps at an online estimate add ``delta`` and divide by
@@ -85,36 +85,7 @@ def _at_estimate(surface: SlidingSurface, n: int, reference: np.ndarray):
     return sigma, u_eq, reference_terms(reference, sigma.on_ref, 0.0), reference_terms(reference, u_eq.on_ref, 0.0)
 
 
-class _HeldInput:
-    """``u_prev``, the last output (:meth:`applied` sets it), and the input the plant held before a sample.
-
-    With ``input_delay = d > 0`` the plant holds over ``[t_n, t_n+1)`` the output of sample
-    ``n - d`` (``u0`` before it): :meth:`_held` gives the one over the last period and keeps the
-    ``d`` outputs not yet applied.
-    """
-
-    u_prev = 0.0
-    input_delay = 0
-    _pending = None  # input_delay > 0: the outputs not yet applied, oldest first
-
-    def applied(self, u_act: float) -> None:
-        """The input held after the last step was ``u_act`` (an actuator limited the command)."""
-        self.u_prev = u_act
-
-    def _start_pending(self, u0: float) -> None:
-        """At reset: the plant holds ``u0`` over the first ``input_delay`` periods."""
-        self._pending = deque([float(u0)] * self.input_delay) if self.input_delay else None
-
-    def _held(self) -> float:
-        """The input the plant held over ``[t_(n-1), t_n)``, at sample ``n`` (once per sample)."""
-        pending = self._pending
-        if pending is None:
-            return self.u_prev
-        pending.append(self.u_prev)
-        return pending.popleft()
-
-
-class DifferencePipeline(_HeldInput):
+class DifferencePipeline(Pipeline):
     """Backward differences, maps (15)-(20), surface (24) and equivalent control folded into filters.
 
     With the stencil ``s`` of the estimator's current start-up stage,
@@ -133,15 +104,17 @@ class DifferencePipeline(_HeldInput):
     """
 
     def __init__(self, estimator: BackwardDifference, flat: FlatnessModel, surface: SlidingSurface, law,
-                 reference: np.ndarray):
+                 reference: np.ndarray, input_delay: int = 0):
+        super().__init__(input_delay)  # finite differences do not use the held input
         self.law, self.b, self.n = law, flat.b, flat.n
         outputs = [surface.combination]
         if law.uses_equivalent_control:
             outputs.append(equivalent_control_combination(surface, flat.a, flat.d, flat.b))
         folded = [_on_state(flat, z, reference) for z in outputs]
         filters = [[_filter(P, Q, weights) for weights in estimator.weights] for P, Q, _ in folded]
-        # per start-up stage: the filters of sigma and of u_eq (None: the law does not use it)
-        self._stages = list(zip(filters[0], filters[1] if len(filters) > 1 else [None] * len(filters[0])))
+        # per start-up stage: the filters of sigma and of u_eq (None: the law does not use it), the velocity's weights
+        self._stages = list(zip(filters[0], filters[1] if len(filters) > 1 else [None] * len(filters[0]),
+                                estimator.weights))
         self._sigma_ref = folded[0][2]
         self._ueq_ref = folded[1][2] if len(folded) > 1 else None
         self._keep = (len(estimator.stencils[-1]) - 1) * self.n  # past positions the filters read
@@ -151,8 +124,16 @@ class DifferencePipeline(_HeldInput):
         """Start again at the first start-up stage (no history: ``y0`` is not needed)."""
         self.u_prev = float(u0)
         self._past = [0.0] * self._keep  # read only once the start-up stages have filled it
-        self._sigma_filter, self._ueq_filter = self._stages[0]
+        self._sigma_filter, self._ueq_filter, self._v_weights = self._stages[0]
         self._startup = self._stages[:0:-1]  # the later stages, next last
+        self._window, self._v_used = None, ()  # the last step's samples and velocity weights (v_hat)
+
+    @property
+    def v_hat(self) -> list:
+        """The backward difference of the last step's samples, as :class:`BackwardDifference` sums it."""
+        n, window = self.n, self._window
+        rows = [window[i:i + n] for i in range(0, len(window), n)] if window else ()
+        return backward_sum(self._v_used, rows, n)
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` (an array) measured at ``t_n``."""
@@ -167,14 +148,15 @@ class DifferencePipeline(_HeldInput):
             for a, x in zip(self._ueq_filter, window):
                 u_eq += a * x
         self._past = window[: self._keep]
+        self._window, self._v_used = window, self._v_weights
         if self._startup:
-            self._sigma_filter, self._ueq_filter = self._startup.pop()
+            self._sigma_filter, self._ueq_filter, self._v_weights = self._startup.pop()
         u = self.law(sigma, u_eq, self.b)
         self.u_prev = u
         return u, sigma
 
 
-class ObserverPipeline(_HeldInput):
+class ObserverPipeline(Pipeline):
     r"""The Kalman observer with the maps, the surface and the equivalent control: one product a step.
 
     With ``w_n = [x_hat_(n-1), y_n, u_(n-1), 1]`` and the observer of
@@ -200,7 +182,8 @@ class ObserverPipeline(_HeldInput):
     """
 
     def __init__(self, estimator: KalmanObserver, flat: FlatnessModel, surface: SlidingSurface, law,
-                 reference: np.ndarray):
+                 reference: np.ndarray, input_delay: int = 0):
+        super().__init__(input_delay)
         self.law, self.b, self.n = law, flat.b, flat.n
         n, m = flat.n, 2 * flat.n
         width = 3 * n + 2
@@ -233,6 +216,11 @@ class ObserverPipeline(_HeldInput):
         w[3 * n] = self.u_prev
         w[3 * n + 1] = 1.0
         self._S_now = self._S_first
+
+    @property
+    def v_hat(self) -> list:
+        """The velocities of the observer's estimate ``x_hat = [y_hat, v]`` at the last sample."""
+        return self._w[self.n:2 * self.n].tolist()
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
@@ -273,7 +261,7 @@ def _strided_square(M: np.ndarray, outputs: np.ndarray) -> np.ndarray:
     return ordered_view(S)
 
 
-class AdaptivePipeline(_HeldInput):
+class AdaptivePipeline(Pipeline):
     """``adaptive = true``: the stages in turn, with the maps at the online estimate ``(w, theta)``.
 
     .. math::
@@ -289,11 +277,13 @@ class AdaptivePipeline(_HeldInput):
     """
 
     def __init__(self, estimator: BackwardDifference, adaptation: ChainParameterEstimator, maps: AdaptiveFlatness,
-                 surface: SlidingSurface, law, reference: np.ndarray):
+                 surface: SlidingSurface, law, reference: np.ndarray, input_delay: int = 0):
+        super().__init__(input_delay)
         self.estimator, self.adaptation, self.maps, self.law = estimator, adaptation, maps, law
-        sigma, u_eq, self._sigma_ref, self._ueq_ref = _at_estimate(surface, maps.n, reference)
+        sigma, u_eq, self._sigma_ref, self._ueq_ref = at_estimate(surface, maps.n, reference)
         self._sigma_on_F, self._ueq_on_F = sigma.on_F.tolist(), u_eq.on_F.tolist()
         self.u_prev = 0.0
+        self.v_hat = [0.0] * maps.n  # the estimator's velocities at the last sample
 
     def reset(self, y0, u0: float = 0.0) -> None:
         """Forget the samples and the data of the estimate (back to the model's values)."""
@@ -301,10 +291,11 @@ class AdaptivePipeline(_HeldInput):
         self._start_pending(u0)
         self.estimator.reset(y0)
         self.adaptation.reset(y0, self.u_prev)
+        self.v_hat = [0.0] * self.maps.n
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
-        v = self.estimator.update(y)
+        v = self.v_hat = self.estimator.update(y)
         y = self.estimator.y_hat
         w, theta = self.adaptation.update(y, self._held())
         maps = self.maps

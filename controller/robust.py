@@ -25,14 +25,15 @@ from .adaptive import AdaptiveFlatness
 from .estimators import positions
 from .joint import JointEstimator
 from .flatness import FlatnessModel
-from .pipeline import _HeldInput, _at_estimate
+from .interface import Pipeline
+from .pipeline import at_estimate
 from .smc import SlidingSurface
 from .transition import plan_transition
 
 __all__ = ["RobustPipeline"]
 
 
-class RobustPipeline(_HeldInput):
+class RobustPipeline(Pipeline):
     """``robust = true``: the stages in turn (see the module docstring).
 
     After the warm-up, with ``F_r = F* + epsilon`` and the estimate
@@ -69,11 +70,17 @@ class RobustPipeline(_HeldInput):
         The input of the warm-up.
     warmup_steps, learn_steps, settle_steps, transition_steps : int
         ``warmup / h``, ``learn / h``, ``settle / h`` and ``transition / h``.
+    gain_exponent, input_filter : float
+        ``q`` of eq. (R3) and the corner ``omega_u`` of eq. (R4).
+    input_delay : int
+        Steps from the output to the plant's input (:class:`controller.interface.Pipeline`).
     """
 
     def __init__(self, estimator: JointEstimator, maps: AdaptiveFlatness, surface: SlidingSurface, law,
                  reference: np.ndarray, u_hold: float, warmup_steps: int, learn_steps: int, settle_steps: int,
-                 transition_steps: int, gain_exponent: float = 0.0, input_filter: float = math.inf):
+                 transition_steps: int, gain_exponent: float = 0.0, input_filter: float = math.inf,
+                 input_delay: int = 0):
+        super().__init__(input_delay)
         self.estimator, self.maps, self.law = estimator, maps, law
         self.n = maps.n
         self.reference = reference
@@ -93,7 +100,7 @@ class RobustPipeline(_HeldInput):
     def _use_surface(self, surface: SlidingSurface) -> None:
         """The combinations of sigma (24) and u_eq (without delta and b) on ``surface``, and their reference parts."""
         self.surface = surface
-        sigma, u_eq, self._sigma_ref, self._ueq_ref = _at_estimate(surface, self.n, self.reference)
+        sigma, u_eq, self._sigma_ref, self._ueq_ref = at_estimate(surface, self.n, self.reference)
         self._sigma_on_F, self._ueq_on_F = sigma.on_F.tolist(), u_eq.on_F.tolist()
         self._sigma_on_ref, self._ueq_on_ref = sigma.on_ref, u_eq.on_ref
 
@@ -105,6 +112,11 @@ class RobustPipeline(_HeldInput):
         self.plan = None
         if self.surface is not self.surface0:
             self._use_surface(self.surface0)
+
+    @property
+    def v_hat(self) -> list:
+        """The velocities of the joint estimate ``z = [y, v, w, theta, a]`` at the last sample."""
+        return self.estimator.z[self.n:2 * self.n].tolist()
 
     def _flat_state(self, z) -> tuple[list, list, float, float]:
         """``F_hat .. F_hat^(2N-1)``, each mass's acceleration ``g + a``, ``w`` and ``b`` at the estimate ``z``."""
@@ -207,4 +219,4 @@ def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, refer
 
     return RobustPipeline(estimator, AdaptiveFlatness(model.n, model.g), surface, law, reference, u_hold,
                           steps(config.warmup), steps(config.learn), steps(config.settle), steps(config.transition),
-                          config.robust_gain_exponent, config.robust_input_filter)
+                          config.robust_gain_exponent, config.robust_input_filter, config.input_delay or 0)

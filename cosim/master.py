@@ -52,13 +52,14 @@ class RunResult:
 
 
 def open_loop_input(scenario, F_ref: np.ndarray) -> np.ndarray:
-    """Fig. 2's input: the static equilibrium force of the reference, ``u = k F* - N(N+1)/2 m_c g``.
+    """Fig. 2's input: the static equilibrium force of the reference, the model's :func:`equilibrium_input`.
 
-    For ``N = 3`` this is ``u = k (F* - 5.886)`` with the paper's values, i.e. ``y0 = F* - 5.886``.
+    ``u = k F* - N(N+1)/2 m_c g``; for ``N = 3`` this is ``u = k (F* - 5.886)`` with the paper's
+    values, i.e. ``y0 = F* - 5.886``.
     """
-    p = scenario.model
-    n = p.n
-    return p.k * F_ref - n * (n + 1) / 2 * p.m_c * p.g
+    from plant_fmu.cable_model import equilibrium_input
+
+    return equilibrium_input(scenario.model, F_ref)
 
 
 def run_loop(scenario, backend, progress: bool = False) -> RunResult:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 __all__ = [
     "CableParams",
     "equilibrium",
+    "equilibrium_input",
     "state_space",
     "augmented_matrix",
     "expm",
@@ -83,11 +84,16 @@ def ROWS(n: int) -> int:
     return 2 * n
 
 
+def equilibrium_input(p: CableParams, F):
+    """The one formula of the input holding the last mass at rest at ``F`` (eq. (14)); ``F`` a float or an array."""
+    return p.k * F - p.n * (p.n + 1) / 2 * p.m_c * p.g
+
+
 def equilibrium(p: CableParams, F: float) -> tuple[list[float], float]:
     """Rest positions ``y_1..y_n`` and input ``u`` holding the last mass at ``F``.
 
     At rest each spring carries the weight below it: ``y_{i+1} - y_i = (n - i) m_c g / k``
-    (eqs. (11)-(14) for ``n = 3``), and ``u = k F - n(n+1)/2 m_c g``.
+    (eqs. (11)-(14) for ``n = 3``), and ``u = k F - n(n+1)/2 m_c g`` (:func:`equilibrium_input`).
     """
     n = p.n
     w = p.m_c * p.g / p.k
@@ -96,8 +102,7 @@ def equilibrium(p: CableParams, F: float) -> tuple[list[float], float]:
     # y[i] is y_{i+1}: walk up the chain from the last mass
     for i in range(n - 2, -1, -1):
         y[i] = y[i + 1] - (n - 1 - i) * w
-    u = p.k * y[0] - n * p.m_c * p.g
-    return y, float(u)
+    return y, float(equilibrium_input(p, float(F)))
 
 
 def _links(n: int, to_actuator: bool) -> list[list[float]]:

@@ -26,6 +26,7 @@ except ImportError:  # imported flat, from an FMU's resources folder
     import cable_core as core
 
 CableParams = core.CableParams  # re-exported: the one definition
+equilibrium_input = core.equilibrium_input  # u = k F - n(n+1)/2 m_c g, floats or arrays
 
 __all__ = [
     "CableParams",
@@ -36,6 +37,7 @@ __all__ = [
     "Propagator",
     "ordered_view",
     "equilibrium",
+    "equilibrium_input",
     "CableModel",
 ]
 
