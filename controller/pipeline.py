@@ -118,6 +118,7 @@ class DifferencePipeline(Pipeline):
         self._sigma_ref = folded[0][2]
         self._ueq_ref = folded[1][2] if len(folded) > 1 else None
         self._keep = (len(estimator.stencils[-1]) - 1) * self.n  # past positions the filters read
+        self._shape = (self.n,)
         self.reset(None)
 
     def reset(self, y0, u0: float = 0.0) -> None:
@@ -137,7 +138,8 @@ class DifferencePipeline(Pipeline):
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` (an array) measured at ``t_n``."""
-        y = positions(y, self.n)
+        # the master's row of N positions as a list, without a call; anything else as positions() says
+        y = y.tolist() if type(y) is np.ndarray and y.shape == self._shape else positions(y, self.n)
         window = y + self._past  # y_n, y_(n-1), ... concatenated
         sigma = self._sigma_ref[n]
         for a, x in zip(self._sigma_filter, window):

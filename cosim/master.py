@@ -124,12 +124,14 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
         y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
         if ctrl is not None:
             ctrl.reset(y_meas.copy(), u0)
+        # bound once: a lookup fewer per step for each (the in-process loop is a few microseconds a step)
+        ctrl_step, backend_step, isfinite = (None if ctrl is None else ctrl.step), backend.step, math.isfinite
         begin = time.perf_counter()
         for k in range(steps):
             if ctrl is not None:
                 y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
-                u, S[k] = ctrl.step(k, y_meas)
-                if not math.isfinite(u):
+                u, S[k] = ctrl_step(k, y_meas)
+                if not isfinite(u):
                     raise CosimError(f"controller output u = {float(u)!r} at t = {float(t[k])!r}: the loop diverged")
                 U_cmd[k] = u
                 # the actuator limits the command, and the controller is told what it let through
@@ -143,7 +145,7 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                 U[k] = u
             else:
                 u = U[k]
-            X[k + 1] = backend.step(k, t[k], h, u, None if dist is None else dist[k])
+            X[k + 1] = backend_step(k, t[k], h, u, None if dist is None else dist[k])
             if interrupt.signum is not None:
                 raise KeyboardInterrupt
             if bar is not None and k % 2000 == 1999:

@@ -230,16 +230,17 @@ class CableModel:
             self._dv[cur][:] = 0.0
             self._d_on[cur] = False
         nxt = 1 - cur
+        x = self._xv[nxt]
         if h != self._h:  # another step size than the last
             P = self.stepper.propagator(h)
             if not P.finite:  # an absurd h: a non-finite state, quietly, and nothing kept
-                P.product(z, self._xv[nxt])
+                P.product(z, x)
                 self.current = nxt
-                return self._xv[nxt]
+                return x
             self._h, self._ordered = h, P.ordered
-        _matmul(self._ordered, z, out=self._xv[nxt])  # ordered_view: numpy's loop, in order
+        _matmul(self._ordered, z, out=x)  # ordered_view: numpy's loop, in order
         self.current = nxt
-        return self._xv[nxt]
+        return x
 
     def undo(self) -> None:
         """Go back to the state before the last :meth:`step` (its buffer is still there)."""
