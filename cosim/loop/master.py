@@ -52,13 +52,14 @@ class RunResult:
 
 
 def open_loop_input(scenario, F_ref: np.ndarray) -> np.ndarray:
-    """Fig. 2's input: the static equilibrium force of the reference, ``u = k F* - N(N+1)/2 m_c g``.
+    """Fig. 2's input: the static equilibrium force of the reference, the model's :func:`equilibrium_input`.
 
-    For ``N = 3`` this is ``u = k (F* - 5.886)`` with the paper's values, i.e. ``y0 = F* - 5.886``.
+    ``u = k F* - N(N+1)/2 m_c g``; for ``N = 3`` this is ``u = k (F* - 5.886)`` with the paper's
+    values, i.e. ``y0 = F* - 5.886``.
     """
-    p = scenario.model
-    n = p.n
-    return p.k * F_ref - n * (n + 1) / 2 * p.m_c * p.g
+    from plant_fmu.cable_model import equilibrium_input
+
+    return equilibrium_input(scenario.model, F_ref)
 
 
 def run_loop(scenario, backend, progress: bool = False) -> RunResult:
@@ -123,12 +124,14 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
         y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
         if ctrl is not None:
             ctrl.reset(y_meas.copy(), u0)
+        # bound once: a lookup fewer per step for each (the in-process loop is a few microseconds a step)
+        ctrl_step, backend_step, isfinite = (None if ctrl is None else ctrl.step), backend.step, math.isfinite
         begin = time.perf_counter()
         for k in range(steps):
             if ctrl is not None:
                 y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
-                u, S[k] = ctrl.step(k, y_meas)
-                if not math.isfinite(u):
+                u, S[k] = ctrl_step(k, y_meas)
+                if not isfinite(u):
                     raise CosimError(f"controller output u = {float(u)!r} at t = {float(t[k])!r}: the loop diverged")
                 U_cmd[k] = u
                 # the actuator limits the command, and the controller is told what it let through
@@ -140,7 +143,9 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                     j = k % delay
                     u, ring[j] = ring[j], u
                 U[k] = u
-            X[k + 1] = backend.step(k, t[k], h, U[k], None if dist is None else dist[k])
+            else:
+                u = U[k]
+            X[k + 1] = backend_step(k, t[k], h, u, None if dist is None else dist[k])
             if interrupt.signum is not None:
                 raise KeyboardInterrupt
             if bar is not None and k % 2000 == 1999:
