@@ -47,25 +47,6 @@ MODEL_NAME = "CableController"
 TIME_TOLERANCE = 1e-9
 
 
-class JointVelocities:
-    """The velocities of :class:`controller.joint.JointEstimator`, which the robust pipeline steps: read only.
-
-    It answers as a velocity estimator (``reset``, ``update``) with the estimate's velocity
-    part, ``z = [y, v, w, theta, a]``, after the controller's step at the same sample.
-    """
-
-    def __init__(self, estimator):
-        self.estimator = estimator
-
-    def reset(self, y0):
-        """Nothing: the controller's reset starts the estimator."""
-
-    def update(self, y, u_prev):
-        """``v`` of the estimate at this sample (the controller has added ``y`` already)."""
-        n = self.estimator.n
-        return self.estimator.z[n:2 * n]
-
-
 # at most this many reference values are precomputed (8 bytes each)
 MAX_REFERENCE_VALUES = 50_000_000
 
@@ -233,15 +214,15 @@ class CableController(FmiSlave):
         if isinstance(built, str):
             self._mode = ERROR
             return self._error(f"fmi2ExitInitializationMode: invalid parameters: {built}")
-        self._ctrl, self._actuator, self._velocity, self._reference = built
+        self._ctrl, self._actuator, self._reference = built
         self._started = False
         v = self._values
         v["u"], v["sigma"], v["F_ref"] = float(v["u0"]), 0.0, float(self._reference[0, 0])
         self._mode = STEPPING
 
     def _build(self):
-        """``(controller, actuator, velocity estimator, reference)`` from the parameters; a str says why not."""
-        from controller import BackwardDifference, FlatnessController
+        """``(controller, actuator, reference)`` from the parameters; a str says why not."""
+        from controller import FlatnessController
         from controller.actuator import Actuator
         from plant_fmu.cable_model import CableParams
 
@@ -271,15 +252,7 @@ class CableController(FmiSlave):
         reference = reference_rows(self.n, float(v["F0"]), segments, t0, h, last)
         ctrl = FlatnessController(config, model, h, reference)
         actuator = Actuator(v["u_max"], v["du_max"], h)
-        # the velocities shown: the controller's own estimator where its pipeline does not step it;
-        # the robust variant's joint estimate, read after the step (stepping it again would corrupt it)
-        if config.robust:
-            velocity = JointVelocities(ctrl.estimator)
-        elif ctrl.adaptation is None:
-            velocity = ctrl.estimator
-        else:
-            velocity = BackwardDifference(self.n, h, order=1 if config.estimator == "backward1" else 2)
-        return ctrl, actuator, velocity, reference
+        return ctrl, actuator, reference
 
     @fmi_call("fmi2DoStep", refused=False)
     def do_step(self, current_time, step_size):
@@ -300,17 +273,15 @@ class CableController(FmiSlave):
                                f"given to fmi2SetupExperiment")
         row = min(n, rows - 1)  # after the last move F* holds: every later row is this one
         y = [float(v[name]) for name in self._y_names]
-        u_before = v["u"]
         try:
             if not self._started:
                 self._ctrl.reset(y, float(v["u0"]))
                 self._actuator.reset(float(v["u0"]))
-                self._velocity.reset(y)
                 self._started = True
             u_cmd, sigma = self._ctrl.step(row, y)
             u = self._actuator.apply(float(u_cmd))
             self._ctrl.applied(u)
-            vel = self._velocity.update(y, u_before)
+            vel = self._ctrl.v_hat  # the velocities the law used at this sample (controller.interface)
         except Exception as e:  # never fmi2Fatal: the instance stays, in its error state
             self._mode = ERROR
             return self._error(f"fmi2DoStep: the controller failed at t = {current_time!r}: {type(e).__name__}: {e}")

@@ -72,10 +72,16 @@ class Interrupt:
         if threading.current_thread() is not threading.main_thread():
             yield self
             return
+        with self._installed():
+            yield self
+
+    @contextmanager
+    def _installed(self):
+        """Our handler on SIGINT and SIGTERM (those not ignored), a fresh record; the old handlers back after."""
         self.signum, self._deferred, self._polled = None, 0, 0
         previous = _install(self._handle)
         try:
-            yield self
+            yield
         finally:
             for s, h in previous.items():
                 signal.signal(s, h)
@@ -93,13 +99,10 @@ class Interrupt:
                 any(signal.getsignal(s) == self._handle for s in SIGNALS):
             yield self
             return
-        self.signum, self._deferred, self._polled = None, 0, 0
-        previous = _install(self._handle)
         try:
-            yield self
+            with self._installed():
+                yield self
         finally:
-            for s, h in previous.items():
-                signal.signal(s, h)
             signum, self.signum = self.signum, None
             if signum == signal.SIGTERM:
                 signal.raise_signal(signum)
