@@ -124,16 +124,20 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
         y_meas = X[0, :n] if noise is None else X[0, :n] + noise[0]
         if ctrl is not None:
             ctrl.reset(y_meas.copy(), u0)
-        # bound once: a lookup fewer per step for each (the in-process loop is a few microseconds a step)
+        # bound once: a lookup fewer per step for each (the in-process loop is a few microseconds a step);
+        # the columns written through memoryviews and the times read as floats, a numpy scalar fewer each
         ctrl_step, backend_step, isfinite = (None if ctrl is None else ctrl.step), backend.step, math.isfinite
+        u_col, s_col = memoryview(U), memoryview(S)
+        cmd_col = None if U_cmd is None else memoryview(U_cmd)
+        times = t.tolist()
         begin = time.perf_counter()
         for k in range(steps):
             if ctrl is not None:
                 y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
-                u, S[k] = ctrl_step(k, y_meas)
+                u, s_col[k] = ctrl_step(k, y_meas)
                 if not isfinite(u):
-                    raise CosimError(f"controller output u = {float(u)!r} at t = {float(t[k])!r}: the loop diverged")
-                U_cmd[k] = u
+                    raise CosimError(f"controller output u = {float(u)!r} at t = {times[k]!r}: the loop diverged")
+                cmd_col[k] = u
                 # the actuator limits the command, and the controller is told what it let through
                 if actuator is not None:
                     u = actuator.apply(u)
@@ -142,10 +146,10 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
                 if delay:
                     j = k % delay
                     u, ring[j] = ring[j], u
-                U[k] = u
+                u_col[k] = u
             else:
-                u = U[k]
-            X[k + 1] = backend_step(k, t[k], h, u, None if dist is None else dist[k])
+                u = u_col[k]
+            X[k + 1] = backend_step(k, times[k], h, u, None if dist is None else dist[k])
             if interrupt.signum is not None:
                 raise KeyboardInterrupt
             if bar is not None and k % 2000 == 1999:
