@@ -268,6 +268,8 @@ def _save(folder):
     (lambda: cosim.validate(5), "fmu must be a path"),
     (lambda: cosim.build_fmu(3, out=7), "out must be a path"),
     (lambda: _sweep(scheduler=123), "scheduler must be a dask.distributed address"),
+    (lambda: _sweep(scheduler=""), "scheduler must be a dask.distributed address"),  # not the local pool
+    (lambda: _sweep(scheduler="  "), "scheduler must be a dask.distributed address"),
     (lambda: _sweep(max_memory=float("nan")), "max_memory: expected a size"),
 ])
 def test_every_api_parameter_is_checked_as_its_cli_option(tmp_path, monkeypatch, call, words):

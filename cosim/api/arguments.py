@@ -51,7 +51,7 @@ def _is_path(value) -> bool:
 
 # a file or folder the API is given (out=, Run.save's folder, the FMU to validate); the CLI's are text
 PATH = Rule("a path (a str or os.PathLike)", _is_path)
-SCHEDULER = Rule("a dask.distributed address such as 'tcp://10.0.0.5:8786'", lambda v: v is None or isinstance(v, str))
+SCHEDULER = Rule("a dask.distributed address such as 'tcp://10.0.0.5:8786'", lambda v: v is None or (isinstance(v, str) and v.strip() != ""))
 # the options that are switches (--force, --open-loop, --no-figures, ...): True or False only
 SWITCH = FLAG
 
