@@ -129,11 +129,11 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
         ctrl_step, backend_step, isfinite = (None if ctrl is None else ctrl.step), backend.step, math.isfinite
         u_col, s_col = memoryview(U), memoryview(S)
         cmd_col = None if U_cmd is None else memoryview(U_cmd)
-        times = t.tolist()
+        times, positions = t.tolist(), X[:, :n]
         begin = time.perf_counter()
         for k in range(steps):
             if ctrl is not None:
-                y_meas = X[k, :n] if noise is None else X[k, :n] + noise[k]
+                y_meas = positions[k] if noise is None else positions[k] + noise[k]
                 u, s_col[k] = ctrl_step(k, y_meas)
                 if not isfinite(u):
                     raise CosimError(f"controller output u = {float(u)!r} at t = {times[k]!r}: the loop diverged")
