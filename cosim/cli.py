@@ -15,7 +15,7 @@ from .errors import CosimError
 from .interrupt import INTERRUPT
 
 log = logging.getLogger("cosim")
-COMMANDS = ("run", "build", "validate", "sweep", "export")
+COMMANDS = ("run", "build", "validate", "sweep", "export", "scenarios")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,9 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action=_Version, help="print the cable-cosim version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     # imported here, after main() has installed the signal handlers
-    from .commands import build, export, run, sweep, validate
+    from .commands import build, export, run, scenarios, sweep, validate
 
-    for command in (run, build, validate, sweep, export):  # the order of COMMANDS, as --help lists them
+    for command in (run, build, validate, sweep, export, scenarios):  # the order of COMMANDS, as --help lists them
         command.add_parser(sub)
     return parser
 

@@ -1,6 +1,6 @@
 """What the API's functions, and the commands over them, are given: scenarios, overrides, options.
 
-A scenario or a sweep spec comes as a path, TOML text or a dict (:func:`given_tables`);
+A scenario or a sweep spec comes as a path, a shipped name, TOML text or a dict (:func:`given_tables`);
 ``set=`` as a ``{dotted key: value}`` dict (:func:`overrides`). The options of the API
 and of the commands (``workers``, ``jobs``, ``timeout``, ``masses``) are checked by the
 rules of :mod:`controller.checks`, the ones every scenario key is checked by, so that
@@ -110,9 +110,10 @@ def pandas_module(what: str):
     return pandas
 
 
-def given_tables(given, what: str):
-    """``(path, tables, source)`` of a scenario or spec given as a path, TOML text or a dict."""
+def given_tables(given, what: str, kind: str = "scenario"):
+    """``(path, tables, source)`` of a scenario or spec (``kind``) given as a path, a shipped name, TOML text or a dict."""
     from ..scenario.load import Scenario, tomllib
+    from ..scenario.named import is_path, resolve
 
     if given is None:
         return None, None, None
@@ -129,7 +130,8 @@ def given_tables(given, what: str):
                 return None, tomllib.loads(given), f"TOML text given to cosim.{what}"
             except (ValueError, RecursionError) as e:  # TOMLDecodeError is a ValueError
                 raise ScenarioError(f"{what}: the TOML text is not valid TOML ({e})") from None
-        return Path(given), None, None
+        # a path holds a "/" or ends in .toml; any other text is a shipped name (cosim.scenario.named)
+        return resolve(given, kind), None, (None if is_path(given) else given)
     raise ScenarioError(f"{what}: expected a path, a TOML string or a dict, got {type(given).__name__} {given!r}")
 
 

@@ -247,8 +247,10 @@ def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loo
     Parameters
     ----------
     scenario : str, os.PathLike, dict or cosim.scenario.load.Scenario, optional
-        A scenario file's path, a TOML string, TOML tables as a dict (``{"plant": {"k": 1.2}}``)
-        or a resolved scenario (such as ``Run.scenario``). ``None``: the paper's defaults.
+        A shipped scenario's name (``"robust"``; ``cosim scenarios`` lists them), a scenario file's
+        path (a ``str`` holding a ``/`` or ending in ``.toml``, or any ``os.PathLike``), a TOML
+        string, TOML tables as a dict (``{"plant": {"k": 1.2}}``) or a resolved scenario (such as
+        ``Run.scenario``). ``None``: the paper's defaults.
     set : dict, optional
         ``{dotted key: value}`` overrides, e.g. ``{"controller.W": 3000.0}`` (``--set``).
     step, stop : float, optional

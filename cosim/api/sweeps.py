@@ -117,8 +117,10 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
     Parameters
     ----------
     spec : str, os.PathLike or dict
-        A sweep spec's path (``scenarios/sweep-*.toml``), its TOML text, or its tables as a
-        dict; in text or a dict, ``sweep.base`` is relative to the current folder.
+        A shipped spec's name (``"sweep-robust"``; ``cosim scenarios``), a spec file's path (a
+        ``str`` holding a ``/`` or ending in ``.toml``, or any ``os.PathLike``), its TOML text,
+        or its tables as a dict; in text or a dict, ``sweep.base`` is relative to the current
+        folder (or a shipped scenario's name).
     out : str or os.PathLike, optional
         The sweep folder ``cosim sweep --out`` writes; an earlier sweep of the same spec
         there is resumed (only the missing runs run). ``None``: a temporary folder, removed.
@@ -160,7 +162,7 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
     progress, figures = checked(("progress", progress, SWITCH), ("figures", figures, SWITCH))
     out = None if out is None else out_folder(out)
     max_memory = memory_budget(max_memory)
-    path, tables, _ = given_tables(spec, "sweep")
+    path, tables, _ = given_tables(spec, "sweep", "sweep spec")
     if path is None and tables is None:
         raise ScenarioError("sweep: expected a path, a TOML string or a dict, got None")
     text = "" if tables is None else (spec if isinstance(spec, str) else _toml_text(plain(tables)))

@@ -19,7 +19,7 @@ runtime out (about 3 MB smaller): hosts without Python of their own then need th
 this build ran with, at the same paths. A build that cannot carry the runtime writes nothing
 and exits 1 with one line naming the cause; it never turns light by itself.
 
---controller [SCENARIO] builds the controller FMU instead, CableController.fmu (inputs y1..yN,
+--controller [SCENARIO] (a file, or a shipped name such as robust: `cosim scenarios`) builds the controller FMU instead, CableController.fmu (inputs y1..yN,
 output u; it carries numpy too, about 17 MB): the scenario's controller settings, model,
 reference, step, start, initial.u and actuator (default: the paper's) become its parameters'
 start values, and its plant.n its N (--masses must then be left out or agree).
@@ -65,10 +65,10 @@ def cmd_build(args) -> int:
 
 def _build_controller(args) -> int:
     """``cosim build --controller [SCENARIO]``: the controller FMU with the scenario's start values."""
-    from ..scenario.load import load_scenario
+    from ..scenario.named import load
 
     try:
-        scenario = load_scenario(args.controller or None)
+        scenario = load(args.controller or None)
     except ScenarioError as e:
         return fail("cosim build", e.problems)
     if args.masses is not None and args.masses != scenario.n:

@@ -54,7 +54,8 @@ class ExportWriter(RunWriter):
 def add_parser(sub) -> None:
     p = sub.add_parser("export", help="write the loop as an SSP system (and libcosim's OSP file)",
                        description=EXPORT_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the paper's closed loop)")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped name such as robust (`cosim scenarios`; "
+                   "default: the paper's closed loop)")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--force", action="store_true", help="replace an earlier export in a non-empty --out")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -65,12 +66,12 @@ def add_parser(sub) -> None:
 def cmd_export(args) -> int:
     from ..errors import ScenarioError
     from ..loop.system_export import export_problems, export_system
-    from ..scenario.load import load_scenario
+    from ..scenario.named import load
 
     prog = "cosim export"
     try:
         # the scenario as the system runs it: a fixed-step master delays the input one step
-        scenario = load_scenario(args.scenario, {**parse_overrides(args.set), "simulation.backend": "libcosim-ssp"})
+        scenario = load(args.scenario, {**parse_overrides(args.set), "simulation.backend": "libcosim-ssp"})
         problems = export_problems(scenario)
         if problems:
             raise ScenarioError(problems)

@@ -43,7 +43,8 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("run", help="run the paper's loop or a scenario file", description=RUN_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the paper's closed loop)")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped name such as robust (`cosim scenarios`; "
+                   "default: the paper's closed loop)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: a new folder under ./runs/)")
     p.add_argument("--force", action="store_true",
                    help="replace the earlier run in a non-empty --out (only its run files may be there)")

@@ -11,7 +11,7 @@ PROG = "cosim sweep"
 SWEEP_HELP = """\
 Run a robustness study: many closed-loop runs from a sweep spec (a grid and/or seeded
 Monte Carlo samples over any scenario key, on top of a base scenario), on local cores
-or on a dask.distributed cluster. See scenarios/sweep-*.toml and docs/sweep.md.
+or on a dask.distributed cluster. See `cosim scenarios` (the shipped sweep-* specs) and docs/sweep.md.
 
 Writes to --out DIR (created if missing):
   sweep.json    manifest: the spec (normalised), its fingerprint, the project version, columns
@@ -38,7 +38,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("sweep", help="robustness study: many runs, local cores or a dask cluster",
                        description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.set_defaults(func=cmd_sweep)
-    p.add_argument("spec", help="sweep spec TOML file, e.g. scenarios/sweep-mismatch.toml")
+    p.add_argument("spec", help="sweep spec TOML file, or a shipped spec's name such as sweep-mismatch "
+                   "(`cosim scenarios`)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds this sweep)")
     p.add_argument("--workers", type=int, metavar="N",
                    help=f"local worker processes (default: the number of cores, here {os.cpu_count()})")
@@ -55,10 +56,11 @@ def cmd_sweep(args) -> int:
     from ..interrupt import INTERRUPT
     from ..study import SweepLocked, execute
     from ..study.store import SUMMARY
+    from ..scenario.named import resolve
 
     try:
         # the options, the spec, --out and the memory, checked before anything is written
-        p, workers = plan_sweep(args.spec, args.out, workers=args.workers, scheduler=args.scheduler,
+        p, workers = plan_sweep(resolve(args.spec, "sweep spec"), args.out, workers=args.workers, scheduler=args.scheduler,
                                 budget=args.max_memory, flag="--")
     except ScenarioError as e:
         return fail(PROG, e.problems)

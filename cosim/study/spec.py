@@ -4,7 +4,7 @@ A spec names a base scenario, values applied to every run, and what varies::
 
     [sweep]
     name = "mismatch"
-    base = "paper.toml"              # relative to the spec; omit for the paper's defaults
+    base = "paper.toml"              # relative to the spec, or a shipped name ("paper"); omit for the paper's defaults
     metrics = ["final_abs_error", "u_total_variation_late"]
 
     [set]                            # every run (dotted scenario keys)
@@ -44,6 +44,7 @@ from controller.checks import COUNT, NAME, TEXT, Rule, integer, plain
 
 from ..errors import ScenarioError
 from ..loop.master import SCALAR_METRICS
+from ..scenario.named import SHIPPED, is_path, names as shipped
 from ..scenario.schema import PATH, check_table, field_of, names
 from .axes import Axis, Distribution, FigureSpec, fill_axis, parse_axis, parse_distribution, parse_figures, round_sig
 
@@ -77,7 +78,8 @@ TABLES = {"sweep": _table("sweep"), "set": _table("set"), "case": _array("case")
 SWEEP = {
     "name": field_of(NAME),
     "description": field_of(TEXT),
-    "base": field_of(Rule("a path to a scenario file (a string without NUL characters)", PATH.ok)),
+    "base": field_of(Rule("a path to a scenario file or a shipped scenario's name (a string without NUL characters)",
+                         PATH.ok)),
     "metrics": names(METRICS, "metric names"),
 }
 CASE = {
@@ -181,7 +183,8 @@ def parse_spec(data: dict, source: str = "<spec>", base_dir: Path = Path("."), b
     name = head.get("name", Path(source).stem)
     base = head.get("base")
     if base is not None:
-        p = (base_dir / base).resolve()
+        # a file's path, relative to the spec; or a shipped scenario's name (cosim.scenario.named)
+        p = (base_dir / base).resolve() if is_path(base) or base not in shipped() else SHIPPED / f"{base}.toml"
         if not p.is_file():
             problems.append(f"sweep.base must be an existing scenario file, got {base!r} (looked for {p})")
             base = None
