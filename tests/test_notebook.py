@@ -1,4 +1,8 @@
-"""docs/paper.ipynb: stored without outputs, and it executes (nbclient, a fresh kernel, this source tree)."""
+"""docs/paper.ipynb: stored without outputs, and it executes (nbclient, a fresh kernel, this source tree).
+
+It is executed from a temporary folder outside the repository, as a user who installed the
+package runs it anywhere (issue 24): it names the shipped scenarios, not repository paths.
+"""
 import base64
 from pathlib import Path
 
@@ -21,12 +25,15 @@ def test_the_notebook_is_stored_without_outputs():
     assert code_cells(nb) and all(c.outputs == [] and c.execution_count is None for c in code_cells(nb))
 
 
-def test_the_notebook_executes_and_draws_the_figures(monkeypatch):
+def test_the_notebook_executes_from_a_folder_outside_the_repository_and_draws_the_figures(monkeypatch, tmp_path):
     nb = nbformat.read(NOTEBOOK, as_version=4)
     # the kernel imports this source tree's cosim, whatever copy is installed
     monkeypatch.setenv("PYTHONPATH", str(ROOT))
+    # its working folder is outside the repository (nothing of it above), and empty
+    assert ROOT not in tmp_path.resolve().parents
+    monkeypatch.chdir(tmp_path)
     client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT, kernel_name="python3",
-                                     resources={"metadata": {"path": str(NOTEBOOK.parent)}})
+                                     resources={"metadata": {"path": str(tmp_path)}})
     client.execute()  # raises CellExecutionError, naming the cell, if any cell fails
     outputs = [o for c in code_cells(nb) for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
@@ -35,4 +42,4 @@ def test_the_notebook_executes_and_draws_the_figures(monkeypatch):
     assert len(images) == 7 and all(i.startswith(b"\x89PNG") for i in images)
     text = "".join(o.get("data", {}).get("text/plain", "") + o.get("text", "") for o in outputs)
     assert "<cosim.Run: closed loop, law boundary_layer, 10000 steps of 0.001 s (inprocess)" in text
-    assert "chattering-reduced (law = equivalent)" in text and "adaptive (scenarios/adaptive.toml" in text
+    assert "chattering-reduced (law = equivalent)" in text and "adaptive (scenario adaptive" in text
