@@ -54,7 +54,7 @@ def resolve(text: str, what: str = "scenario") -> Path:
             raise ScenarioError(f"{what} {text!r}: the shipped {text} is {right.replace('NAME', text)}")
         return SHIPPED / f"{text}.toml"
     raise ScenarioError(f"{what} {text!r}: not a shipped name, which are {', '.join(names())} "
-                        f"(a file's path holds a '/' or ends in .toml, e.g. ./{text}.toml)")
+                        f"(a file's path holds a '/' or ends in .toml, e.g. ./{text})")
 
 
 def load(text: str | None, overrides: dict | None = None, **flags):
