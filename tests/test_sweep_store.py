@@ -283,3 +283,85 @@ def test_a_cell_with_a_line_break_or_a_nul_is_written_on_one_line(tmp_path):
     # and a resume reads it back as this run's row: nothing is damaged, nothing runs again
     again = resume(spec, out)
     assert "repaired" not in again.stderr and "3 already" in again.stdout
+
+
+def crlf(data: bytes) -> bytes:
+    return data.replace(b"\n", b"\r\n")
+
+
+def bom(data: bytes) -> bytes:
+    return b"\xef\xbb\xbf" + data
+
+
+def unquoted_header(data: bytes) -> bytes:
+    head, rest = data.split(b"\n", 1)
+    return head.replace(b'"', b"") + b"\n" + rest
+
+
+SAVED_BY_A_SPREADSHEET = {"crlf": crlf, "bom": bom, "crlf+bom": lambda d: bom(crlf(d)),
+                          "crlf+bom+unquoted": lambda d: bom(crlf(unquoted_header(d)))}
+
+
+@pytest.mark.parametrize("save", SAVED_BY_A_SPREADSHEET.values(), ids=SAVED_BY_A_SPREADSHEET.keys())
+def test_a_store_saved_with_crlf_or_a_bom_is_read_as_the_same_rows(base, tmp_path, save):
+    spec, out, lines = base
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    summary, plan = b"".join(lines), (out / "runs.csv").read_bytes()
+    (copy / "summary.csv").write_bytes(save(summary))
+    (copy / "runs.csv").write_bytes(save(plan))
+    r = resume(spec, copy)
+    assert f"{RUNS} already" in r.stdout and "0 ok and 0 failed now, 0 missing" in r.stdout
+    assert "repaired" not in r.stderr and "restored" not in r.stderr, r.stderr
+    assert not (copy / "summary.damaged.csv").exists()
+    # summary.csv is rewritten as the sweep writes it (rows are appended to it); runs.csv is left alone
+    assert (copy / "summary.csv").read_bytes() == summary
+    assert (copy / "runs.csv").read_bytes() == save(plan)
+
+
+@pytest.mark.parametrize("lose", [("runs.csv",), ("spec.toml",), ("runs.csv", "spec.toml")])
+def test_a_resume_restores_a_missing_plan_and_spec_copy(base, tmp_path, lose):
+    spec, out, _ = base
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    for name in lose:
+        (copy / name).unlink()
+    r = resume(spec, copy)
+    assert f"{RUNS} already" in r.stdout
+    note = [line for line in r.stderr.splitlines() if "restored" in line]
+    assert note == [f"cosim sweep: restored {' and '.join(f'{n} (missing)' for n in reversed(lose))} in {copy}"]
+    for name in ("runs.csv", "spec.toml", "summary.csv"):
+        assert (copy / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_a_plan_holding_other_rows_is_rewritten(base, tmp_path):
+    spec, out, _ = base
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    (copy / "runs.csv").write_bytes((out / "runs.csv").read_bytes().replace(b"0.11", b"0.12"))
+    r = resume(spec, copy)
+    assert f"cosim sweep: restored runs.csv (not the plan's rows) in {copy}" in r.stderr
+    assert (copy / "runs.csv").read_bytes() == (out / "runs.csv").read_bytes()
+
+
+def test_the_advice_on_a_changed_spec_works_as_printed_with_a_relative_base(tmp_path):
+    """The refusal says "resume with the original (copied to OUT/spec.toml)": that copy resumes the sweep,
+    though its base was relative to the spec's own folder, not to OUT."""
+    import os
+
+    (tmp_path / "specs").mkdir()
+
+    def relative_spec(name, values):
+        spec = tiny_spec(tmp_path / "specs" / name, "bl", values=values)
+        relative = os.path.relpath(PAPER, spec.parent)
+        spec.write_text(spec.read_text().replace(f'base = "{PAPER}"', f'base = "{relative}"'))
+        assert f'base = "{relative}"' in spec.read_text()
+        return spec
+
+    out = tmp_path / "runs" / "rel"   # another depth than the spec's: OUT/<base> is no file
+    resume(relative_spec("rel.toml", [0.1]), out)
+    changed = relative_spec("changed.toml", [0.11])
+    refused = resume(changed, out, status=2)
+    assert f"Resume with the original (copied to {out / 'spec.toml'})" in refused.stderr
+    again = resume(out / "spec.toml", out)
+    assert "3 already" in again.stdout and "0 missing" in again.stdout

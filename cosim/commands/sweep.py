@@ -15,7 +15,7 @@ or on a dask.distributed cluster. See scenarios/sweep-*.toml and docs/sweep.md.
 
 Writes to --out DIR (created if missing):
   sweep.json    manifest: the spec (normalised), its fingerprint, the project version, columns
-  spec.toml     a copy of the spec file
+  spec.toml     a copy of the spec file, its base made absolute (it resumes the sweep from anywhere)
   runs.csv      every planned run: run_id, parameters, the --set overrides that repeat it with cosim run
   summary.csv   one row per finished run (run_id, index, status, parameters, metrics, seconds,
                 worker, error), appended and fsynced as each run finishes

@@ -73,8 +73,9 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
     folder = p.folder
     done = folder.open(command=command)  # the good rows only: damaged ones are moved out and re-run
     report = Report(total=len(p.runs), before=len(done), repaired=folder.repaired)
-    if report.repaired:
-        print(f"cosim sweep: {report.repaired}", file=sys.stderr)
+    for note in (folder.restored, report.repaired):
+        if note:
+            print(f"cosim sweep: {note}", file=sys.stderr)
     try:
         missing = [(r, s) for r, s in zip(p.runs, p.scenarios) if r.run_id not in done]
         fmus = _fmus([s for _, s in missing])

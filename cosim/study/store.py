@@ -6,10 +6,12 @@ Only the parent process writes here, so rows never interleave. Layout of ``DIR``
     The manifest: spec (normalised), fingerprint, project version, columns, run count.
     Written (atomically) before any run starts; it marks ``DIR`` as a sweep folder.
 ``spec.toml``
-    A verbatim copy of the spec file.
+    A copy of the spec file, its ``base`` made absolute so that it resumes from anywhere
+    (:func:`cosim.study.restore.spec_copy`); the manifest holds the same text, and a resume
+    restores a missing copy from it.
 ``runs.csv``
     Every planned run: id, index, parameters and the ``--set`` overrides that repeat it
-    with ``cosim run``.
+    with ``cosim run``; a resume restores it when it is missing or does not hold the plan's rows.
 ``summary.csv``
     One row per finished run, appended, flushed and fsynced as each run finishes. A row is
     always one physical line (line breaks and NULs in a cell are written as spaces), so the
@@ -36,6 +38,7 @@ from fmu_kit.build import package_version
 from ..errors import ScenarioError
 from ..output.files import folder_problem, os_problem, write_file
 from ..textfile import read_bytes
+from .restore import same_rows, spec_copy
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
 MANIFEST = "sweep.json"
@@ -116,6 +119,9 @@ class SweepFolder:
         planned = {r.run_id: self._identity(r) for r in runs}
         self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics)
         self.repaired = ""   # the one-line note of the last repair of summary.csv, if any
+        self.restored = ""   # the one-line note of the files a resume restored, if any
+        self.copy = spec_copy(spec_text, spec.base)   # the text of spec.toml
+        self._old = None     # the manifest of a resumed folder
         self._summary = None
         self._lock_fd = None
 
@@ -145,7 +151,7 @@ class SweepFolder:
         if not mpath.is_file():
             raise ScenarioError(f"--out {out}: exists and is not a sweep folder (no {MANIFEST}); "
                                 "choose a new or empty folder")
-        old = read_manifest(mpath)
+        old = self._old = read_manifest(mpath)
         old_fp, old_spec = old["fingerprint"], old["spec"]
         version = package_version()
         if old["project_version"] != version:
@@ -171,20 +177,41 @@ class SweepFolder:
         self.out.mkdir(parents=True, exist_ok=True)
         self._lock()
         if new or not (self.out / MANIFEST).is_file():
-            write_file(self.out / SPEC_COPY, self.spec_text)
+            write_file(self.out / SPEC_COPY, self.copy)
             write_file(self.out / PLAN, self._plan_csv())
             manifest = {"format": FORMAT, "name": self.spec.name, "description": self.spec.description,
                         "fingerprint": self.fp, "project_version": package_version(),
                         "spec_file": self.spec.source, "spec": self.spec.to_dict(), "runs": len(self.runs),
                         "columns": self.header, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                        "command": command}
+                        "command": command, "spec_text": self.copy}
             write_file(self.out / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
+        else:
+            self._restore()
         path = self.out / SUMMARY
         if not path.is_file():
             write_file(path, header_line(self.header))
         rows = self.read_rows(repair=True)
         self._summary = open(path, "a", newline="", encoding="utf-8")
         return rows
+
+    def _restore(self) -> None:
+        """Put back a missing ``spec.toml`` (the manifest's text; this spec's for an older manifest) and a
+        ``runs.csv`` that is missing or holds other rows than the plan's; :attr:`restored` says which."""
+        restored = []
+        if not (self.out / SPEC_COPY).exists():
+            text = (self._old or {}).get("spec_text")
+            write_file(self.out / SPEC_COPY, text if isinstance(text, str) else self.copy)
+            restored.append(f"{SPEC_COPY} (missing)")
+        plan, path = self._plan_csv(), self.out / PLAN
+        try:
+            why = "" if same_rows(read_bytes(path), plan) else "not the plan's rows"
+        except OSError as e:
+            why = "missing" if not path.exists() else e.strerror or str(e)
+        if why:
+            write_file(path, plan)
+            restored.append(f"{PLAN} ({why})")
+        if restored:
+            self.restored = f"restored {' and '.join(restored)} in {self.out}"
 
     def _lock(self):
         try:

@@ -23,7 +23,16 @@ DAMAGED = "summary.damaged.csv"
 PLAN = "runs.csv"
 STATUSES = ("ok", "failed")
 LISTED = 10  # damaged line numbers named in the repair message
+BOM = b"\xef\xbb\xbf"  # the UTF-8 byte order mark a spreadsheet may put first: not part of the header
 _RUN_ID = re.compile(rb"(?=([0-9a-f]{12}))")  # every 12-hex-digit window of a line: a run id may be among them
+
+
+def plain_line(raw: bytes) -> bytes:
+    """One physical line as the sweep writes it: a CRLF ending (a spreadsheet's) read as LF.
+
+    A cell never holds a carriage return (:func:`unbroken`), so one before the newline ends the line.
+    """
+    return raw[:-2] + b"\n" if raw.endswith(b"\r\n") else raw
 
 
 def cell(value) -> str:
@@ -108,6 +117,7 @@ class SummaryCsv:
         ``first`` is the first line, with its newline; read from the file if ``None``.
         """
         first = self._read(first_line=True) if first is None else first
+        first = plain_line(first.removeprefix(BOM))
         expected = header_line(self.header)
         if first and first != expected.encode() and _fields(first.rstrip(b"\n")) != self.header:
             got = first[:60].decode("utf-8", "replace").rstrip("\n")
@@ -119,6 +129,8 @@ class SummaryCsv:
         """Read ``summary.csv`` line by line and sort its lines into good and damaged."""
         data = self._read()
         expected = header_line(self.header)
+        plain = not data.startswith(BOM)  # nothing to rewrite: no BOM, no CRLF, the header as written
+        data = data.removeprefix(BOM)
         # physical lines, each with its newline; a torn last line has none
         parts = data.split(b"\n")
         lines = [x + b"\n" for x in parts[:-1]] + ([parts[-1]] if parts[-1] else [])
@@ -127,15 +139,17 @@ class SummaryCsv:
         self.check_header(lines[0])
         rows, good, damaged, first = {}, [], [], {}
         for number, raw in enumerate(lines[1:], start=2):
-            row, why = self.row(raw)
+            line = plain_line(raw)
+            plain = plain and line is raw
+            row, why = self.row(line)
             if row is not None and row["run_id"] in rows:
                 row, why = None, f"run_id {row['run_id']} again (first on line {first[row['run_id']]})"
             if row is None:
                 damaged.append((number, raw, why))
                 continue
             rows[row["run_id"]], first[row["run_id"]] = row, number
-            good.append(raw.decode("utf-8"))
-        return Scan(rows, good, damaged, canonical=not damaged and lines[0] == expected.encode())
+            good.append(line.decode("utf-8"))
+        return Scan(rows, good, damaged, canonical=plain and not damaged and lines[0] == expected.encode())
 
     def row(self, raw: bytes) -> tuple[dict | None, str]:
         """One line of ``summary.csv`` as a row, or ``None`` and why it is damaged."""
