@@ -47,3 +47,8 @@ class ScenarioError(ValueError):
             problems = [problems]
         self.problems = [cut_line(p) for p in problems]
         super().__init__("; ".join(self.problems))
+
+
+class WorkerUnfit(RuntimeError):
+    """A sweep's worker cannot do its part of a run (data that did not travel with the task, no FMU,
+    a module it cannot import): the run is lost and a resume runs it again, it has not failed."""

@@ -1,6 +1,7 @@
 """Signals a run precomputes on its time grid: reference, disturbance forces, measurement noise."""
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
 import io
@@ -8,7 +9,7 @@ import math
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, WorkerUnfit
 from ..textfile import read_text
 
 
@@ -125,13 +126,41 @@ def disturbance_grid(scenario, t: np.ndarray) -> np.ndarray | None:
     return out
 
 
-def read_force_csv(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """A two-column CSV (time [s], force [N]) with a header row; times increasing."""
-    text = read_text(path, f"{key}: cannot read {path!r} ({{reason}})",
+_GIVEN: dict | None = None  # path -> the text the client read, while a sweep's task runs (given_files)
+
+
+@contextlib.contextmanager
+def given_files(files):
+    """While inside, :func:`read_force_csv` takes each file of ``files`` ((path, text) pairs) from memory and
+    reads no file at all: a sweep's task carries the content the client read and checked."""
+    global _GIVEN
+    before, _GIVEN = _GIVEN, dict(files)
+    try:
+        yield
+    finally:
+        _GIVEN = before
+
+
+def force_csv_text(path: str, key: str) -> str:
+    """The text of a disturbance CSV file, as :func:`read_force_csv` reads it."""
+    return read_text(path, f"{key}: cannot read {path!r} ({{reason}})",
                      f"{key}: {path!r} is not UTF-8 text (byte {{byte}} at offset {{offset}}); "
                      "expected a CSV text file of time, force",
                      f"{key}: {path!r} is not a CSV text file (a NUL character at offset {{offset}}); "
                      "expected rows of time, force")
+
+
+def read_force_csv(path: str, key: str, text: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A two-column CSV (time [s], force [N]) with a header row; times increasing.
+
+    Its ``text`` if given, else the one :func:`given_files` holds, else the file's.
+    """
+    if text is None and _GIVEN is not None:
+        text = _GIVEN.get(path)
+        if text is None:
+            raise WorkerUnfit(f"{key}: {path!r} did not travel with the task")  # the worker reads no file
+    if text is None:
+        text = force_csv_text(path, key)
     try:
         rows = list(csv.reader(io.StringIO(text, newline="")))
     except csv.Error as e:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..loop.backends import needs_fmu
 from ..textfile import read_bytes
+from .data import carried, digests, read_files
 from .expand import Run, expand, resolve
 from .spec import SweepSpec, load_spec, parse_spec
 from .store import SweepFolder, fingerprint
@@ -21,6 +22,7 @@ class Plan:
     scenarios: list
     folder: SweepFolder
     fresh: bool          # the folder is new
+    files: dict = field(default_factory=dict)   # path -> text of every file a run reads, read once here
 
 
 @dataclass
@@ -57,9 +59,11 @@ def plan(spec_path: str | Path | None, out: str | Path, budget: int | None = Non
         spec = parse_spec(tables, source="spec tables", base_dir=Path.cwd(), budget=budget)
     runs = expand(spec)
     scenarios = resolve(spec, runs)
-    folder = SweepFolder(out, spec, text, runs, fingerprint(spec, runs, scenarios))
+    files = read_files(scenarios)
+    digest = digests(files)
+    folder = SweepFolder(out, spec, text, runs, fingerprint(spec, runs, scenarios, digest), digest)
     fresh = folder.check()
-    return Plan(spec, runs, scenarios, folder, fresh)
+    return Plan(spec, runs, scenarios, folder, fresh, files)
 
 
 def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command: str = "") -> Report:
@@ -79,8 +83,8 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
     try:
         missing = [(r, s) for r, s in zip(p.runs, p.scenarios) if r.run_id not in done]
         fmus = _fmus([s for _, s in missing])
-        tasks = [Task(r.run_id, s, p.spec.metrics, fmus.get(s.n) if needs_fmu(s.simulation.backend) else None)
-                 for r, s in missing]
+        tasks = [Task(r.run_id, s, p.spec.metrics, fmus.get(s.n) if needs_fmu(s.simulation.backend) else None,
+                      carried(s, p.files)) for r, s in missing]
         by_id = {r.run_id: r for r, _ in missing}
         bar = _bar(report, progress)
         results = pool.results(tasks) if tasks else iter(())

@@ -2,9 +2,11 @@
 
 Both pools take the same :class:`Task` objects and give back one :class:`Outcome` per
 task as it finishes. A run that raises (diverges, a bad FMU, ...) comes back as a row
-with ``status = "failed"`` and its error; only a lost worker (killed process, broken
-pool, lost cluster) gives an outcome without a row, and that run stays missing, to be
-run again by the next invocation.
+with ``status = "failed"`` and its error; a lost worker (killed process, broken pool,
+lost cluster) or one that cannot do its part (an import error, no FMU, data that did not
+travel: :class:`~cosim.errors.WorkerUnfit`) gives an outcome without a row, and that run
+stays missing, to be run again by the next invocation. A task carries the text of every
+file its run reads (:mod:`cosim.study.data`): workers read no file of the client's.
 """
 from __future__ import annotations
 
@@ -19,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+from ..errors import WorkerUnfit
+
 log = logging.getLogger("cosim.study")
 
 MAX_POOL_RESTARTS = 3
@@ -32,6 +36,7 @@ class Task:
     scenario: Any
     metrics: tuple
     fmu_path: str | None = None
+    files: tuple = ()         # (path, text) of every file the run reads: the worker reads none of the client's
 
 
 @dataclass(frozen=True)
@@ -47,22 +52,41 @@ def one_line(e: BaseException, limit: int = 400) -> str:
 
 
 def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
-    """Run one task in this worker process (its own FMU instance) and return its summary row."""
-    from ..loop.master import metrics
-    from ..loop.runner import run_scenario
+    """Run one task in this worker process (its own FMU instance) and return its summary row.
 
+    A run whose own computation fails (diverges, the FMU rejects it) is ``failed``; one this
+    worker cannot do (an import error, no FMU, data that did not travel) is ``lost``: its
+    outcome has no row (:func:`outcome`), and a resume runs it again.
+    """
     begin = time.perf_counter()
     row = {"run_id": task.run_id, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
-        with warnings.catch_warnings():
+        from ..loop.master import metrics
+        from ..loop.runner import run_scenario
+        from ..loop.signals import given_files
+
+        try:
+            fmu = _fmu_for(task, fmu_blob)
+        except Exception as e:
+            raise WorkerUnfit(f"no FMU on this worker: {one_line(e)}") from None
+        with warnings.catch_warnings(), given_files(task.files):
             warnings.simplefilter("ignore")  # overflow warnings of a diverging run: the error says it
-            m = metrics(run_scenario(task.scenario, fmu_path=_fmu_for(task, fmu_blob)))
+            m = metrics(run_scenario(task.scenario, fmu_path=fmu))
         row.update(status="ok", error="")
         row.update({k: m.get(k) for k in task.metrics})
+    except (ImportError, WorkerUnfit) as e:  # not the run's fault: another worker, or a resume, runs it
+        row.update(status="lost", error=one_line(e))
     except Exception as e:  # recorded, and the sweep goes on
         row.update(status="failed", error=one_line(e))
     row["seconds"] = round(time.perf_counter() - begin, 6)
     return row
+
+
+def outcome(run_id: str, row: dict) -> Outcome:
+    """The outcome of a row from :func:`run_one`: a ``lost`` one has no row, its run stays missing."""
+    if row.get("status") == "lost":
+        return Outcome(run_id, None, lost=f"{row.get('worker')}: {row.get('error')}")
+    return Outcome(run_id, row)
 
 
 def _fmu_for(task: Task, blob: tuple | None) -> str | None:
@@ -163,7 +187,7 @@ class LocalPool:
                         broken = one_line(e)
                         continue
                     del pending[rid]
-                    yield Outcome(rid, row)
+                    yield outcome(rid, row)
             finally:
                 _stop(pool)
             if pending:
@@ -240,7 +264,7 @@ class DaskPool:
                 rid = futures[f]
                 if f.status == "finished":
                     try:
-                        yield Outcome(rid, f.result())
+                        yield outcome(rid, f.result())
                         continue
                     except Exception as e:  # lost between status and result
                         yield Outcome(rid, None, lost=one_line(e))

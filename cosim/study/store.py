@@ -38,6 +38,7 @@ from fmu_kit.build import package_version
 from ..errors import ScenarioError
 from ..output.files import folder_problem, os_problem, write_file
 from ..textfile import read_bytes
+from .data import changed
 from .restore import same_rows, spec_copy
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
@@ -59,8 +60,9 @@ def columns(spec) -> list[str]:
     return head + list(spec.varied_keys) + list(spec.metrics) + ["seconds", "worker", "error"]
 
 
-def fingerprint(spec, runs, scenarios) -> str:
-    """SHA-256 of what the results depend on: the columns and every run's resolved scenario.
+def fingerprint(spec, runs, scenarios, files: dict | None = None) -> str:
+    """SHA-256 of what the results depend on: the columns, every run's resolved scenario, and the
+    content of the files the runs read (``files``: path -> digest, :func:`cosim.study.data.digests`).
 
     A spec whose comments, name, description or figure options changed keeps its
     fingerprint; one that changes any run (or the base scenario behind it) does not.
@@ -69,6 +71,8 @@ def fingerprint(spec, runs, scenarios) -> str:
 
     body = {"columns": columns(spec),
             "runs": [[r.run_id, s.to_dict()] for r, s in zip(runs, scenarios)]}
+    if files:  # none: the fingerprint of a sweep that reads no file is the one it always had
+        body["files"] = files
     text = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -112,9 +116,10 @@ def _flatten(d, prefix=""):
 class SweepFolder:
     """``DIR`` of one sweep: checked read-only first, then opened, locked and appended to."""
 
-    def __init__(self, out: str | Path, spec, spec_text: str, runs, fp: str):
+    def __init__(self, out: str | Path, spec, spec_text: str, runs, fp: str, files: dict | None = None):
         self.out = Path(out)
         self.spec, self.spec_text, self.runs, self.fp = spec, spec_text, runs, fp
+        self.files = dict(files or {})   # path -> digest of each file the runs read
         self.header = columns(spec)
         planned = {r.run_id: self._identity(r) for r in runs}
         self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics)
@@ -158,6 +163,10 @@ class SweepFolder:
             raise ScenarioError(f"--out {out}: written by cable-cosim {shown(old['project_version'])}, "
                                 f"this is {version}; results of two versions are not mixed, choose a new --out")
         if old_fp != self.fp:
+            path = changed(old.get("files"), self.files)
+            if path is not None:
+                raise ScenarioError(f"--out {out}: {path} changed since this sweep began; its rows were computed "
+                                    "with the old content: restore the file, or choose a new --out")
             a, b = _flatten(old_spec), _flatten(self.spec.to_dict())
             ignore = ("name", "description", "base") + tuple(k for k in a if k.startswith("figures."))
             diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k not in ignore]
@@ -183,7 +192,7 @@ class SweepFolder:
                         "fingerprint": self.fp, "project_version": package_version(),
                         "spec_file": self.spec.source, "spec": self.spec.to_dict(), "runs": len(self.runs),
                         "columns": self.header, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                        "command": command, "spec_text": self.copy}
+                        "command": command, "spec_text": self.copy, "files": self.files}
             write_file(self.out / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
         else:
             self._restore()
