@@ -130,7 +130,8 @@ def _no_data(scenario, texts):  # the tasks leave without the files their runs r
 
 
 UNFIT = {"no FMU": ("cosim.study.pools._fmu_for", _no_fmu), "import error": ("cosim.loop.runner.run_scenario", _no_module),
-         "missing data": ("cosim.study.driver.carried", _no_data)}
+         "missing data": ("cosim.study.driver.carried", _no_data),
+         "another version": ("cosim.study.pools._version", lambda: "0.0.1+other")}
 
 
 @pytest.mark.parametrize("unfit", UNFIT.values(), ids=UNFIT.keys())

@@ -5,6 +5,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fmu_kit.build import package_version
+
 from ..loop.backends import needs_fmu
 from ..textfile import read_bytes
 from .data import carried, digests, read_files
@@ -83,8 +85,9 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
     try:
         missing = [(r, s) for r, s in zip(p.runs, p.scenarios) if r.run_id not in done]
         fmus = _fmus([s for _, s in missing])
+        version = package_version()
         tasks = [Task(r.run_id, s, p.spec.metrics, fmus.get(s.n) if needs_fmu(s.simulation.backend) else None,
-                      carried(s, p.files)) for r, s in missing]
+                      carried(s, p.files), version) for r, s in missing]
         by_id = {r.run_id: r for r, _ in missing}
         bar = _bar(report, progress)
         results = pool.results(tasks) if tasks else iter(())

@@ -10,6 +10,7 @@ file its run reads (:mod:`cosim.study.data`): workers read no file of the client
 """
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import socket
@@ -37,6 +38,7 @@ class Task:
     metrics: tuple
     fmu_path: str | None = None
     files: tuple = ()         # (path, text) of every file the run reads: the worker reads none of the client's
+    version: str = ""         # the client's cable-cosim version: a worker of another one loses the run
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,8 @@ def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
         from ..loop.runner import run_scenario
         from ..loop.signals import given_files
 
+        if task.version and task.version != _version():
+            raise WorkerUnfit(f"this worker runs cable-cosim {_version()}, the client {task.version}")
         try:
             fmu = _fmu_for(task, fmu_blob)
         except Exception as e:
@@ -80,6 +84,14 @@ def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
         row.update(status="failed", error=one_line(e))
     row["seconds"] = round(time.perf_counter() - begin, 6)
     return row
+
+
+@functools.lru_cache(maxsize=1)
+def _version() -> str:
+    """This worker's cable-cosim version (read once per process)."""
+    from fmu_kit.build import package_version
+
+    return package_version()
 
 
 def outcome(run_id: str, row: dict) -> Outcome:
@@ -145,7 +157,8 @@ class LocalPool:
     """``concurrent.futures.ProcessPoolExecutor`` with ``workers`` processes.
 
     Workers are forked from a clean forkserver (spawned where there is none), so they hold
-    none of the parent's open files or threads. If a worker process dies, the pool is
+    none of the parent's open files or threads, and never import the parent's ``__main__``
+    (:mod:`cosim.study.workers`): a script without a main guard is not run again in them. If a worker process dies, the pool is
     rebuilt and the runs in flight are submitted again, up to :data:`MAX_POOL_RESTARTS` times.
     """
 
@@ -156,15 +169,11 @@ class LocalPool:
         return f"{self.workers} local worker process{'es' if self.workers != 1 else ''}"
 
     def _make(self):
-        import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        try:
-            ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["cosim.study.pools", "cosim.loop.runner", "cosim.loop.master", "controller",
-                                        "fmpy"])
-        except ValueError:  # pragma: no cover - no forkserver on this platform
-            ctx = mp.get_context("spawn")
+        from .workers import worker_context
+
+        ctx = worker_context(["cosim.study.pools", "cosim.loop.runner", "cosim.loop.master", "controller", "fmpy"])
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
                                    initargs=(os.getpid(),))
 
