@@ -2,12 +2,15 @@
 
 Both pools take the same :class:`Task` objects and give back one :class:`Outcome` per
 task as it finishes. A run that raises (diverges, a bad FMU, ...) comes back as a row
-with ``status = "failed"`` and its error; only a lost worker (killed process, broken
-pool, lost cluster) gives an outcome without a row, and that run stays missing, to be
-run again by the next invocation.
+with ``status = "failed"`` and its error; a lost worker (killed process, broken pool,
+lost cluster) or one that cannot do its part (an import error, no FMU, data that did not
+travel: :class:`~cosim.errors.WorkerUnfit`) gives an outcome without a row, and that run
+stays missing, to be run again by the next invocation. A task carries the text of every
+file its run reads (:mod:`cosim.study.data`): workers read no file of the client's.
 """
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import socket
@@ -18,6 +21,8 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
+
+from ..errors import WorkerUnfit
 
 log = logging.getLogger("cosim.study")
 
@@ -32,6 +37,8 @@ class Task:
     scenario: Any
     metrics: tuple
     fmu_path: str | None = None
+    files: tuple = ()         # (path, text) of every file the run reads: the worker reads none of the client's
+    version: str = ""         # the client's cable-cosim version: a worker of another one loses the run
 
 
 @dataclass(frozen=True)
@@ -47,22 +54,51 @@ def one_line(e: BaseException, limit: int = 400) -> str:
 
 
 def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
-    """Run one task in this worker process (its own FMU instance) and return its summary row."""
-    from ..loop.master import metrics
-    from ..loop.runner import run_scenario
+    """Run one task in this worker process (its own FMU instance) and return its summary row.
 
+    A run whose own computation fails (diverges, the FMU rejects it) is ``failed``; one this
+    worker cannot do (an import error, no FMU, data that did not travel) is ``lost``: its
+    outcome has no row (:func:`outcome`), and a resume runs it again.
+    """
     begin = time.perf_counter()
     row = {"run_id": task.run_id, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
-        with warnings.catch_warnings():
+        from ..loop.master import metrics
+        from ..loop.runner import run_scenario
+        from ..loop.signals import given_files
+
+        if task.version and task.version != _version():
+            raise WorkerUnfit(f"this worker runs cable-cosim {_version()}, the client {task.version}")
+        try:
+            fmu = _fmu_for(task, fmu_blob)
+        except Exception as e:
+            raise WorkerUnfit(f"no FMU on this worker: {one_line(e)}") from None
+        with warnings.catch_warnings(), given_files(task.files):
             warnings.simplefilter("ignore")  # overflow warnings of a diverging run: the error says it
-            m = metrics(run_scenario(task.scenario, fmu_path=_fmu_for(task, fmu_blob)))
+            m = metrics(run_scenario(task.scenario, fmu_path=fmu))
         row.update(status="ok", error="")
         row.update({k: m.get(k) for k in task.metrics})
+    except (ImportError, WorkerUnfit) as e:  # not the run's fault: another worker, or a resume, runs it
+        row.update(status="lost", error=one_line(e))
     except Exception as e:  # recorded, and the sweep goes on
         row.update(status="failed", error=one_line(e))
     row["seconds"] = round(time.perf_counter() - begin, 6)
     return row
+
+
+@functools.lru_cache(maxsize=1)
+def _version() -> str:
+    """This worker's cable-cosim version (read once per process)."""
+    from fmu_kit.build import package_version
+
+    return package_version()
+
+
+def outcome(run_id: str, row: dict) -> Outcome:
+    """The outcome of a row from :func:`run_one`: a ``lost`` one has no row, its run stays missing."""
+    if row.get("status") == "lost":
+        return Outcome(run_id, None, lost=f"{row.get('worker')}: {row.get('error')}")
+    return Outcome(run_id, row)
 
 
 def _fmu_for(task: Task, blob: tuple | None) -> str | None:
@@ -121,7 +157,8 @@ class LocalPool:
     """``concurrent.futures.ProcessPoolExecutor`` with ``workers`` processes.
 
     Workers are forked from a clean forkserver (spawned where there is none), so they hold
-    none of the parent's open files or threads. If a worker process dies, the pool is
+    none of the parent's open files or threads, and never import the parent's ``__main__``
+    (:mod:`cosim.study.workers`): a script without a main guard is not run again in them. If a worker process dies, the pool is
     rebuilt and the runs in flight are submitted again, up to :data:`MAX_POOL_RESTARTS` times.
     """
 
@@ -132,15 +169,11 @@ class LocalPool:
         return f"{self.workers} local worker process{'es' if self.workers != 1 else ''}"
 
     def _make(self):
-        import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        try:
-            ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["cosim.study.pools", "cosim.loop.runner", "cosim.loop.master", "controller",
-                                        "fmpy"])
-        except ValueError:  # pragma: no cover - no forkserver on this platform
-            ctx = mp.get_context("spawn")
+        from .workers import worker_context
+
+        ctx = worker_context(["cosim.study.pools", "cosim.loop.runner", "cosim.loop.master", "controller", "fmpy"])
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
                                    initargs=(os.getpid(),))
 
@@ -163,7 +196,7 @@ class LocalPool:
                         broken = one_line(e)
                         continue
                     del pending[rid]
-                    yield Outcome(rid, row)
+                    yield outcome(rid, row)
             finally:
                 _stop(pool)
             if pending:
@@ -240,7 +273,7 @@ class DaskPool:
                 rid = futures[f]
                 if f.status == "finished":
                     try:
-                        yield Outcome(rid, f.result())
+                        yield outcome(rid, f.result())
                         continue
                     except Exception as e:  # lost between status and result
                         yield Outcome(rid, None, lost=one_line(e))

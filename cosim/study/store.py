@@ -6,10 +6,12 @@ Only the parent process writes here, so rows never interleave. Layout of ``DIR``
     The manifest: spec (normalised), fingerprint, project version, columns, run count.
     Written (atomically) before any run starts; it marks ``DIR`` as a sweep folder.
 ``spec.toml``
-    A verbatim copy of the spec file.
+    A copy of the spec file, its ``base`` made absolute so that it resumes from anywhere
+    (:func:`cosim.study.restore.spec_copy`); the manifest holds the same text, and a resume
+    restores a missing copy from it.
 ``runs.csv``
     Every planned run: id, index, parameters and the ``--set`` overrides that repeat it
-    with ``cosim run``.
+    with ``cosim run``; a resume restores it when it is missing or does not hold the plan's rows.
 ``summary.csv``
     One row per finished run, appended, flushed and fsynced as each run finishes. A row is
     always one physical line (line breaks and NULs in a cell are written as spaces), so the
@@ -36,6 +38,8 @@ from fmu_kit.build import package_version
 from ..errors import ScenarioError
 from ..output.files import folder_problem, os_problem, write_file
 from ..textfile import read_bytes
+from .data import changed
+from .restore import same_rows, spec_copy
 from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
 MANIFEST = "sweep.json"
@@ -56,8 +60,9 @@ def columns(spec) -> list[str]:
     return head + list(spec.varied_keys) + list(spec.metrics) + ["seconds", "worker", "error"]
 
 
-def fingerprint(spec, runs, scenarios) -> str:
-    """SHA-256 of what the results depend on: the columns and every run's resolved scenario.
+def fingerprint(spec, runs, scenarios, files: dict | None = None) -> str:
+    """SHA-256 of what the results depend on: the columns, every run's resolved scenario, and the
+    content of the files the runs read (``files``: path -> digest, :func:`cosim.study.data.digests`).
 
     A spec whose comments, name, description or figure options changed keeps its
     fingerprint; one that changes any run (or the base scenario behind it) does not.
@@ -66,6 +71,8 @@ def fingerprint(spec, runs, scenarios) -> str:
 
     body = {"columns": columns(spec),
             "runs": [[r.run_id, s.to_dict()] for r, s in zip(runs, scenarios)]}
+    if files:  # none: the fingerprint of a sweep that reads no file is the one it always had
+        body["files"] = files
     text = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -109,13 +116,17 @@ def _flatten(d, prefix=""):
 class SweepFolder:
     """``DIR`` of one sweep: checked read-only first, then opened, locked and appended to."""
 
-    def __init__(self, out: str | Path, spec, spec_text: str, runs, fp: str):
+    def __init__(self, out: str | Path, spec, spec_text: str, runs, fp: str, files: dict | None = None):
         self.out = Path(out)
         self.spec, self.spec_text, self.runs, self.fp = spec, spec_text, runs, fp
+        self.files = dict(files or {})   # path -> digest of each file the runs read
         self.header = columns(spec)
         planned = {r.run_id: self._identity(r) for r in runs}
         self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics)
         self.repaired = ""   # the one-line note of the last repair of summary.csv, if any
+        self.restored = ""   # the one-line note of the files a resume restored, if any
+        self.copy = spec_copy(spec_text, spec.base)   # the text of spec.toml
+        self._old = None     # the manifest of a resumed folder
         self._summary = None
         self._lock_fd = None
 
@@ -145,13 +156,17 @@ class SweepFolder:
         if not mpath.is_file():
             raise ScenarioError(f"--out {out}: exists and is not a sweep folder (no {MANIFEST}); "
                                 "choose a new or empty folder")
-        old = read_manifest(mpath)
+        old = self._old = read_manifest(mpath)
         old_fp, old_spec = old["fingerprint"], old["spec"]
         version = package_version()
         if old["project_version"] != version:
             raise ScenarioError(f"--out {out}: written by cable-cosim {shown(old['project_version'])}, "
                                 f"this is {version}; results of two versions are not mixed, choose a new --out")
         if old_fp != self.fp:
+            path = changed(old.get("files"), self.files)
+            if path is not None:
+                raise ScenarioError(f"--out {out}: {path} changed since this sweep began; its rows were computed "
+                                    "with the old content: restore the file, or choose a new --out")
             a, b = _flatten(old_spec), _flatten(self.spec.to_dict())
             ignore = ("name", "description", "base") + tuple(k for k in a if k.startswith("figures."))
             diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k not in ignore]
@@ -171,20 +186,41 @@ class SweepFolder:
         self.out.mkdir(parents=True, exist_ok=True)
         self._lock()
         if new or not (self.out / MANIFEST).is_file():
-            write_file(self.out / SPEC_COPY, self.spec_text)
+            write_file(self.out / SPEC_COPY, self.copy)
             write_file(self.out / PLAN, self._plan_csv())
             manifest = {"format": FORMAT, "name": self.spec.name, "description": self.spec.description,
                         "fingerprint": self.fp, "project_version": package_version(),
                         "spec_file": self.spec.source, "spec": self.spec.to_dict(), "runs": len(self.runs),
                         "columns": self.header, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                        "command": command}
+                        "command": command, "spec_text": self.copy, "files": self.files}
             write_file(self.out / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
+        else:
+            self._restore()
         path = self.out / SUMMARY
         if not path.is_file():
             write_file(path, header_line(self.header))
         rows = self.read_rows(repair=True)
         self._summary = open(path, "a", newline="", encoding="utf-8")
         return rows
+
+    def _restore(self) -> None:
+        """Put back a missing ``spec.toml`` (the manifest's text; this spec's for an older manifest) and a
+        ``runs.csv`` that is missing or holds other rows than the plan's; :attr:`restored` says which."""
+        restored = []
+        if not (self.out / SPEC_COPY).exists():
+            text = (self._old or {}).get("spec_text")
+            write_file(self.out / SPEC_COPY, text if isinstance(text, str) else self.copy)
+            restored.append(f"{SPEC_COPY} (missing)")
+        plan, path = self._plan_csv(), self.out / PLAN
+        try:
+            why = "" if same_rows(read_bytes(path), plan) else "not the plan's rows"
+        except OSError as e:
+            why = "missing" if not path.exists() else e.strerror or str(e)
+        if why:
+            write_file(path, plan)
+            restored.append(f"{PLAN} ({why})")
+        if restored:
+            self.restored = f"restored {' and '.join(restored)} in {self.out}"
 
     def _lock(self):
         try:
