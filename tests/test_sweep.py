@@ -212,7 +212,8 @@ def test_smoke_sweep_on_two_local_workers(smoke_local):
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["project_version"] and manifest["runs"] == SMOKE_RUNS
     # the copy is the spec, its base made absolute: it resumes the sweep from any folder
-    assert (out / "spec.toml").read_text() == SMOKE.read_text().replace('base = "paper.toml"', f'base = "{PAPER}"')
+    # the base made absolute, resolved (scenarios/ is a link to cosim/scenarios/)
+    assert (out / "spec.toml").read_text() == SMOKE.read_text().replace('base = "paper.toml"', f'base = "{PAPER.resolve()}"')
     assert len((out / "runs.csv").read_text().splitlines()) == SMOKE_RUNS + 1
     for name in ("error_vs_plant_m_c.png", "error_vs_controller_law.png", "error_vs_noise_std.png"):
         assert (out / name).stat().st_size > 1000
