@@ -13,6 +13,8 @@ from cable_core import ROWS, WIDTH
 from fmi_modes import ALLOWED, INPUT_MODES
 
 MAGIC, VERSION = 0x314C4243, 1  # "CBL1"
+GUARD = 128  # bytes at the end of the descriptor that nothing reads or writes
+
 # magic size version n n_vr max_keys off_state off_keys off_phi off_vr interrupted (pad)
 HEADER = struct.Struct("<12I")
 # the state block's head: commits mode flags current time tolerance; z and the parameters follow
@@ -97,7 +99,9 @@ class Descriptor:
         self.off_keys = self.off_state + STATE_HEAD.size + 8 * (2 * w + self.n_par)
         self.off_phi = self.off_keys + KEYS_HEAD.size + 8 * MAX_KEYS
         self.off_vr = self.off_phi + 8 * m * w
-        size = self.off_vr + VR_ENTRY.size * len(vr_entries)
+        # then two cache lines of nothing: the next object malloc places (another instance's descriptor,
+        # stepped from another thread) shares no line with this one's value-reference table (false sharing)
+        size = self.off_vr + VR_ENTRY.size * len(vr_entries) + GUARD
         self.buf = bytearray(size)
         HEADER.pack_into(self.buf, 0, MAGIC, size, VERSION, n, len(vr_entries), MAX_KEYS, self.off_state,
                          self.off_keys, self.off_phi, self.off_vr, 0, 0)

@@ -205,6 +205,18 @@ EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 
 EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
 
+/* A zeroed instance on cache lines of its own (64-byte aligned, its size rounded up): instances
+ * stepped from different threads never share a line, so the fast path's writes to one (the
+ * status of the call, the last successful time) do not slow the reads of another (false sharing). */
+#define CACHE_LINE 64
+static Launcher *new_launcher(void)
+{
+    size_t size = (sizeof(Launcher) + CACHE_LINE - 1) / CACHE_LINE * CACHE_LINE;
+    Launcher *L = aligned_alloc(CACHE_LINE, size);
+    if (L) memset(L, 0, size);
+    return L;
+}
+
 static void free_launcher(Launcher *L)
 {
     L->magic = 0;
@@ -225,7 +237,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
             (int)fmuType);
         return NULL;
     }
-    Launcher *L = calloc(1, sizeof *L);
+    Launcher *L = new_launcher();
     if (!L || !(L->name = strdup(name))) {
         free(L);
         say(functions, name, fmi2Error, "fmi2Instantiate: out of memory");
