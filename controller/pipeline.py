@@ -215,8 +215,8 @@ class ObserverPipeline(Pipeline):
         self._start_pending(u0)
         w = self._w = np.zeros(3 * n + 2)
         w[:n] = y0
-        w[3 * n] = self.u_prev
-        w[3 * n + 1] = 1.0
+        w[self._u_slot] = self.u_prev
+        w[-1] = 1.0
         self._S_now = self._S_first
 
     @property

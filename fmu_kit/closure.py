@@ -206,6 +206,11 @@ def check_bundle(resources: Path, stdlib_zip: Path, dynload: Path, site: Path | 
 
 
 
+# sysconfig's variables of the base installation, whatever environment (venv, --user, --target) runs
+BASE_VARS = {"base": sys.base_prefix, "platbase": sys.base_exec_prefix,
+             "installed_base": sys.base_prefix, "installed_platbase": sys.base_exec_prefix}
+
+
 @functools.lru_cache(maxsize=1)
 def stdlib_dirs() -> tuple[Path, Path]:
     """The base installation's standard library and its extension-module folder (``lib-dynload``).
@@ -215,8 +220,6 @@ def stdlib_dirs() -> tuple[Path, Path]:
     ``lib-dynload`` (issue 20). ``DESTSHARED`` is where the base installation keeps its
     extension modules; the base prefixes give the rest.
     """
-    base = {"base": sys.base_prefix, "platbase": sys.base_exec_prefix,
-            "installed_base": sys.base_prefix, "installed_platbase": sys.base_exec_prefix}
-    paths = sysconfig.get_paths(vars=base)
+    paths = sysconfig.get_paths(vars=BASE_VARS)
     dynload = sysconfig.get_config_var("DESTSHARED") or str(Path(paths["platstdlib"]) / "lib-dynload")
     return Path(paths["stdlib"]).resolve(), Path(dynload).resolve()

@@ -24,6 +24,7 @@ import tempfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from ..closure import BASE_VARS
 from .compile import (SOURCES, LauncherError, compile_launcher, find_compiler, launcher_binary, provenance,
                       python_include_flags)
 
@@ -55,11 +56,6 @@ def digest(light: bool = False) -> bytes:
     h.update((runtime_record("", "") if light else base).encode())
     h.update(provenance())
     return h.digest()
-
-
-# sysconfig's variables of the base installation, whatever environment (venv, --user, --target) runs
-_BASE = {"base": sys.base_prefix, "platbase": sys.base_exec_prefix,
-         "installed_base": sys.base_prefix, "installed_platbase": sys.base_exec_prefix}
 
 
 def _libpython() -> str:
@@ -97,7 +93,7 @@ def runtime_record(model_identifier: str, guid: str) -> str:
         f"python_version={platform.python_version()}",
         f"libpython={_libpython()}",
         f"home={sys.base_prefix}",
-        f"stdlib={sysconfig.get_paths(vars=_BASE)['stdlib']}",
+        f"stdlib={sysconfig.get_paths(vars=BASE_VARS)['stdlib']}",
         *(f"path={p}" for p in _module_path()),
         f"built_with={sys.executable}",
     ]
@@ -182,9 +178,7 @@ def install(entries: dict, model_identifier: str, light: bool = False, packages:
                     sys.executable)
     if binary not in entries:
         return f"the FMU has no {binary}"
-    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
-        return f"the launcher is built for Linux x86-64 only, not {sys.platform} {platform.machine()}"
-    try:
+    try:  # not Linux x86-64 is refused here too (compile.supported)
         launcher = launcher_binary(need_pyconfig=not light)  # the package's prebuilt one, else compiled
     except LauncherError as e:
         return str(e)
