@@ -29,7 +29,7 @@ def _intact(path: Path) -> bool:
         return False
 
 
-def ensure_fmu(n_masses: int = 3, allow_light: bool = False) -> Path:
+def ensure_fmu(n_masses: int = 3, allow_light: bool = False, start: dict | None = None) -> Path:
     """Path of an up-to-date ``CableFmu.fmu`` for ``n_masses``, building it if missing or stale.
 
     The file name carries a hash of the plant sources, the launcher and the pythonfmu
@@ -38,8 +38,21 @@ def ensure_fmu(n_masses: int = 3, allow_light: bool = False) -> Path:
     self-contained one; when it cannot be built, :class:`~cosim.errors.CosimError` (one line:
     the cause and ``--light``), or with ``allow_light`` (``cosim run``, ``sweep``, ``export``) the
     light FMU, with one warning line saying what the run loses.
+
+    With ``start`` (name -> value), the plant whose parameters and inputs start at those values
+    (:func:`plant_fmu.started.build_started_fmu`, ``cosim export``), cached apart
+    (``CableFmu-n3-started-*``); without, the FMU ``cosim build`` writes.
     """
     from plant_fmu.build import build_fmu, source_digest
+
+    if start is not None:
+        from plant_fmu import started
+
+        def cached(light: bool) -> Path:
+            name = f"CableFmu-n{n_masses}{LIGHT[light]}-started-{started.source_digest(n_masses, start, light)}.fmu"
+            return _cached(cache_dir() / name, lambda folder: started.build_started_fmu(folder, n_masses, start, light))
+
+        return _self_contained(cached, allow_light)
 
     def cached(light: bool) -> Path:
         target = cache_dir() / f"CableFmu-n{n_masses}{LIGHT[light]}-{source_digest(n_masses, light)}.fmu"

@@ -65,7 +65,7 @@ def add_parser(sub) -> None:
 
 def cmd_export(args) -> int:
     from ..errors import ScenarioError
-    from ..loop.system_export import export_problems, export_system
+    from ..loop.system_export import export_problems, export_system, scenario_fmus
     from ..scenario.named import load
 
     prog = "cosim export"
@@ -78,10 +78,7 @@ def cmd_export(args) -> int:
         writer = ExportWriter(Path(args.out), force=args.force)  # checks --out before anything is built
     except ScenarioError as e:
         return fail(prog, e.problems)
-    from ..fmu_cache import ensure_controller_fmu, ensure_fmu
-
-    plant = ensure_fmu(scenario.n, allow_light=True)
-    controller = ensure_controller_fmu(scenario.n, allow_light=True)
+    plant, controller = scenario_fmus(scenario)
     try:
         stage = writer.open()
         export_system(scenario, stage, plant, controller)

@@ -95,6 +95,20 @@ def controller_parameters(scenario) -> dict:
     return start_values(scenario)
 
 
+def scenario_fmus(scenario, allow_light: bool = True) -> tuple:
+    """``(plant, controller)``: the two FMUs rebuilt with the scenario's values as their own start values.
+
+    A reader that applies no parameter set (fmpy's ``simulate_ssp``, Ecos with none named, an FMU
+    container made from the SSP) then runs the scenario all the same. Each is cached by a hash
+    of its sources and start values (:mod:`cosim.fmu_cache`): other values, another FMU and
+    GUID; the same ones, the same bytes.
+    """
+    from ..fmu_cache import ensure_controller_fmu, ensure_fmu
+
+    return (ensure_fmu(scenario.n, allow_light=allow_light, start=plant_parameters(scenario)),
+            ensure_controller_fmu(scenario.n, start=controller_parameters(scenario), allow_light=allow_light))
+
+
 def fmu_variables(fmu_path: str | Path) -> dict:
     """``{name: fmpy ScalarVariable}`` of an FMU's model variables (``.type``, ``.causality``, ``.start``)."""
     from fmpy import read_model_description

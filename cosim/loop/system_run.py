@@ -90,14 +90,15 @@ class LibcosimSystem:
 class EcosSystem:
     """The exported ``.ssp`` in Ecos, through ecospy (values named ``instance::variable``).
 
-    Ecos applies an SSP parameter set only when it is named at ``init``, here
-    :data:`cosim.loop.system_export.PARAMETER_SET`. It shows an input after the outputs were moved
-    (``inputs_ahead = True``): the value held over the next step.
+    Ecos applies an SSP parameter set only when it is named at ``init``, by default
+    :data:`cosim.loop.system_export.PARAMETER_SET`; ``parameter_set=None`` names none (the FMUs'
+    own start values, which ``cosim export`` makes the scenario's). It shows an input after the
+    outputs were moved (``inputs_ahead = True``): the value held over the next step.
     """
 
     inputs_ahead = True
 
-    def __init__(self, path: str | Path, scenario):
+    def __init__(self, path: str | Path, scenario, parameter_set: str | None = PARAMETER_SET):
         try:
             from ecospy import EcosSimulation
             from ecospy.lib import EcosLib
@@ -106,7 +107,7 @@ class EcosSystem:
         EcosLib.set_log_level("warn")
         try:
             self.sim = EcosSimulation(ssp_path=str(path), step_size=scenario.simulation.step)
-            self.sim.init(start_time=scenario.simulation.start, parameter_set=PARAMETER_SET)
+            self.sim.init(start_time=scenario.simulation.start, parameter_set=parameter_set)
         except Exception as e:  # ecospy raises a bare Exception holding Ecos's last error
             raise CosimError(f"Ecos could not load {path}: {e}") from None
 
@@ -125,13 +126,15 @@ class EcosSystem:
             self.sim = None
 
 
-def ecos_cli(ssp: str | Path, folder: str | Path, scenario, logged: dict, bare: bool = True):
+def ecos_cli(ssp: str | Path, folder: str | Path, scenario, logged: dict, bare: bool = True,
+             parameter_set: str | None = PARAMETER_SET):
     """Run ``ecos simulate`` (Ecos's C++ command line, ecospy's binary) on ``ssp`` in ``folder``.
 
     ``logged`` is ``{instance: [variable, ...]}``, what its CSV holds (6 decimals). With
     ``bare`` the program gets nothing but ``PATH=/usr/bin:/bin`` (and its own library
     folder): no Python. Returns ``(completed process, {column: array})``, columns
     ``iterations``, ``time`` and ``instance::variable``; row ``i`` is after ``i`` steps.
+    ``parameter_set=None`` names no ``--parameterSet``.
     """
     import csv
     import shutil
@@ -155,7 +158,7 @@ def ecos_cli(ssp: str | Path, folder: str | Path, scenario, logged: dict, bare: 
     env = ["env", "-i", "PATH=/usr/bin:/bin", f"LD_LIBRARY_PATH={bin_dir}"] if bare else []
     proc = subprocess.run([*env, str(bin_dir / "ecos"), "simulate", "--path", str(Path(ssp).resolve()),
                            "--startTime", repr(sim.start), "--stopTime", repr(sim.stop), "--stepSize", repr(sim.step),
-                           "--parameterSet", PARAMETER_SET, "--csvConfig", "CsvConfig.xml"],
+                           *(["--parameterSet", parameter_set] if parameter_set else []), "--csvConfig", "CsvConfig.xml"],
                           cwd=folder, capture_output=True, text=True, timeout=600)
     columns = {}
     csv_path = folder / f"{Path(ssp).stem}.csv"
