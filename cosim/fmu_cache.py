@@ -77,6 +77,18 @@ def ensure_controller_fmu(n_masses: int = 3, start: dict | None = None, allow_li
     return _self_contained(cached, allow_light)
 
 
+def ensure_disturbance_fmu(n_masses: int = 3, allow_light: bool = False) -> Path:
+    """Path of an up-to-date ``CableDisturbance.fmu`` (outputs d1..dN = 0, the exported system's
+    source of the plant's disturbance inputs; :mod:`plant_fmu.disturbance`), cached as :func:`ensure_fmu`."""
+    from plant_fmu.disturbance import build_disturbance_fmu, source_digest
+
+    def cached(light: bool) -> Path:
+        target = cache_dir() / f"CableDisturbance-n{n_masses}{LIGHT[light]}-{source_digest(n_masses, light)}.fmu"
+        return _cached(target, lambda folder: build_disturbance_fmu(folder, n_masses, light=light))
+
+    return _self_contained(cached, allow_light)
+
+
 # a light FMU's cache entries are a kind of their own (kept and pruned apart)
 LIGHT = {False: "", True: "-light"}
 

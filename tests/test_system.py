@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from cosim.errors import ScenarioError
-from cosim.loop.system_export import CONTROLLER, PARAMETER_SET, PLANT, export_problems, export_system
+from cosim.loop.system_export import CONTROLLER, DISTURBANCE, PARAMETER_SET, PLANT, export_problems, export_system
 from cosim.loop.runner import run_scenario
 from cosim.scenario.load import load_scenario
 from cosim.loop.system_run import EcosSystem, LibcosimSystem, ecos_cli, record, run_system
@@ -73,7 +73,8 @@ def test_ssd_is_valid_ssp_1_0(exported):
 
     schema = etree.XMLSchema(etree.parse(str(SCHEMA)))
     with zipfile.ZipFile(exported["ssp"]) as z:
-        assert z.namelist() == ["SystemStructure.ssd", "resources/plant.fmu", "resources/controller.fmu"]
+        assert z.namelist() == ["SystemStructure.ssd", "resources/plant.fmu", "resources/controller.fmu",
+                                "resources/disturbance.fmu"]
         ssd = etree.fromstring(z.read("SystemStructure.ssd"))
     assert schema.validate(ssd), schema.error_log
     # the inline parameter sets are checked by the schema too: one without a value fails
@@ -90,7 +91,8 @@ def test_ssd_wires_the_loop_and_carries_the_experiment(exported):
         ssd = etree.fromstring(z.read("SystemStructure.ssd"))
     links = {(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
              for c in ssd.iterfind(".//ssd:Connection", NS)}
-    assert links == {(PLANT, f"y{i}", CONTROLLER, f"y{i}") for i in (1, 2, 3)} | {(CONTROLLER, "u", PLANT, "u")}
+    assert links == ({(PLANT, f"y{i}", CONTROLLER, f"y{i}") for i in (1, 2, 3)} | {(CONTROLLER, "u", PLANT, "u")}
+                     | {(DISTURBANCE, f"d{i}", PLANT, f"d{i}") for i in (1, 2, 3)})  # every input connected
     experiment = ssd.find("ssd:DefaultExperiment", NS)
     assert (experiment.get("startTime"), experiment.get("stopTime")) == ("0.0", "10.0")
     algorithm = experiment.find(".//{http://opensimulationplatform.com/SSP/OSPAnnotations}FixedStepAlgorithm")
@@ -98,7 +100,7 @@ def test_ssd_wires_the_loop_and_carries_the_experiment(exported):
     sets = ssd.findall(".//ssv:ParameterSet", NS)
     assert [s.get("name") for s in sets] == [PARAMETER_SET, PARAMETER_SET]
     osp = Path(exported["osp"])
-    assert (osp.parent / "plant.fmu").is_file() and (osp.parent / "controller.fmu").is_file()
+    assert all((osp.parent / f"{k}.fmu").is_file() for k in (PLANT, CONTROLLER, DISTURBANCE))
 
 
 # -- the engines -----------------------------------------------------------------------------
@@ -256,7 +258,7 @@ def test_export_command(fmus, tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.splitlines()[-1] == str(out / "CableLoop.ssp")
     assert sorted(p.name for p in out.iterdir()) == ["CableLoop.ssp", "OspSystemStructure.xml", "controller.fmu",
-                                                     "plant.fmu"]
+                                                     "disturbance.fmu", "plant.fmu"]
     osp = (out / "OspSystemStructure.xml").read_text()
     assert '<InitialValue variable="m_c">\n          <Real value="0.12" />' in osp
     # the scenario is read as the system runs it: the controller accounts for the one-step delay

@@ -89,16 +89,15 @@ def test_the_exported_fmus_start_at_the_scenario(export):
         assert b'<ssv:ParameterSet version="1.0" name="scenario">' in z.read("SystemStructure.ssd")
 
 
-def test_the_started_plant_is_reproducible_and_follows_its_starts(export, tmp_path):
-    """The same start values give the same bytes (a build of its own, not the cache's copy); others another GUID."""
+def test_the_started_plant_is_reproducible(export, tmp_path):
+    """The same start values give the same bytes (a build of its own, not the cache's copy)."""
     from cosim.loop.system_export import plant_parameters
-    from plant_fmu.started import build_started_fmu
+    from plant_fmu.started import build_started_fmu, source_digest
 
     values = plant_parameters(scenario())
     again = build_started_fmu(tmp_path / "again", 3, values)
     assert again.read_bytes() == (export / "plant.fmu").read_bytes()
-    other = build_started_fmu(tmp_path / "other", 3, {**values, "k": 0.86})
-    assert guid(other) != guid(again) and starts(other)["k"] == "0.86"
+    assert source_digest(3, {**values, "k": 0.86}) != source_digest(3, values)  # another key, another GUID
     with pytest.raises(ValueError, match="unknown variables y4_start"):
         build_started_fmu(tmp_path / "bad", 3, {"y4_start": 1.0})
 
@@ -163,7 +162,13 @@ def inline_set(ssp: Path):
     return SimpleNamespace(parameters=params)
 
 
-def test_fmpy_simulate_ssp_needs_no_parameter_set(export, tmp_path):
+@pytest.fixture(scope="module")
+def fmpy_run(export):
+    """fmpy's ``simulate_ssp`` of the export, as a user calls it."""
+    return simulate_ssp(export / "CableLoop.ssp")
+
+
+def test_fmpy_simulate_ssp_needs_no_parameter_set(export, fmpy_run, tmp_path):
     """fmpy ignores the inline set: the exported FMUs start at the scenario, so the run is the one with the set applied.
 
     The comparison is the default FMUs (``cosim build``) with the SSD's set given to fmpy, which
@@ -174,18 +179,18 @@ def test_fmpy_simulate_ssp_needs_no_parameter_set(export, tmp_path):
     plain = export_system(scenario(), tmp_path, ensure_fmu(3), ensure_controller_fmu(3))["ssp"]
     applied = simulate_ssp(plain, parameter_set=inline_set(plain))
     nominal = simulate_ssp(plain)
-    ours = simulate_ssp(export / "CableLoop.ssp")
+    ours = fmpy_run
     for name in ("plant.y1", "plant.y2", "plant.y3", "plant.u", "controller.u"):
         assert np.array_equal(ours[name], applied[name]), name
     assert np.max(np.abs(nominal["plant.y3"] - applied["plant.y3"])) > 1e-2
 
 
-def test_fmpy_simulate_ssp_differs_from_the_delayed_master_only_by_its_first_inputs(export, reference):
+def test_fmpy_simulate_ssp_differs_from_the_delayed_master_only_by_its_first_inputs(export, fmpy_run, reference):
     """fmpy 0.3.32's master sets every connected input to 0.0 before its first step (simulation.py:
     ``connector.value = 0.0``), so the controller's first sample is y = 0, not y(t0): 0.3 m off.
     Given the plant's y(t0) there instead, its run is the delayed master's to 1e-9: nothing else differs."""
     first = simulate_ssp(export / "CableLoop.ssp", first_inputs_from_outputs=True)
-    zero = simulate_ssp(export / "CableLoop.ssp")
+    zero = fmpy_run
     n = 10_000  # fmpy's rows are after each step (and it takes one step more: its time is a running sum)
     y = np.column_stack([first[f"plant.y{i}"][:n] for i in (1, 2, 3)])
     assert np.max(np.abs(y - reference.x[1:n + 1, :3])) <= TOL

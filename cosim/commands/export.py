@@ -18,10 +18,17 @@ Writes into --out:
                           parameter set "scenario" of each component) and resources/plant.fmu,
                           resources/controller.fmu
   OspSystemStructure.xml  the same system in libcosim's format, with plant.fmu and controller.fmu
-  plant.fmu, controller.fmu
+  plant.fmu, controller.fmu, disturbance.fmu
+                          the FMUs, rebuilt with the scenario's values as their own start values
+                          (a reader that applies no parameter set runs the scenario too), and the
+                          source of the plant's disturbance inputs d1..dN (all 0)
+  CableLoop.fmu           with --fmu: the closed loop as one FMI 2.0 co-simulation FMU (an FMU
+                          container of fmu-manipulation-toolbox: pip install 'cable-cosim[container]'),
+                          inputs d1..dN, outputs y1..yN, u, sigma, F_ref, v1_hat..vN_hat
 The path of CableLoop.ssp is the last line of stdout. Run it with, e.g.,
-  ecos simulate --path CableLoop.ssp --stepSize 0.001 --stopTime 10 --parameterSet scenario
+  ecos simulate --path CableLoop.ssp --stepSize 0.001 --stopTime 10
   (libcosimpy) CosimExecution.from_ssp_file("CableLoop.ssp", step_size=1_000_000)
+  (fmpy) simulate_fmu("CableLoop.fmu", stop_time=10, step_size=0.001)
 A fixed-step master moves the controller's output to the plant one step later: the system
 runs `cosim run --set simulation.input_delay=1` of the same scenario, and the scenario is read
 as the backend libcosim-ssp runs it (simulation.input_delay = 1, which the controller's
@@ -41,7 +48,9 @@ Exit status: 0 done, 1 failed, 2 bad input (nothing written), 130 Ctrl-C, 143 SI
 EXPORT_FILES = {"CableLoop.ssp": zip_holding("SystemStructure.ssd", b"CableLoop"),
                 "OspSystemStructure.xml": b'<?xml version="1.0" encoding="UTF-8"?>\n<OspSystemStructure',
                 "plant.fmu": zip_holding("modelDescription.xml", b'modelName="CableFmu"'),
-                "controller.fmu": zip_holding("modelDescription.xml", b'modelName="CableController"')}
+                "controller.fmu": zip_holding("modelDescription.xml", b'modelName="CableController"'),
+                "disturbance.fmu": zip_holding("modelDescription.xml", b'modelName="CableDisturbance"'),
+                "CableLoop.fmu": zip_holding("modelDescription.xml", b'modelName="CableLoop"')}
 
 
 class ExportWriter(RunWriter):
@@ -58,6 +67,8 @@ def add_parser(sub) -> None:
                    "default: the paper's closed loop)")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--force", action="store_true", help="replace an earlier export in a non-empty --out")
+    p.add_argument("--fmu", action="store_true", help="also write CableLoop.fmu, the loop as one FMU "
+                   "(needs the extra cable-cosim[container])")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario value, e.g. --set plant.m_c=0.12 (repeatable)")
     p.set_defaults(func=cmd_export)
@@ -66,6 +77,7 @@ def add_parser(sub) -> None:
 def cmd_export(args) -> int:
     from ..errors import ScenarioError
     from ..loop.system_export import export_problems, export_system, scenario_fmus
+    from ..loop.system_fmu import container_problem, write_loop_fmu
     from ..scenario.named import load
 
     prog = "cosim export"
@@ -73,6 +85,8 @@ def cmd_export(args) -> int:
         # the scenario as the system runs it: a fixed-step master delays the input one step
         scenario = load(args.scenario, {**parse_overrides(args.set), "simulation.backend": "libcosim-ssp"})
         problems = export_problems(scenario)
+        if args.fmu and container_problem():
+            problems.append(container_problem())
         if problems:
             raise ScenarioError(problems)
         writer = ExportWriter(Path(args.out), force=args.force)  # checks --out before anything is built
@@ -82,6 +96,8 @@ def cmd_export(args) -> int:
     try:
         stage = writer.open()
         export_system(scenario, stage, plant, controller)
+        if args.fmu:
+            write_loop_fmu(scenario, stage, plant, controller)
         writer.publish()
     except ScenarioError as e:
         writer.discard()
@@ -92,7 +108,8 @@ def cmd_export(args) -> int:
     out = writer.out  # the path that leads to the folder written
     system, *others = EXPORT_FILES
     for name in others:
-        print(out / name)
+        if (out / name).is_file():
+            print(out / name)
     print(out / system)
     sys.stdout.flush()
     return 0

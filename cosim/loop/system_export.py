@@ -35,16 +35,16 @@ from xml.etree import ElementTree as ET
 from .backends import fmu_parameters, libcosim_problems
 from ..errors import CosimError, ScenarioError
 
-PLANT, CONTROLLER = "plant", "controller"
-# the instances in the order of the files; a host without Python may instantiate them in any order (the
-# second FMU's launcher adds its runtime to the interpreter the first one started: tests/test_two_fmus.py)
-ORDER = (PLANT, CONTROLLER)
+PLANT, CONTROLLER, DISTURBANCE = "plant", "controller", "disturbance"
+# the instances in the order of the files; a host without Python may instantiate them in any order (a later
+# FMU's launcher adds its runtime to the interpreter the first one started: tests/test_two_fmus.py)
+ORDER = (PLANT, CONTROLLER, DISTURBANCE)
 SSP_NAME, SSD_NAME, OSP_NAME = "CableLoop.ssp", "SystemStructure.ssd", "OspSystemStructure.xml"
 # the name of the inline parameter sets (Ecos applies a set only when it is named)
 PARAMETER_SET = "scenario"
 # the FMUs inside the .ssp, and beside OspSystemStructure.xml
-SOURCES = {PLANT: "resources/plant.fmu", CONTROLLER: "resources/controller.fmu"}
-OSP_SOURCES = {PLANT: "plant.fmu", CONTROLLER: "controller.fmu"}
+SOURCES = {k: f"resources/{k}.fmu" for k in ORDER}
+OSP_SOURCES = {k: f"{k}.fmu" for k in ORDER}
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -79,8 +79,13 @@ def export_problems(scenario) -> list[str]:
 
 
 def connections(n: int) -> list[tuple[str, str, str, str]]:
-    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` masses."""
-    return [(PLANT, f"y{i + 1}", CONTROLLER, f"y{i + 1}") for i in range(n)] + [(CONTROLLER, "u", PLANT, "u")]
+    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` masses.
+
+    Every input is connected: the plant's disturbance forces d_i come from the zero source
+    ``disturbance`` (:mod:`plant_fmu.cable_disturbance`; the export refuses ``[[disturbance]]``).
+    """
+    return ([(PLANT, f"y{i + 1}", CONTROLLER, f"y{i + 1}") for i in range(n)] + [(CONTROLLER, "u", PLANT, "u")]
+            + [(DISTURBANCE, f"d{i + 1}", PLANT, f"d{i + 1}") for i in range(n)])
 
 
 def plant_parameters(scenario) -> dict[str, float]:
@@ -188,6 +193,8 @@ def system_structure(scenario, values: dict, variables: dict) -> ET.ElementTree:
         for name, kind in used:
             conn = _sub(connectors, "ssd", "Connector", name=name, kind=kind)
             _sub(conn, "ssc", variables[instance][name].type)
+        if not values.get(instance):  # the zero source has no parameters
+            continue
         bindings = _sub(comp, "ssd", "ParameterBindings")
         pvalues = _sub(_sub(bindings, "ssd", "ParameterBinding"), "ssd", "ParameterValues")
         pset = _sub(pvalues, "ssv", "ParameterSet", version="1.0", name=PARAMETER_SET)
@@ -222,7 +229,7 @@ def osp_structure(scenario, values: dict) -> ET.ElementTree:
     for instance in ORDER:
         simulator = sub(simulators, "Simulator", name=instance, source=OSP_SOURCES[instance])
         initial = sub(simulator, "InitialValues")
-        for name, kind, text in values[instance]:
+        for name, kind, text in values.get(instance, ()):
             sub(sub(initial, "InitialValue", variable=name), kind, value=text)
     conns = sub(root, "Connections")
     for a, a_conn, b, b_conn in connections(scenario.n):
@@ -233,18 +240,24 @@ def osp_structure(scenario, values: dict) -> ET.ElementTree:
     return ET.ElementTree(root)
 
 
-def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controller_fmu: str | Path) -> dict:
-    """Write ``CableLoop.ssp`` and ``OspSystemStructure.xml`` (with both FMUs beside it) into ``out_dir``.
+def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controller_fmu: str | Path,
+                  disturbance_fmu: str | Path | None = None) -> dict:
+    """Write ``CableLoop.ssp`` and ``OspSystemStructure.xml`` (with the FMUs beside it) into ``out_dir``.
 
     ``out_dir`` must exist; files of these names in it are replaced. Returns
-    ``{"ssp": path, "osp": path, "plant": path, "controller": path}``. A scenario the system
-    cannot express raises :class:`~cosim.errors.ScenarioError` holding every problem.
+    ``{"ssp": path, "osp": path, "plant": path, "controller": path, "disturbance": path}``; the zero
+    source of the plant's d_i is the cached one unless ``disturbance_fmu`` is given. A scenario the
+    system cannot express raises :class:`~cosim.errors.ScenarioError` holding every problem.
     """
     problems = export_problems(scenario)
     if problems:
         raise ScenarioError(problems)
     out = Path(out_dir)
-    fmus = {PLANT: Path(plant_fmu), CONTROLLER: Path(controller_fmu)}
+    if disturbance_fmu is None:
+        from ..fmu_cache import ensure_disturbance_fmu
+
+        disturbance_fmu = ensure_disturbance_fmu(scenario.n, allow_light=True)
+    fmus = {PLANT: Path(plant_fmu), CONTROLLER: Path(controller_fmu), DISTURBANCE: Path(disturbance_fmu)}
     variables = {k: fmu_variables(p) for k, p in fmus.items()}
     values = {PLANT: typed_values(plant_parameters(scenario), variables[PLANT], PLANT),
               CONTROLLER: typed_values(controller_parameters(scenario), variables[CONTROLLER], CONTROLLER)}

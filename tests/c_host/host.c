@@ -5,6 +5,7 @@
  * dlopens FMU_DIR/binaries/linux64/MODEL_ID.so (an extracted FMU) and runs SCENARIO:
  *   run      instantiate, setup, initialise, hold u = 0.5 over STEPS (ARGS[0], default 2000)
  *            steps of 1e-3 s (printing "t y1 y2 ..." after each step with %.17g), terminate, free
+ *   free     the same, setting no input (VR_U is not used): an FMU that runs a closed loop of its own
  *   errors   the statuses of refused calls: u = NaN, doStep before initialisation,
  *            a wrong communication point, a NULL instance; then one good step and a
  *            second instance
@@ -344,11 +345,11 @@ int main(int argc, char **argv)
         return 0;
     }
     if (!(c = start(&api, guid, uri))) return printf("instantiate NULL\n"), 1;
-    if (strcmp(scenario, "run") == 0) {
+    if (strcmp(scenario, "run") == 0 || strcmp(scenario, "free") == 0) {
         double u = 0.5, y[64], hstep = 1e-3;
         /* the launcher restores the host's environment after starting Python */
         printf("python_env_left %d\n", getenv("PYTHONHOME") != NULL || getenv("PYTHONPATH") != NULL);
-        printf("setReal %d\n", api.SetReal(c, &vr_u, 1, &u));
+        if (strcmp(scenario, "run") == 0) printf("setReal %d\n", api.SetReal(c, &vr_u, 1, &u));
         for (int i = 0; i < steps; i++) {
             fmi2Status s = api.DoStep(c, i * hstep, hstep, 1);
             if (s != fmi2OK) return printf("doStep %d at step %d\n", s, i), 1;
