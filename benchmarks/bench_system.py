@@ -8,6 +8,8 @@ The paper's closed loop (h = 1e-3 s) exported once (``cosim export``), then step
 - libcosim through libcosimpy, from ``CableLoop.ssp`` and from ``OspSystemStructure.xml``
   (``--backend libcosim-ssp``), reading the state through its observer after each step;
 - Ecos through ecospy (``get_real`` after each step);
+- libcosim and Ecos on the same system without the zero source of the plant's d1..dN (the third
+  FMU, stepped in Python, that connects every input since issue 24), for its cost side by side;
 - Ecos's C++ command line ``ecos simulate`` in a bare environment (no Python), timed by its own
   log line ("simulated 10.000s in X s"), writing 8 columns of CSV.
 
@@ -47,6 +49,8 @@ def main() -> None:
     results = {}
     with tempfile.TemporaryDirectory(prefix="bench-system-") as tmp:
         paths = export_system(scenario, tmp, plant, controller)
+        (Path(tmp) / "bare").mkdir()  # the same system without the zero source of d1..dN (issue 24)
+        bare = export_system(scenario, Path(tmp) / "bare", plant, controller, disturbance_fmu=False)
         ref = run_scenario(load_scenario(None, delayed, backend="inprocess"))
         engines = {
             "python master, inprocess": lambda: run_scenario(load_scenario(None, delayed, backend="inprocess")),
@@ -55,6 +59,9 @@ def main() -> None:
             "libcosim, OspSystemStructure.xml": lambda: record(LibcosimSystem(paths["osp"], scenario.simulation.step),
                                                                scenario),
             "Ecos (ecospy)": lambda: record(EcosSystem(paths["ssp"], scenario), scenario),
+            "libcosim, CableLoop.ssp without the zero source": lambda: record(
+                LibcosimSystem(bare["ssp"], scenario.simulation.step), scenario),
+            "Ecos (ecospy), without the zero source": lambda: record(EcosSystem(bare["ssp"], scenario), scenario),
         }
         for name, run in engines.items():
             runs = [run() for _ in range(args.repeats)]
@@ -79,9 +86,9 @@ def main() -> None:
                                                                    "max_abs_difference": dev}
     print(f"the paper's closed loop, h = 1e-3 s, {steps} steps, input delay 1; best of {args.repeats}; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    print(f"{'engine':<46} {'us/step':>9} {'max |x - x of the delayed python run|':>38}")
+    print(f"{'engine':<50} {'us/step':>9} {'max |x - x of the delayed python run|':>38}")
     for name, r in results.items():
-        print(f"{name:<46} {r['us_per_step']:>9.1f} {r['max_abs_difference']:>38.3g}")
+        print(f"{name:<50} {r['us_per_step']:>9.1f} {r['max_abs_difference']:>38.3g}")
     if args.json:
         args.json.write_text(json.dumps({"steps": steps, "results": results}, indent=2) + "\n")
 

@@ -78,14 +78,16 @@ def export_problems(scenario) -> list[str]:
     return out + libcosim_problems(scenario.simulation)
 
 
-def connections(n: int) -> list[tuple[str, str, str, str]]:
-    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` masses.
+def connections(n: int, instances=ORDER) -> list[tuple[str, str, str, str]]:
+    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` masses,
+    between the ``instances`` given.
 
     Every input is connected: the plant's disturbance forces d_i come from the zero source
     ``disturbance`` (:mod:`plant_fmu.cable_disturbance`; the export refuses ``[[disturbance]]``).
     """
-    return ([(PLANT, f"y{i + 1}", CONTROLLER, f"y{i + 1}") for i in range(n)] + [(CONTROLLER, "u", PLANT, "u")]
-            + [(DISTURBANCE, f"d{i + 1}", PLANT, f"d{i + 1}") for i in range(n)])
+    links = ([(PLANT, f"y{i + 1}", CONTROLLER, f"y{i + 1}") for i in range(n)] + [(CONTROLLER, "u", PLANT, "u")]
+             + [(DISTURBANCE, f"d{i + 1}", PLANT, f"d{i + 1}") for i in range(n)])
+    return [link for link in links if link[0] in instances and link[2] in instances]
 
 
 def plant_parameters(scenario) -> dict[str, float]:
@@ -183,8 +185,9 @@ def system_structure(scenario, values: dict, variables: dict) -> ET.ElementTree:
                                       "the controller FMU in a closed loop (u reaches the plant one step later)"})
     system = _sub(root, "ssd", "System", name="CableLoop")
     elements = _sub(system, "ssd", "Elements")
-    links = connections(scenario.n)
-    for instance in ORDER:
+    present = [k for k in ORDER if k in variables]
+    links = connections(scenario.n, present)
+    for instance in present:
         comp = _sub(elements, "ssd", "Component", name=instance, type="application/x-fmu-sharedlibrary",
                     source=SOURCES[instance])
         connectors = _sub(comp, "ssd", "Connectors")
@@ -212,8 +215,8 @@ def system_structure(scenario, values: dict, variables: dict) -> ET.ElementTree:
     return ET.ElementTree(root)
 
 
-def osp_structure(scenario, values: dict) -> ET.ElementTree:
-    """The ``OspSystemStructure.xml`` tree (libcosim's format, version 0.1), FMUs beside it."""
+def osp_structure(scenario, values: dict, instances=ORDER) -> ET.ElementTree:
+    """The ``OspSystemStructure.xml`` tree (libcosim's format, version 0.1) of ``instances``, FMUs beside it."""
     def sub(parent, tag, text=None, **attrs):
         e = ET.SubElement(parent, tag, attrs)
         e.text = text
@@ -226,13 +229,13 @@ def osp_structure(scenario, values: dict) -> ET.ElementTree:
     sub(root, "BaseStepSize", repr(sim.step))
     sub(root, "Algorithm", "fixedStep")
     simulators = sub(root, "Simulators")
-    for instance in ORDER:
+    for instance in instances:
         simulator = sub(simulators, "Simulator", name=instance, source=OSP_SOURCES[instance])
         initial = sub(simulator, "InitialValues")
         for name, kind, text in values.get(instance, ()):
             sub(sub(initial, "InitialValue", variable=name), kind, value=text)
     conns = sub(root, "Connections")
-    for a, a_conn, b, b_conn in connections(scenario.n):
+    for a, a_conn, b, b_conn in connections(scenario.n, instances):
         link = sub(conns, "VariableConnection")
         sub(link, "Variable", simulator=a, name=a_conn)
         sub(link, "Variable", simulator=b, name=b_conn)
@@ -241,12 +244,13 @@ def osp_structure(scenario, values: dict) -> ET.ElementTree:
 
 
 def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controller_fmu: str | Path,
-                  disturbance_fmu: str | Path | None = None) -> dict:
+                  disturbance_fmu: str | Path | None | bool = None) -> dict:
     """Write ``CableLoop.ssp`` and ``OspSystemStructure.xml`` (with the FMUs beside it) into ``out_dir``.
 
     ``out_dir`` must exist; files of these names in it are replaced. Returns
     ``{"ssp": path, "osp": path, "plant": path, "controller": path, "disturbance": path}``; the zero
-    source of the plant's d_i is the cached one unless ``disturbance_fmu`` is given. A scenario the
+    source of the plant's d_i is the cached one unless ``disturbance_fmu`` is given (``False``: none,
+    the d_i left unconnected, as for the ``libcosim-ssp`` backend's own run). A scenario the
     system cannot express raises :class:`~cosim.errors.ScenarioError` holding every problem.
     """
     problems = export_problems(scenario)
@@ -257,7 +261,9 @@ def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controll
         from ..fmu_cache import ensure_disturbance_fmu
 
         disturbance_fmu = ensure_disturbance_fmu(scenario.n, allow_light=True)
-    fmus = {PLANT: Path(plant_fmu), CONTROLLER: Path(controller_fmu), DISTURBANCE: Path(disturbance_fmu)}
+    fmus = {PLANT: Path(plant_fmu), CONTROLLER: Path(controller_fmu)}
+    if disturbance_fmu is not False:
+        fmus[DISTURBANCE] = Path(disturbance_fmu)
     variables = {k: fmu_variables(p) for k, p in fmus.items()}
     values = {PLANT: typed_values(plant_parameters(scenario), variables[PLANT], PLANT),
               CONTROLLER: typed_values(controller_parameters(scenario), variables[CONTROLLER], CONTROLLER)}
@@ -276,7 +282,7 @@ def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controll
     for instance, path in fmus.items():
         paths[instance] = out / OSP_SOURCES[instance]
         shutil.copyfile(path, paths[instance])
-    paths["osp"].write_bytes(_xml_bytes(osp_structure(scenario, values)))
+    paths["osp"].write_bytes(_xml_bytes(osp_structure(scenario, values, list(fmus))))
     return paths
 
 

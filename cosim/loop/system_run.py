@@ -247,6 +247,8 @@ def run_system(scenario, progress: bool = False, plant_fmu: str | Path | None = 
     plant_fmu = plant_fmu or fmu_cache.ensure_fmu(scenario.n, allow_light=True)
     controller_fmu = controller_fmu or fmu_cache.ensure_controller_fmu(scenario.n, allow_light=True)
     with tempfile.TemporaryDirectory(prefix="cable-system-") as tmp:
-        paths = export_system(scenario, tmp, plant_fmu, controller_fmu)
+        # without the zero source of d1..dN: nothing but libcosim reads this system, and a third FMU
+        # stepped in Python would cost about a quarter more per step
+        paths = export_system(scenario, tmp, plant_fmu, controller_fmu, disturbance_fmu=False)
         engine = LibcosimSystem(paths[source], scenario.simulation.step)
         return record(engine, scenario, progress=progress)
