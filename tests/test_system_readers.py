@@ -103,13 +103,19 @@ def test_the_started_plant_is_reproducible(export, tmp_path):
 
 
 # -- the readers -----------------------------------------------------------------------------
+def needs_ecos():
+    pytest.importorskip("ecospy", reason="ecospy is not installed (a test extra; Ecos also needs Debian's libtbb12)")
+
+
 def test_ecos_api_with_no_set_named(export, reference):
+    needs_ecos()
     result = record(EcosSystem(export / "CableLoop.ssp", scenario(), parameter_set=None), scenario())
     assert deviation(result, reference) <= TOL, deviation(result, reference)
 
 
 def test_ecos_cli_with_no_set_named(export, reference, tmp_path):
     """``ecos simulate --path CableLoop.ssp`` with nothing else: the scenario to the 6 decimals of its CSV."""
+    needs_ecos()
     proc, col = ecos_cli(export / "CableLoop.ssp", tmp_path, scenario(),
                          {PLANT: ["y1", "y2", "y3", "u"], CONTROLLER: ["u"]}, parameter_set=None)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]

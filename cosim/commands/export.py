@@ -16,8 +16,8 @@ Writes into --out:
   CableLoop.ssp           SSP 1.0 archive: SystemStructure.ssd (connections, DefaultExperiment
                           with libcosim's fixed-step annotation, the scenario's values as the inline
                           parameter set "scenario" of each component) and resources/plant.fmu,
-                          resources/controller.fmu
-  OspSystemStructure.xml  the same system in libcosim's format, with plant.fmu and controller.fmu
+                          resources/controller.fmu, resources/disturbance.fmu
+  OspSystemStructure.xml  the same system in libcosim's format, with the FMUs beside it
   plant.fmu, controller.fmu, disturbance.fmu
                           the FMUs, rebuilt with the scenario's values as their own start values
                           (a reader that applies no parameter set runs the scenario too), and the

@@ -5,6 +5,7 @@ flatness-based sliding-mode controller, :mod:`controller_fmu`), wired::
 
     plant.y_i  -> controller.y_i      (i = 1..N, the sampled positions)
     controller.u -> plant.u           (the force on the first spring)
+    disturbance.d_i -> plant.d_i      (the disturbance forces, 0: a third FMU, the zero source)
 
 A fixed-step Jacobi master (libcosim, Ecos) steps both FMUs over ``[t_n, t_n+1)`` and then
 moves outputs to inputs, so the controller's ``u_n = f(y(t_n))`` reaches the plant one step
@@ -14,12 +15,15 @@ over the first step.
 Files (:func:`export_system`):
 
 - ``CableLoop.ssp``: a zip holding ``SystemStructure.ssd`` and ``resources/plant.fmu``,
-  ``resources/controller.fmu``. The SSD carries the connections, a DefaultExperiment (start,
+  ``resources/controller.fmu`` and ``resources/disturbance.fmu`` (the zero source of the plant's
+  ``d_i``, so that every input is connected). The SSD carries the connections, a DefaultExperiment (start,
   stop) with libcosim's fixed-step annotation (the step ``h``), and the scenario's values as an
   inline parameter set named ``scenario`` on each component: libcosim applies a component's
   first set, Ecos the set named at its ``init`` (``--parameterSet scenario``).
-- ``OspSystemStructure.xml``: the same system in libcosim's own format, with ``plant.fmu`` and
-  ``controller.fmu`` beside it.
+- ``OspSystemStructure.xml``: the same system in libcosim's own format, with the FMUs beside it.
+
+``cosim export`` gives it the FMUs rebuilt with the scenario's values as their own start values
+(:func:`scenario_fmus`), so that readers which apply no parameter set run the scenario too.
 
 Values are written with ``repr``, the shortest text that reads back to the same double.
 """
