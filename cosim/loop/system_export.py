@@ -5,6 +5,7 @@ flatness-based sliding-mode controller, :mod:`controller_fmu`), wired::
 
     plant.y_i  -> controller.y_i      (i = 1..N, the sampled positions)
     controller.u -> plant.u           (the force on the first spring)
+    disturbance.d_i -> plant.d_i      (the disturbance forces, 0: a third FMU, the zero source)
 
 A fixed-step Jacobi master (libcosim, Ecos) steps both FMUs over ``[t_n, t_n+1)`` and then
 moves outputs to inputs, so the controller's ``u_n = f(y(t_n))`` reaches the plant one step
@@ -14,12 +15,15 @@ over the first step.
 Files (:func:`export_system`):
 
 - ``CableLoop.ssp``: a zip holding ``SystemStructure.ssd`` and ``resources/plant.fmu``,
-  ``resources/controller.fmu``. The SSD carries the connections, a DefaultExperiment (start,
+  ``resources/controller.fmu`` and ``resources/disturbance.fmu`` (the zero source of the plant's
+  ``d_i``, so that every input is connected). The SSD carries the connections, a DefaultExperiment (start,
   stop) with libcosim's fixed-step annotation (the step ``h``), and the scenario's values as an
   inline parameter set named ``scenario`` on each component: libcosim applies a component's
   first set, Ecos the set named at its ``init`` (``--parameterSet scenario``).
-- ``OspSystemStructure.xml``: the same system in libcosim's own format, with ``plant.fmu`` and
-  ``controller.fmu`` beside it.
+- ``OspSystemStructure.xml``: the same system in libcosim's own format, with the FMUs beside it.
+
+``cosim export`` gives it the FMUs rebuilt with the scenario's values as their own start values
+(:func:`scenario_fmus`), so that readers which apply no parameter set run the scenario too.
 
 Values are written with ``repr``, the shortest text that reads back to the same double.
 """
@@ -35,16 +39,16 @@ from xml.etree import ElementTree as ET
 from .backends import fmu_parameters, libcosim_problems
 from ..errors import CosimError, ScenarioError
 
-PLANT, CONTROLLER = "plant", "controller"
-# the instances in the order of the files; a host without Python may instantiate them in any order (the
-# second FMU's launcher adds its runtime to the interpreter the first one started: tests/test_two_fmus.py)
-ORDER = (PLANT, CONTROLLER)
+PLANT, CONTROLLER, DISTURBANCE = "plant", "controller", "disturbance"
+# the instances in the order of the files; a host without Python may instantiate them in any order (a later
+# FMU's launcher adds its runtime to the interpreter the first one started: tests/test_two_fmus.py)
+ORDER = (PLANT, CONTROLLER, DISTURBANCE)
 SSP_NAME, SSD_NAME, OSP_NAME = "CableLoop.ssp", "SystemStructure.ssd", "OspSystemStructure.xml"
 # the name of the inline parameter sets (Ecos applies a set only when it is named)
 PARAMETER_SET = "scenario"
 # the FMUs inside the .ssp, and beside OspSystemStructure.xml
-SOURCES = {PLANT: "resources/plant.fmu", CONTROLLER: "resources/controller.fmu"}
-OSP_SOURCES = {PLANT: "plant.fmu", CONTROLLER: "controller.fmu"}
+SOURCES = {k: f"resources/{k}.fmu" for k in ORDER}
+OSP_SOURCES = {k: f"{k}.fmu" for k in ORDER}
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -78,9 +82,16 @@ def export_problems(scenario) -> list[str]:
     return out + libcosim_problems(scenario.simulation)
 
 
-def connections(n: int) -> list[tuple[str, str, str, str]]:
-    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` masses."""
-    return [(PLANT, f"y{i + 1}", CONTROLLER, f"y{i + 1}") for i in range(n)] + [(CONTROLLER, "u", PLANT, "u")]
+def connections(n: int, instances=ORDER) -> list[tuple[str, str, str, str]]:
+    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` masses,
+    between the ``instances`` given.
+
+    Every input is connected: the plant's disturbance forces d_i come from the zero source
+    ``disturbance`` (:mod:`plant_fmu.cable_disturbance`; the export refuses ``[[disturbance]]``).
+    """
+    links = ([(PLANT, f"y{i + 1}", CONTROLLER, f"y{i + 1}") for i in range(n)] + [(CONTROLLER, "u", PLANT, "u")]
+             + [(DISTURBANCE, f"d{i + 1}", PLANT, f"d{i + 1}") for i in range(n)])
+    return [link for link in links if link[0] in instances and link[2] in instances]
 
 
 def plant_parameters(scenario) -> dict[str, float]:
@@ -93,6 +104,20 @@ def controller_parameters(scenario) -> dict:
     from controller_fmu.build import start_values
 
     return start_values(scenario)
+
+
+def scenario_fmus(scenario, allow_light: bool = True) -> tuple:
+    """``(plant, controller)``: the two FMUs rebuilt with the scenario's values as their own start values.
+
+    A reader that applies no parameter set (fmpy's ``simulate_ssp``, Ecos with none named, an FMU
+    container made from the SSP) then runs the scenario all the same. Each is cached by a hash
+    of its sources and start values (:mod:`cosim.fmu_cache`): other values, another FMU and
+    GUID; the same ones, the same bytes.
+    """
+    from ..fmu_cache import ensure_controller_fmu, ensure_fmu
+
+    return (ensure_fmu(scenario.n, allow_light=allow_light, start=plant_parameters(scenario)),
+            ensure_controller_fmu(scenario.n, start=controller_parameters(scenario), allow_light=allow_light))
 
 
 def fmu_variables(fmu_path: str | Path) -> dict:
@@ -164,8 +189,9 @@ def system_structure(scenario, values: dict, variables: dict) -> ET.ElementTree:
                                       "the controller FMU in a closed loop (u reaches the plant one step later)"})
     system = _sub(root, "ssd", "System", name="CableLoop")
     elements = _sub(system, "ssd", "Elements")
-    links = connections(scenario.n)
-    for instance in ORDER:
+    present = [k for k in ORDER if k in variables]
+    links = connections(scenario.n, present)
+    for instance in present:
         comp = _sub(elements, "ssd", "Component", name=instance, type="application/x-fmu-sharedlibrary",
                     source=SOURCES[instance])
         connectors = _sub(comp, "ssd", "Connectors")
@@ -174,6 +200,8 @@ def system_structure(scenario, values: dict, variables: dict) -> ET.ElementTree:
         for name, kind in used:
             conn = _sub(connectors, "ssd", "Connector", name=name, kind=kind)
             _sub(conn, "ssc", variables[instance][name].type)
+        if not values.get(instance):  # the zero source has no parameters
+            continue
         bindings = _sub(comp, "ssd", "ParameterBindings")
         pvalues = _sub(_sub(bindings, "ssd", "ParameterBinding"), "ssd", "ParameterValues")
         pset = _sub(pvalues, "ssv", "ParameterSet", version="1.0", name=PARAMETER_SET)
@@ -191,8 +219,8 @@ def system_structure(scenario, values: dict, variables: dict) -> ET.ElementTree:
     return ET.ElementTree(root)
 
 
-def osp_structure(scenario, values: dict) -> ET.ElementTree:
-    """The ``OspSystemStructure.xml`` tree (libcosim's format, version 0.1), FMUs beside it."""
+def osp_structure(scenario, values: dict, instances=ORDER) -> ET.ElementTree:
+    """The ``OspSystemStructure.xml`` tree (libcosim's format, version 0.1) of ``instances``, FMUs beside it."""
     def sub(parent, tag, text=None, **attrs):
         e = ET.SubElement(parent, tag, attrs)
         e.text = text
@@ -205,13 +233,13 @@ def osp_structure(scenario, values: dict) -> ET.ElementTree:
     sub(root, "BaseStepSize", repr(sim.step))
     sub(root, "Algorithm", "fixedStep")
     simulators = sub(root, "Simulators")
-    for instance in ORDER:
+    for instance in instances:
         simulator = sub(simulators, "Simulator", name=instance, source=OSP_SOURCES[instance])
         initial = sub(simulator, "InitialValues")
-        for name, kind, text in values[instance]:
+        for name, kind, text in values.get(instance, ()):
             sub(sub(initial, "InitialValue", variable=name), kind, value=text)
     conns = sub(root, "Connections")
-    for a, a_conn, b, b_conn in connections(scenario.n):
+    for a, a_conn, b, b_conn in connections(scenario.n, instances):
         link = sub(conns, "VariableConnection")
         sub(link, "Variable", simulator=a, name=a_conn)
         sub(link, "Variable", simulator=b, name=b_conn)
@@ -219,18 +247,27 @@ def osp_structure(scenario, values: dict) -> ET.ElementTree:
     return ET.ElementTree(root)
 
 
-def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controller_fmu: str | Path) -> dict:
-    """Write ``CableLoop.ssp`` and ``OspSystemStructure.xml`` (with both FMUs beside it) into ``out_dir``.
+def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controller_fmu: str | Path,
+                  disturbance_fmu: str | Path | None | bool = None) -> dict:
+    """Write ``CableLoop.ssp`` and ``OspSystemStructure.xml`` (with the FMUs beside it) into ``out_dir``.
 
     ``out_dir`` must exist; files of these names in it are replaced. Returns
-    ``{"ssp": path, "osp": path, "plant": path, "controller": path}``. A scenario the system
-    cannot express raises :class:`~cosim.errors.ScenarioError` holding every problem.
+    ``{"ssp": path, "osp": path, "plant": path, "controller": path, "disturbance": path}``; the zero
+    source of the plant's d_i is the cached one unless ``disturbance_fmu`` is given (``False``: none,
+    the d_i left unconnected, as for the ``libcosim-ssp`` backend's own run). A scenario the
+    system cannot express raises :class:`~cosim.errors.ScenarioError` holding every problem.
     """
     problems = export_problems(scenario)
     if problems:
         raise ScenarioError(problems)
     out = Path(out_dir)
+    if disturbance_fmu is None:
+        from ..fmu_cache import ensure_disturbance_fmu
+
+        disturbance_fmu = ensure_disturbance_fmu(scenario.n, allow_light=True)
     fmus = {PLANT: Path(plant_fmu), CONTROLLER: Path(controller_fmu)}
+    if disturbance_fmu is not False:
+        fmus[DISTURBANCE] = Path(disturbance_fmu)
     variables = {k: fmu_variables(p) for k, p in fmus.items()}
     values = {PLANT: typed_values(plant_parameters(scenario), variables[PLANT], PLANT),
               CONTROLLER: typed_values(controller_parameters(scenario), variables[CONTROLLER], CONTROLLER)}
@@ -249,7 +286,7 @@ def export_system(scenario, out_dir: str | Path, plant_fmu: str | Path, controll
     for instance, path in fmus.items():
         paths[instance] = out / OSP_SOURCES[instance]
         shutil.copyfile(path, paths[instance])
-    paths["osp"].write_bytes(_xml_bytes(osp_structure(scenario, values)))
+    paths["osp"].write_bytes(_xml_bytes(osp_structure(scenario, values, list(fmus))))
     return paths
 
 
