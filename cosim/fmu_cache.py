@@ -48,6 +48,17 @@ def ensure_fmu(n_masses: int = 3, allow_light: bool = False) -> Path:
     return _self_contained(cached, allow_light)
 
 
+def ensure_fmu3(n_masses: int = 3) -> Path:
+    """Path of an up-to-date ``CableFmu3.fmu`` (FMI 3.0) for ``n_masses``, cached as :func:`ensure_fmu`.
+
+    Self-contained only (there is no light FMI 3.0 FMU): :class:`~cosim.errors.CosimError` if it cannot be built.
+    """
+    from plant_fmu.fmi3_build import build_fmu3, source_digest
+
+    target = cache_dir() / f"CableFmu3-n{n_masses}-{source_digest(n_masses)}.fmu"
+    return checked_build(_cached, target, lambda folder: build_fmu3(folder, n_masses, cross_check=False))
+
+
 def ensure_controller_fmu(n_masses: int = 3, start: dict | None = None, allow_light: bool = False) -> Path:
     """Path of an up-to-date ``CableController.fmu`` for ``n_masses`` and the parameters' ``start`` values.
 

@@ -12,7 +12,8 @@ from .arguments import JOBS, MASSES, PATH, SWITCH, TIMEOUT, checked, optional
 from ..errors import ScenarioError
 
 
-def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bool = True) -> Path:
+def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bool = True,
+              fmi_version: int = 2) -> Path:
     """Build the plant FMU (``CableFmu.fmu``) for ``masses`` masses, as ``cosim build`` does.
 
     Parameters
@@ -26,6 +27,9 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
         Leave the Python runtime out (``--light``); needs ``out``.
     cross_check : bool
         Write the FMI cross-check files beside the FMU (with ``out``).
+    fmi_version : int
+        2 (``CableFmu.fmu``) or 3 (``--fmi 3``: ``CableFmu3.fmu``, the same plant as an FMI 3.0
+        co-simulation FMU; self-contained only, so not with ``light``).
 
     Returns
     -------
@@ -35,7 +39,8 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
     Raises
     ------
     ScenarioError
-        A bad ``masses``, ``light`` without ``out``, or an ``out`` that cannot be written.
+        A bad ``masses`` or ``fmi_version``, ``light`` without ``out`` or with ``fmi_version=3``, or an
+        ``out`` that cannot be written.
     CosimError
         Without ``light``, the FMU cannot carry its Python runtime (the one line names why and
         ``--light``): no light FMU is returned instead.
@@ -44,22 +49,29 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
 
     masses, light, cross_check = checked(("masses", masses, MASSES), ("light", light, SWITCH),
                                          ("cross_check", cross_check, SWITCH), ("out", out, optional(PATH)))[:3]
+    if fmi_version not in (2, 3) or isinstance(fmi_version, bool):
+        raise ScenarioError(f"fmi_version = {fmi_version!r}: expected 2 or 3")
+    if fmi_version == 3 and light:
+        raise ScenarioError("light=True is for FMI 2.0 only: the FMI 3.0 FMU is self-contained")
     if out is None:
         if light:
             raise ScenarioError("light=True needs out: the cache holds the self-contained FMU only")
-        from ..fmu_cache import ensure_fmu
+        from ..fmu_cache import ensure_fmu, ensure_fmu3
 
         def make():
-            return ensure_fmu(masses)
+            return ensure_fmu3(masses) if fmi_version == 3 else ensure_fmu(masses)
     else:
         problem = folder_problem(out)
         if problem is not None:
             raise ScenarioError(f"out {out}: {problem}")
         from plant_fmu.build import build_fmu as build
+        from plant_fmu.fmi3_build import build_fmu3
 
         from ..fmu_cache import checked_build
 
         def make():
+            if fmi_version == 3:
+                return checked_build(build_fmu3, out, masses, cross_check=cross_check)
             return checked_build(build, out, masses, cross_check=cross_check, light=light)
     from ..interrupt import INTERRUPT
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from controller.checks import Rule
 
 from .arguments import SWITCH, checked, given_tables, memory_budget, out_folder, overrides, pandas_module, require
+from ..errors import ScenarioError
 
 # the aliases of Run.plot's kinds: Figs. 3 and 4a are one figure
 _KIND_ALIASES = {"fig3": "fig3_4a", "fig4a": "fig3_4a"}
@@ -182,8 +183,9 @@ class RunPlan:
     checked, so the CLI can say what an interrupted run left there.
     """
 
-    def __init__(self, scenario, companion, writer, figures: bool):
+    def __init__(self, scenario, companion, writer, figures: bool, fmi_version: int = 2):
         self.scenario, self.companion, self.writer, self.figures = scenario, companion, writer, figures
+        self.fmi_version = fmi_version  # the plant FMU's FMI version (3: CableFmu3.fmu, fmpy backend only)
 
     def execute(self, progress: bool = False) -> Run:
         """Run it (building the FMU its backend needs, or finding it in the cache) and write ``out``."""
@@ -196,18 +198,24 @@ class RunPlan:
         with INTERRUPT.guarded():
             fmu = None
             if needs_fmu(self.scenario.simulation.backend):  # built once, or found in the cache
-                from ..fmu_cache import ensure_fmu
+                from ..fmu_cache import ensure_fmu, ensure_fmu3
 
-                fmu = ensure_fmu(self.scenario.n, allow_light=True)
+                fmu = ensure_fmu3(self.scenario.n) if self.fmi_version == 3 else ensure_fmu(self.scenario.n,
+                                                                                           allow_light=True)
             result, extra, m = simulate(self.scenario, self.companion, progress=progress, fmu_path=fmu)
+            if self.fmi_version == 3:
+                m["fmi_version"] = "3.0"
             if self.writer is not None:
                 write_run(self.writer, self.scenario, result, extra, m, figures=self.figures)
         return Run(result, self.scenario, m, companion=extra, folder=None if self.writer is None else self.writer.out)
 
 
 def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loop=False, out=None,
-             force=False, figures=True, companion=True, max_memory=None) -> RunPlan:
-    """Resolve and check everything :func:`run` needs, in the CLI's order; nothing runs or is written."""
+             force=False, figures=True, companion=True, max_memory=None, fmi_version=2) -> RunPlan:
+    """Resolve and check everything :func:`run` needs, in the CLI's order; nothing runs or is written.
+
+    ``fmi_version`` 3 (``cosim run --fmi 3``) steps the FMI 3.0 plant FMU, which only the fmpy backend runs.
+    """
     from ..scenario.budget import check_run
     from ..output.run_folder import default_out_dir
     from ..loop.runner import scenario_toml
@@ -226,6 +234,11 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
                               backend=backend, open_loop=True)
     # what the run will allocate, against the memory budget, before anything is allocated
     check_run(resolved, extra, figures=figures and out is not None, budget=memory_budget(max_memory))
+    if fmi_version not in (2, 3) or isinstance(fmi_version, bool):
+        raise ScenarioError(f"fmi_version = {fmi_version!r}: expected 2 or 3")
+    if fmi_version == 3 and resolved.simulation.backend != "fmpy":
+        raise ScenarioError(f"--fmi 3 runs the FMI 3.0 FMU with the fmpy backend only, not "
+                            f"simulation.backend = {resolved.simulation.backend!r}")
     writer = None
     if out is not None:
         from ..output.run_folder import RunWriter
@@ -233,7 +246,7 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
         # out and what will be written there are checked before anything runs; "" is a new folder under ./runs/
         writer = RunWriter(out_folder(out, default=default_out_dir), force=force)
         scenario_toml(resolved)
-    return RunPlan(resolved, extra, writer, figures)
+    return RunPlan(resolved, extra, writer, figures, fmi_version)
 
 
 def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loop=False, out=None,

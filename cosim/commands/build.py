@@ -19,6 +19,11 @@ runtime out (about 3 MB smaller): hosts without Python of their own then need th
 this build ran with, at the same paths. A build that cannot carry the runtime writes nothing
 and exits 1 with one line naming the cause; it never turns light by itself.
 
+--fmi 3 builds the same plant as an FMI 3.0 co-simulation FMU instead, CableFmu3.fmu (arrays y,
+v, d of size n, a structural parameter; time the independent variable), self-contained as the
+FMI 2.0 one, with its cross-check files CableFmu3_in.csv, ... beside it. A C compiler is needed
+(the FMI 3.0 launcher is compiled when the FMU is built); --light and --controller are FMI 2.0 only.
+
 --controller [SCENARIO] (a file, or a shipped name such as robust: `cosim scenarios`) builds the controller FMU instead, CableController.fmu (inputs y1..yN,
 output u; it carries numpy too, about 17 MB): the scenario's controller settings, model,
 reference, step, start, initial.u and actuator (default: the paper's) become its parameters'
@@ -35,6 +40,8 @@ def add_parser(sub) -> None:
                    help="leave the Python runtime out: rely on the installed Python this build runs with")
     p.add_argument("--controller", nargs="?", const="", default=None, metavar="SCENARIO",
                    help="build the controller FMU, its parameters from SCENARIO (default: the paper's loop)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the plant FMU: 2 (CableFmu.fmu, default) or 3 (CableFmu3.fmu)")
     p.set_defaults(func=cmd_build)
 
 
@@ -50,8 +57,18 @@ def cmd_build(args) -> int:
     problem = folder_problem(args.out)  # before anything is built (build_fmu(out=...) checks the same)
     if problem is not None:
         found.append(f"--out {args.out}: {problem}")
+    if args.fmi == 3 and (args.light or args.controller is not None):
+        found.append(f"--fmi 3 builds the self-contained plant FMU only: leave out "
+                     f"{'--light' if args.light else '--controller'} (FMI 2.0 only)")
     if found:
         return fail("cosim build", found)
+    if args.fmi == 3:
+        from plant_fmu.fmi3_build import build_fmu3
+
+        from ..fmu_cache import checked_build
+
+        print(checked_build(build_fmu3, args.out, masses).resolve())
+        return 0
     if args.controller is not None:
         return _build_controller(args)
     from plant_fmu.build import build_fmu

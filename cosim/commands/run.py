@@ -58,6 +58,8 @@ def add_parser(sub) -> None:
                    help="override one scenario value, e.g. --set controller.W=3000 (repeatable)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-companion", action="store_true", help="skip the open-loop companion run")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="the plant FMU's FMI version: 2 (CableFmu.fmu, default) or 3 (CableFmu3.fmu, fmpy backend)")
     add_max_memory(p)
     p.set_defaults(func=cmd_run)
 
@@ -72,7 +74,7 @@ def cmd_run(args) -> int:
         plan = plan_run(args.scenario, set=parse_overrides(args.set), step=args.step, stop=args.stop,
                         backend=args.backend, open_loop=args.open_loop is True, out=args.out or "",
                         force=args.force, figures=not args.no_figures, companion=not args.no_companion,
-                        max_memory=args.max_memory)
+                        max_memory=args.max_memory, fmi_version=args.fmi)
     except ScenarioError as e:
         return fail(prog, e.problems)
     writer = plan.writer

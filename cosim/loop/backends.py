@@ -73,7 +73,7 @@ class InprocessBackend:
 
 
 class FmpyBackend:
-    """The plant FMU through fmpy's FMU2Slave, with raw ctypes calls in the loop."""
+    """The plant FMU through fmpy's FMU2Slave (or FMU3Slave), with raw ctypes calls in the loop."""
 
     name = "fmpy"
 
@@ -83,10 +83,10 @@ class FmpyBackend:
         self.fmu = None
 
     def start(self, scenario):
-        from .fmu_instance import FmuInstance
+        from .fmu3_instance import open_instance
 
         n = scenario.n
-        self.fmu = FmuInstance(self.fmu_path, logging_on=self.logging_on)
+        self.fmu = open_instance(self.fmu_path, logging_on=self.logging_on)  # FMI 2.0 or 3.0
         try:
             self.fmu.initialize(scenario.simulation.start, fmu_parameters(scenario))
             self._in_u = self.fmu.real_port(["u"])
