@@ -62,7 +62,7 @@ def build_fmu3(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool 
     Self-contained as the FMI 2.0 FMU (``needsExecutionTool="false"``); a build that cannot carry the
     runtime raises :class:`fmu_kit.build.NotSelfContained` and writes nothing. With ``cross_check``
     the FMI cross-check files ``CableFmu3_in.csv``, ``_ref.csv``, ``_ref.opt`` and ``ReadMe.txt`` are
-    written beside it (the FMI 2.0 FMU's, under this model's name).
+    written beside it (:func:`write_cross_check3`).
     """
     from fmu_kit.launcher import LauncherError
 
@@ -85,10 +85,20 @@ def build_fmu3(out_dir: str | os.PathLike, n_masses: int = 3, cross_check: bool 
         shutil.copy2(part, staged)
         os.replace(staged, dest)
     if cross_check:
-        from .cross_check import write_cross_check
-
-        write_cross_check(out_dir, n_masses, MODEL_NAME)
+        write_cross_check3(out_dir, n_masses)
     return dest
+
+
+def write_cross_check3(out_dir: Path, n_masses: int) -> None:
+    """The FMI 2.0 FMU's cross-check files under this model's name, their columns named as FMI 3.0's
+    structured names of array elements (``"y1"`` is ``"y[1]"``, from 1)."""
+    from .cross_check import _atomic_write, write_cross_check
+
+    write_cross_check(out_dir, n_masses, MODEL_NAME)
+    for suffix in ("_in.csv", "_ref.csv"):
+        path = out_dir / f"{MODEL_NAME}{suffix}"
+        header, rest = path.read_text().split("\n", 1)
+        _atomic_write(path, re.sub(r'"([a-z]+)(\d+)"', r'"\1[\2]"', header) + "\n" + rest)
 
 
 def fmi3_entries(entries: dict, binary: bytes, sources: str) -> dict:

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.skipif(
     reason="the FMI 3.0 FMU is built on Linux with a C compiler")
 
 HERE = Path(__file__).parent
-SCHEMA = HERE / "data" / "fmi3" / "fmi3ModelDescription.xsd"
+SCHEMA = HERE.parent / "cosim" / "compliance" / "fmi3_schema" / "fmi3ModelDescription.xsd"
 HOST3 = HERE / "c_host" / "host3.c"
 HEADERS = HERE.parent / "fmu_kit" / "fmi3"
 
@@ -231,3 +231,35 @@ def test_cosim_run_fmi3_is_the_fmi2_run_bit_for_bit(fmu3, fmi3_fmu, tmp_path, mo
     assert "fmpy backend only" in capsys.readouterr().err
     assert main(["build", "--fmi", "3", "--light", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_cosim_validate_checks_fmi3_fmus(fmi3_fmu):
+    import cosim
+
+    report = cosim.validate(fmi3_fmu)
+    checks = report.to_dict()["checks"]
+    assert report.ok, report.problems
+    assert {c["status"] for c in checks} == {"passed"} and len(checks) == 21
+    names = {c["name"] for c in checks}
+    assert {"xml.schema", "xml.units", "xml.dimensions", "run.cross-check", "sequence.do-step-before-initialization",
+            "input.nan", "state.get-set", "state.serialize"} <= names
+    assert "largest deviation from the reference" in next(c["note"] for c in checks if c["name"] == "run.cross-check")
+
+
+def test_cosim_validate_finds_what_is_wrong_with_a_broken_fmi3_fmu(fmi3_fmu, tmp_path):
+    from cosim.compliance import validate
+
+    broken = tmp_path / "Broken.fmu"
+    with zipfile.ZipFile(fmi3_fmu) as zin, zipfile.ZipFile(broken, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                text = data.decode().replace('initial="calculated" unit="m">', 'initial="calculated">', 1)
+                data = re.sub(r'(name="v" .*?<Dimension valueReference=")1"', r'\g<1>5"', text, flags=re.S).encode()
+            zout.writestr(item, data)
+    report = validate(broken, only=())  # the static checks
+    failed = {r.name: [p.location for p in r.problems] for r in report.results if r.problems}
+    # fmpy's validator sees the dimension too
+    assert failed == {"xml.fmpy": ["modelDescription.xml"], "xml.units": ["variable y"],
+                      "xml.dimensions": ["variable v"]}, failed
+    assert not report.compliant

@@ -126,7 +126,7 @@ class Report:
 
 
 def validate(fmu, *, input_csv=None, reference_csv=None, timeout: float = 60.0, jobs: int | None = None) -> Report:
-    """Check an FMI 2.0 co-simulation FMU, ours or any other, as ``cosim validate`` does.
+    """Check an FMI 2.0 or 3.0 co-simulation FMU, ours or any other, as ``cosim validate`` does.
 
     Parameters
     ----------
@@ -148,7 +148,7 @@ def validate(fmu, *, input_csv=None, reference_csv=None, timeout: float = 60.0, 
     Raises
     ------
     ScenarioError
-        What cannot be checked at all (a missing file, not a zip, not FMI 2.0
+        What cannot be checked at all (a missing file, not a zip, not FMI 2.0 or 3.0
         co-simulation) or a bad option: the command's exit status 2.
     """
     from ..compliance import UsageError

@@ -7,7 +7,7 @@ import sys
 from .common import fail
 
 VALIDATE_HELP = """\
-Check an FMI 2.0 co-simulation FMU, ours or any other, beyond fmpy's validator.
+Check an FMI 2.0 or FMI 3.0 co-simulation FMU, ours or any other, beyond fmpy's validator.
 
 Static: fmpy's validate_fmu, units of every Real, value references unique per type, start
 values within [min, max], the DefaultExperiment, the binary for this platform and the fmi2
@@ -15,12 +15,16 @@ functions its capability flags require. Dynamic, each in a child process (a cras
 is a problem): the DefaultExperiment run, the cross-check (<model>_in.csv / _ref.csv / _ref.opt
 beside the FMU, compared by fmpy's validate_result rule), out-of-order calls, a NaN input, a
 non-positive step, FMU state get/set and serialisation, reset, two instances, variable steps.
+An FMI 3.0 FMU gets the same checks where they apply, and also: the modelDescription against
+the FMI 3.0 schema, array dimensions (a UInt64 structural parameter or constant), the fmi3
+exports, fmi3EnterEventMode refused when no Event Mode is declared; its cross-check columns
+name array elements as y[1]. A check that does not apply is skipped and says why.
 
 Prints every problem, with where it was found (modelDescription.xml line, or FMI call and
 arguments), one line per check, and a summary line last, to stdout. With --report FILE it
 also writes the report to FILE: JSON if FILE ends in .json, text otherwise (FILE's folder
 must exist and be writable; this is checked before any check runs).
-Exit status: 0 compliant, 1 not compliant, 2 bad usage (missing file, not FMI 2.0 CS, an
+Exit status: 0 compliant, 1 not compliant, 2 bad usage (missing file, not FMI 2.0 or 3.0 CS, an
 unwritable --report, an --input or --reference that is not a regular UTF-8 cross-check CSV,
 --input with no reference), 130 Ctrl-C, 143 SIGTERM (interrupted: no report file is written).
 """
@@ -30,7 +34,7 @@ DEFAULT_TIMEOUT = 60.0  # seconds per dynamic check (cosim.compliance is importe
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("validate", help="check an FMI 2.0 co-simulation FMU for compliance",
+    p = sub.add_parser("validate", help="check an FMI 2.0 or 3.0 co-simulation FMU for compliance",
                        description=VALIDATE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("fmu", help="the FMU file (.fmu)")
     p.add_argument("--report", metavar="FILE", help="also write the report to FILE (JSON if it ends in .json, "

@@ -17,6 +17,10 @@ from pathlib import Path
 
 
 def run(check: str, config: dict, trace_fd: int | None) -> dict:
+    if config.get("fmi") == 3:  # an FMI 3.0 FMU: its own checks (fmi3_checks.py)
+        from .fmi3_checks import run_check
+
+        return run_check(check, config, trace_fd)
     from .dynamic import CHECKS, binary_exports
     from .harness import Context, Failed, Skip
     from .fmi2 import Library

@@ -31,7 +31,7 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder holding cosim/
 
 
 class UsageError(ValueError):
-    """Not something this suite can check (missing file, not a zip, not FMI 2.0 co-simulation)."""
+    """Not something this suite can check (missing file, not a zip, not FMI 2.0 or 3.0 co-simulation)."""
 
 
 def _cross_check_table(path: Path, option: str | None):
@@ -196,7 +196,7 @@ def _is_zip(fmu: Path) -> bool:
 
 def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_TIMEOUT, jobs: int | None = None,
              max_steps: int = 100_000, only=None) -> Report:
-    """Check the FMI 2.0 co-simulation FMU ``fmu`` and return the :class:`Report`.
+    """Check the FMI 2.0 (or, by :func:`cosim.compliance.fmi3.validate3`, 3.0) co-simulation FMU ``fmu``.
 
     ``input_csv``/``reference_csv`` default to ``<stem>_in.csv``/``<stem>_ref.csv`` beside
     the FMU; ``timeout`` is per dynamic check [s]; ``only`` names the dynamic checks to run
@@ -224,9 +224,13 @@ def validate(fmu, input_csv=None, reference_csv=None, timeout: float = DEFAULT_T
     except ModelError as e:
         report.results.append(CheckResult("xml.fmpy", [Problem("xml.fmpy", "modelDescription.xml", str(e))]))
         return report
+    if info.fmi_version.startswith("3."):
+        from .fmi3 import validate3
+
+        return validate3(fmu, xml, input_csv, reference_csv, timeout, jobs, max_steps, only)
     if info.fmi_version != "2.0":
         raise UsageError(f"{fmu} is an FMI {info.fmi_version or '(no fmiVersion)'} FMU; "
-                         f"cosim validate checks FMI 2.0 co-simulation FMUs")
+                         f"cosim validate checks FMI 2.0 and 3.0 co-simulation FMUs")
     if info.model_identifier is None:
         raise UsageError(f"{fmu} has no <CoSimulation> element (model exchange only); "
                          f"cosim validate checks FMI 2.0 co-simulation FMUs")
