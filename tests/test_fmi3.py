@@ -7,6 +7,7 @@ BSD-2 licence), the FMI 2.0 FMU's plant bit for bit (fmpy, the C host with every
 """
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -179,6 +180,35 @@ def test_c_host_without_python_is_fmpys_trajectory_bit_for_bit(host3, fmi3_dir, 
     assert rows.shape == (STEPS, 1 + N_MASSES)
     assert np.array_equal(rows[:, 1:], reference)
     assert statuses(run.stdout)["Terminate"] == 0
+
+
+def _fmusim() -> str | None:
+    """fmusim: $FMUSIM, else on the PATH. Reference-FMUs dropped it in v0.0.41 (commit 7b3fc08); README.md,
+    "The plant as an FMI 3.0 FMU", says how to build it from the sources before that with Debian's libraries."""
+    found = os.environ.get("FMUSIM") or shutil.which("fmusim")
+    return found if found and Path(found).is_file() else None
+
+
+def test_fmusim_without_python_gives_fmpys_trajectory(fmi3_fmu, md3, tmp_path):
+    fmusim = _fmusim()
+    if fmusim is None:
+        pytest.skip("fmusim is not installed (set $FMUSIM): Reference-FMUs no longer ships it, and CI cannot fetch "
+                    "its sources")
+    reason = _namespace_error()
+    if reason:
+        pytest.skip(reason)
+    out = tmp_path / "fmusim.csv"
+    run, sanity = run_without_python([fmusim, "--interface-type", "cs", "--stop-time", str(STEPS * H),
+                                      "--output-interval", str(H), "--start-value", "u", str(U), "--output-file",
+                                      str(out), str(fmi3_fmu)])
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    assert all(rc != "0" for _, rc in sanity), sanity
+    rows = np.array([[float(x) for x in line.replace('"', "").replace(",", " ").split()]
+                     for line in out.read_text().splitlines()[1:]])
+    reference = _drive(_slave(md3, extract(fmi3_fmu, tmp_path / "x"), 3), _vr(md3), 3, STEPS, np.full(STEPS, U),
+                       None)[:, :N_MASSES]
+    assert rows.shape == (STEPS + 1, 1 + N_MASSES)
+    assert np.max(np.abs(rows[1:, 1:] - reference)) <= 1e-13
 
 
 def test_refuses_what_the_fmi2_fmu_refuses_with_fmi3_statuses(host3, fmi3_dir, md3):

@@ -155,9 +155,10 @@ def test_an_fmu_that_accepts_nan_fails_the_nan_check(fmu3, tmp_path):
 def test_usage_errors_are_one_line_and_status_2(fmu3, tmp_path, capsys):
     not_zip = tmp_path / "notes.fmu"
     not_zip.write_text("not a zip")
-    fmi3 = _copy(fmu3, tmp_path / "Fmi3.fmu", xml=lambda t: _sub('fmiVersion="2.0"', 'fmiVersion="3.0"', t))
+    # FMI 3.0 FMUs are checked (tests/test_fmi3.py); an FMI 1.0 label is not
+    fmi1 = _copy(fmu3, tmp_path / "Fmi1.fmu", xml=lambda t: _sub('fmiVersion="2.0"', 'fmiVersion="1.0"', t))
     for argv, says in ([str(tmp_path / "missing.fmu")], "no such file"), ([str(not_zip)], "not a zip archive"), \
-            ([str(fmi3)], "is an FMI 3.0 FMU"), ([str(fmu3), "--input", str(tmp_path / "x.csv")], "no such file"), \
+            ([str(fmi1)], "is an FMI 1.0 FMU"), ([str(fmu3), "--input", str(tmp_path / "x.csv")], "no such file"), \
             ([str(fmu3), "--timeout", "0"], "--timeout must be finite and > 0 [s], got 0.0"):
         assert main(["validate", *argv]) == 2, argv
         err = capsys.readouterr().err

@@ -11,7 +11,8 @@
  *   states   a state round trip in this process: 500 steps, get and serialise the state, 500 more
  *            (recorded), deserialise and set it, the same 500 again: "same <1|0>" (bit for bit)
  *   compare  ns per step (fmi3SetFloat64(u) + fmi3DoStep + fmi3GetFloat64(y)) of this FMU and of a
- *            second FMI 3.0 FMU, in one run: ARGS = DIR2 MODEL_ID2 TOKEN2 VR_U2 VR_Y2 N_Y2 (best of rounds)
+ *            second FMI 3.0 FMU, in one run: ARGS = DIR2 MODEL_ID2 TOKEN2 VR_U2 VR_Y2 N_Y2 (best of rounds);
+ *            VR_U may be VR:N, an input array of N values (each set to the held u)
  * Log messages are printed as "LOG <status> <category>: <message>". The exit code is 0 unless the
  * host itself failed. Self-contained on purpose: it shares no code with the launcher it tests.
  */
@@ -48,7 +49,7 @@ typedef struct {
     char resources[4096];
     const char *token;
     fmi3ValueReference vr_u, vr_y;
-    size_t n_y;
+    size_t n_u, n_y;
 } Fmu;
 
 static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category, fmi3String message)
@@ -94,6 +95,7 @@ static int load(Fmu *f, const char *dir, const char *model, const char *token, c
     snprintf(f->resources, sizeof f->resources, "%s/resources/", dir);
     f->token = token;
     f->vr_u = (fmi3ValueReference)atoi(vr_u);
+    f->n_u = strchr(vr_u, ':') ? (size_t)atoi(strchr(vr_u, ':') + 1) : 1; /* VR_U:N_U for an input array */
     f->vr_y = (fmi3ValueReference)atoi(vr_y);
     f->n_y = (size_t)atoi(n_y);
     return 1;
@@ -120,7 +122,9 @@ static fmi3Status step(Fmu *f, fmi3Instance c, double t, double h, double u, dou
 {
     fmi3Boolean event, terminate, early;
     fmi3Float64 last;
-    fmi3Status s = f->SetFloat64(c, &f->vr_u, 1, &u, 1);
+    double us[64];
+    for (size_t k = 0; k < f->n_u && k < 64; k++) us[k] = u;
+    fmi3Status s = f->SetFloat64(c, &f->vr_u, 1, us, f->n_u);
     if (s <= fmi3Warning) s = f->DoStep(c, t, h, fmi3True, &event, &terminate, &early, &last);
     if (s <= fmi3Warning) s = f->GetFloat64(c, &f->vr_y, 1, y, f->n_y);
     return s;
