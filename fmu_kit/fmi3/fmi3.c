@@ -3,7 +3,7 @@
  *
  * The FMI 3.0 FMU carries the same model as the FMI 2.0 one (the same pythonfmu slave, the same
  * descriptor and C step), and this file is compiled together with the launcher's own sources
- * (fmu_kit/launcher/*.c), so that the fmi2 functions it calls are the very ones of the FMI 2.0
+ * (the .c files of fmu_kit/launcher), so that the fmi2 functions it calls are the very ones of the FMI 2.0
  * FMU: the fast path (fmi3SetFloat64 / fmi3DoStep / fmi3GetFloat64 -> fmi2SetReal / fmi2DoStep /
  * fmi2GetReal -> fast_*), the checks, the states and the bundled runtime are theirs. A version
  * script keeps only the fmi3 functions (and the launcher lock) exported.
@@ -256,7 +256,10 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
     const char *location = resourcePath && *resourcePath ? path_to_uri(resourcePath, uri, sizeof uri) : NULL;
     F->L = fmi2Instantiate(instanceName, fmi2CoSimulation, instantiationToken, location, &F->to_fmi2,
                            visible, loggingOn);
-    if (F->L && !load_map(root_dir)) {
+    launcher_lock(); /* the map is read once per process: instances may be created on several threads */
+    int mapped = F->L && load_map(root_dir);
+    launcher_unlock();
+    if (F->L && !mapped) {
         say3(F, fmi3Error, "fmi3InstantiateCoSimulation: %s/resources/" MAP_FILE " is missing or unreadable; "
              "rebuild the FMU with `cosim build --fmi 3`", root_dir);
         fmi2FreeInstance(F->L);
@@ -442,7 +445,7 @@ static fmi3Status float64_io(fmi3Instance instance, const char *call, const fmi3
     } else if (k >= 0) {
         /* time among them: the others by value reference, time from the model's descriptor */
         const DescState *st = F->L->shared.state;
-        size_t at = 0, j = 0;
+        size_t at = 0;
         s = fmi3OK;
         for (size_t i = 0; i < nvr && s < fmi3Error; i++) {
             const Var3 *v = &vars[vrs[i]];
@@ -453,7 +456,6 @@ static fmi3Status float64_io(fmi3Instance instance, const char *call, const fmi3
             fmi3Status t = (fmi3Status)fmi2GetReal(F->L, v->refs, v->count, values + at);
             if (t > s) s = t;
             at += v->count;
-            j++;
         }
     }
     if (refs != stack) free(refs);
