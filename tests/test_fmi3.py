@@ -35,9 +35,18 @@ HEADERS = HERE.parent / "fmu_kit" / "fmi3"
 
 @pytest.fixture(scope="session")
 def fmi3_fmu(tmp_path_factory) -> Path:
-    from plant_fmu.fmi3_build import build_fmu3
+    """``cosim build --fmi 3 --out DIR``: the FMU, with its cross-check files beside it."""
+    import contextlib
+    import io
 
-    return build_fmu3(tmp_path_factory.mktemp("fmi3"), N_MASSES)
+    from cosim.cli import main
+
+    out, printed = tmp_path_factory.mktemp("fmi3"), io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["build", "--fmi", "3", "--masses", str(N_MASSES), "--out", str(out)]) == 0
+    fmu = Path(printed.getvalue().splitlines()[-1])
+    assert fmu == (out / "CableFmu3.fmu").resolve() and (out / "CableFmu3_ref.csv").is_file()
+    return fmu
 
 
 @pytest.fixture(scope="session")
