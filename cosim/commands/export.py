@@ -22,9 +22,10 @@ Writes into --out:
                           the FMUs, rebuilt with the scenario's values as their own start values
                           (a reader that applies no parameter set runs the scenario too), and the
                           source of the plant's disturbance inputs d1..dN (all 0)
-  CableLoop.fmu           with --fmu: the closed loop as one FMI 2.0 co-simulation FMU (an FMU
-                          container of fmu-manipulation-toolbox: pip install 'cable-cosim[container]'),
-                          inputs d1..dN, outputs y1..yN, u, sigma, F_ref, v1_hat..vN_hat
+  CableLoop.fmu           with --fmu: the closed loop as one FMI 2.0 co-simulation FMU (plant and
+                          controller in one self-contained model, the scenario's values as its
+                          start values, stepped with h only), inputs d1..dN, outputs y1..yN, u,
+                          sigma, F_ref, v1_hat..vN_hat
 The path of CableLoop.ssp is the last line of stdout. Run it with, e.g.,
   ecos simulate --path CableLoop.ssp --stepSize 0.001 --stopTime 10
   (libcosimpy) CosimExecution.from_ssp_file("CableLoop.ssp", step_size=1_000_000)
@@ -68,7 +69,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--force", action="store_true", help="replace an earlier export in a non-empty --out")
     p.add_argument("--fmu", action="store_true", help="also write CableLoop.fmu, the loop as one FMU "
-                   "(needs the extra cable-cosim[container])")
+                   "(input_delay = 1, as the SSP)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario value, e.g. --set plant.m_c=0.12 (repeatable)")
     p.set_defaults(func=cmd_export)
@@ -77,7 +78,7 @@ def add_parser(sub) -> None:
 def cmd_export(args) -> int:
     from ..errors import ScenarioError
     from ..loop.system_export import export_problems, export_system, scenario_fmus
-    from ..loop.system_fmu import container_problem, write_loop_fmu
+    from ..loop.system_fmu import write_loop_fmu
     from ..scenario.named import load
 
     prog = "cosim export"
@@ -85,8 +86,6 @@ def cmd_export(args) -> int:
         # the scenario as the system runs it: a fixed-step master delays the input one step
         scenario = load(args.scenario, {**parse_overrides(args.set), "simulation.backend": "libcosim-ssp"})
         problems = export_problems(scenario)
-        if args.fmu and container_problem():
-            problems.append(container_problem())
         if problems:
             raise ScenarioError(problems)
         writer = ExportWriter(Path(args.out), force=args.force)  # checks --out before anything is built
@@ -97,7 +96,7 @@ def cmd_export(args) -> int:
         stage = writer.open()
         export_system(scenario, stage, plant, controller)
         if args.fmu:
-            write_loop_fmu(scenario, stage, plant, controller)
+            write_loop_fmu(scenario, stage)
         writer.publish()
     except ScenarioError as e:
         writer.discard()
