@@ -178,8 +178,9 @@ class CableLoop(FmiSlave):
     def _problem(self, var, value):
         """Why ``var = value`` is refused now, or None (a controller parameter: the controller's reason)."""
         name = var.name
-        if name.startswith(CONTROLLER):
-            return self._ctrl._problem(self._inner[name[len(CONTROLLER):]], value)
+        if name.startswith(CONTROLLER):  # the controller's reason, naming the variable as this FMU does
+            why = self._ctrl._problem(self._inner[name[len(CONTROLLER):]], value)
+            return why and CONTROLLER + why
         if var.causality == Fmi2Causality.output:
             return self.calculated_refusal(var, value)
         if not math.isfinite(value):

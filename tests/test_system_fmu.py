@@ -130,7 +130,8 @@ def test_loop_fmu_validates_and_documents_its_step(export):
 
 
 def test_loop_fmu_refuses_a_step_other_than_h(export, tmp_path, capfd):
-    """A step of 2h: fmi2Error and one log line, nothing changed; the step of h then runs."""
+    """A step of 2h: fmi2Error and one log line, nothing changed; the step of h then runs. A refused
+    parameter: the same, named ``controller.<name>``."""
     from fmpy import extract as fmpy_extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
@@ -141,6 +142,12 @@ def test_loop_fmu_refuses_a_step_other_than_h(export, tmp_path, capfd):
                       modelIdentifier="CableLoop", instanceName="loop")
     slave.instantiate(loggingOn=True, callbacks=None)
     slave.setupExperiment(startTime=0.0)
+    capfd.readouterr()
+    # a parameter refused as the controller FMU refuses it, named as this FMU names it; nothing changed
+    with pytest.raises(Exception, match="fmi2SetReal"):
+        slave.setReal([vr["plant.k"], vr["controller.W"]], [1.0, float("nan")])
+    assert "controller.W = nan rejected: parameters must be finite" in capfd.readouterr().out
+    assert slave.getReal([vr["plant.k"], vr["controller.W"]]) == [0.85, 5000.0]
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     y0 = slave.getReal([vr["y1"]])
