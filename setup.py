@@ -2,7 +2,9 @@
 
 ``pip wheel .`` and ``pip install .`` (also from the sdist) compile fmu_kit/launcher's C
 sources once, into the package (``fmu_kit/launcher/cable-launcher.so``; see
-fmu_kit/launcher/compile.py), so that building an FMU later needs no C compiler. The
+fmu_kit/launcher/compile.py), and the same sources with fmu_kit/fmi3/fmi3.c as the FMI 3.0
+launcher (``fmu_kit/fmi3/cable-launcher3.so``; fmu_kit/fmi3/compile.py), so that building an
+FMU later, FMI 2.0 or 3.0, needs no C compiler. The
 launcher links no libpython and needs glibc only, but takes ``PyConfig``'s layout from this
 Python's headers: the wheel is tagged for this CPython minor version, no ABI, and the
 manylinux floor of the glibc symbol versions the binary really needs, e.g.
@@ -31,6 +33,7 @@ except ImportError:  # pragma: no cover
 
 HERE = Path(__file__).parent
 LAUNCHER = Path("fmu_kit", "launcher")
+FMI3 = Path("fmu_kit", "fmi3")
 
 
 def _load(name: str, path: Path):
@@ -43,19 +46,21 @@ def _load(name: str, path: Path):
 
 
 compile_ = _load("_cable_launcher_compile", LAUNCHER / "compile.py")
+compile3 = _load("_cable_launcher3_compile", FMI3 / "compile.py")  # after compile_, which it uses
 
 
 class BuildPy(build_py):
-    """build_py, then the launcher compiled into the built package (not for an editable install)."""
+    """build_py, then the FMI 2.0 and 3.0 launchers compiled into the built package (not for an editable install)."""
 
     def run(self):
         super().run()
         if getattr(self, "editable_mode", False):
             return
-        why = compile_.build_prebuilt(Path(self.build_lib) / LAUNCHER)
-        if why:
-            print(f"cable-cosim: the package carries no compiled FMU launcher: {why}; an FMU build will "
-                  f"compile it", file=sys.stderr)
+        for what, module, folder in (("FMU launcher", compile_, LAUNCHER), ("FMI 3.0 launcher", compile3, FMI3)):
+            why = module.build_prebuilt(Path(self.build_lib) / folder)
+            if why:
+                print(f"cable-cosim: the package carries no compiled {what}: {why}; an FMU build will "
+                      f"compile it", file=sys.stderr)
 
 
 def launcher_expected() -> bool:
@@ -77,12 +82,14 @@ class BdistWheel(bdist_wheel or object):
     def get_tag(self):
         if self.root_is_pure:
             return super().get_tag()
-        binary = Path(self.get_finalized_command("build_py").build_lib) / LAUNCHER / compile_.PREBUILT
-        if not binary.is_file():  # an editable install: build_py compiled nothing (a failed compile raised)
+        build_lib = Path(self.get_finalized_command("build_py").build_lib)
+        binaries = [build_lib / LAUNCHER / compile_.PREBUILT, build_lib / FMI3 / compile3.PREBUILT]
+        binaries = [b for b in binaries if b.is_file()]
+        if not binaries:  # an editable install: build_py compiled nothing (a failed compile raised)
             return super().get_tag()
         elf = _load("_cable_elf", Path("fmu_kit", "elf.py"))
-        glibc = [tuple(map(int, re.findall(r"\d+", v))) for lib, versions in elf.needed_versions(binary).items()
-                 for v in versions if v.startswith("GLIBC_")]
+        glibc = [tuple(map(int, re.findall(r"\d+", v))) for binary in binaries
+                 for lib, versions in elf.needed_versions(binary).items() for v in versions if v.startswith("GLIBC_")]
         major, minor = max(glibc, default=(2, 5))[:2]
         return f"cp{sys.version_info[0]}{sys.version_info[1]}", "none", f"manylinux_{major}_{minor}_x86_64"
 

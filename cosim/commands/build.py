@@ -21,8 +21,8 @@ and exits 1 with one line naming the cause; it never turns light by itself.
 
 --fmi 3 builds the same plant as an FMI 3.0 co-simulation FMU instead, CableFmu3.fmu (arrays y,
 v, d of size n, a structural parameter; time the independent variable), self-contained as the
-FMI 2.0 one, with its cross-check files CableFmu3_in.csv, ... beside it. A C compiler is needed
-(the FMI 3.0 launcher is compiled when the FMU is built); --light and --controller are FMI 2.0 only.
+FMI 2.0 one, with its cross-check files CableFmu3_in.csv, ... beside it (from the wheel no C compiler
+is needed: it carries the FMI 3.0 launcher compiled); --light and --controller are FMI 2.0 only.
 
 --controller [SCENARIO] (a file, or a shipped name such as robust: `cosim scenarios`) builds the controller FMU instead, CableController.fmu (inputs y1..yN,
 output u; it carries numpy too, about 17 MB): the scenario's controller settings, model,
