@@ -248,16 +248,26 @@ def test_state_round_trip_is_bit_for_bit(host3, fmi3_dir, md3):
                                      "DeserializeFMUState", "SetFMUState", "FreeFMUState"))
 
 
-def test_cosim_run_fmi3_is_the_fmi2_run_bit_for_bit(fmu3, fmi3_fmu, tmp_path, monkeypatch, capsys):
-    from cosim.cli import main
+@pytest.fixture
+def both_cached(fmu3, fmi3_fmu, tmp_path, monkeypatch) -> Path:
+    """A fresh FMU cache holding the FMI 2.0 and 3.0 plant FMUs `cosim run` would build (the session's)."""
     from plant_fmu.build import source_digest
     from plant_fmu.fmi3_build import source_digest as source_digest3
 
     cache = tmp_path / "cache"
     cache.mkdir()
-    shutil.copy(fmu3, cache / f"CableFmu-n3-{source_digest(3)}.fmu")  # what `cosim run` builds, already there
+    shutil.copy(fmu3, cache / f"CableFmu-n3-{source_digest(3)}.fmu")
     shutil.copy(fmi3_fmu, cache / f"CableFmu3-n3-{source_digest3(3)}.fmu")
     monkeypatch.setenv("CABLE_COSIM_CACHE", str(cache))
+    return cache
+
+
+def test_cosim_run_fmi3_is_the_fmi2_run_bit_for_bit(both_cached, tmp_path, capsys):
+    from cosim.cli import main
+    from plant_fmu.build import source_digest
+    from plant_fmu.fmi3_build import source_digest as source_digest3
+
+    cache = both_cached
     for fmi in (2, 3):
         assert main(["run", "--fmi", str(fmi), "--no-figures", "--out", str(tmp_path / f"run{fmi}")]) == 0
     for name in ("results.csv", "results_open_loop.csv"):
@@ -270,6 +280,23 @@ def test_cosim_run_fmi3_is_the_fmi2_run_bit_for_bit(fmu3, fmi3_fmu, tmp_path, mo
     assert "fmpy backend only" in capsys.readouterr().err
     assert main(["build", "--fmi", "3", "--light", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_api_run_fmi_version_3_is_the_fmi2_run_bit_for_bit(both_cached):
+    import cosim
+    from cosim.errors import ScenarioError
+
+    runs = {fmi: cosim.run(stop=3.0, fmi_version=fmi) for fmi in (2, 3)}
+    for name in ("t", "y", "v", "u", "u_cmd", "sigma", "e"):
+        assert np.array_equal(getattr(runs[2], name), getattr(runs[3], name), equal_nan=True), name
+    assert runs[3].metrics["fmi_version"] == "3.0" and "fmi_version" not in runs[2].metrics
+    assert runs[2].y.shape == (3001, N_MASSES) and np.ptp(runs[2].y[:, -1]) > 1e-3
+    for bad in (4, True, 3.0, "3"):
+        with pytest.raises(ScenarioError) as refused:
+            cosim.run(fmi_version=bad)
+        assert str(refused.value) == f"fmi_version must be 2 or 3 (the plant FMU's FMI version), got {bad!r}"
+    with pytest.raises(ScenarioError, match="fmpy backend only"):
+        cosim.run(fmi_version=3, backend="inprocess")
 
 
 def test_cosim_validate_checks_fmi3_fmus(fmi3_fmu):

@@ -52,6 +52,8 @@ def _is_path(value) -> bool:
 # a file or folder the API is given (out=, Run.save's folder, the FMU to validate); the CLI's are text
 PATH = Rule("a path (a str or os.PathLike)", _is_path)
 SCHEDULER = Rule("a dask.distributed address such as 'tcp://10.0.0.5:8786'", lambda v: v is None or (isinstance(v, str) and v.strip() != ""))
+# the plant FMU's FMI version (cosim build/run --fmi): 2 (CableFmu.fmu) or 3 (CableFmu3.fmu)
+FMI_VERSION = Rule("2 or 3 (the plant FMU's FMI version)", lambda v: type(v) is int and v in (2, 3))
 # the options that are switches (--force, --open-loop, --no-figures, ...): True or False only
 SWITCH = FLAG
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .arguments import JOBS, MASSES, PATH, SWITCH, TIMEOUT, checked, optional
+from .arguments import FMI_VERSION, JOBS, MASSES, PATH, SWITCH, TIMEOUT, checked, optional
 from ..errors import ScenarioError
 
 
@@ -47,10 +47,9 @@ def build_fmu(masses: int = 3, out=None, *, light: bool = False, cross_check: bo
     """
     from ..output.files import folder_problem
 
-    masses, light, cross_check = checked(("masses", masses, MASSES), ("light", light, SWITCH),
-                                         ("cross_check", cross_check, SWITCH), ("out", out, optional(PATH)))[:3]
-    if fmi_version not in (2, 3) or isinstance(fmi_version, bool):
-        raise ScenarioError(f"fmi_version = {fmi_version!r}: expected 2 or 3")
+    masses, light, cross_check, _, fmi_version = checked(
+        ("masses", masses, MASSES), ("light", light, SWITCH), ("cross_check", cross_check, SWITCH),
+        ("out", out, optional(PATH)), ("fmi_version", fmi_version, FMI_VERSION))
     if fmi_version == 3 and light:
         raise ScenarioError("light=True is for FMI 2.0 only: the FMI 3.0 FMU is self-contained")
     if out is None:

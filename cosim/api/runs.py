@@ -11,7 +11,8 @@ from pathlib import Path
 
 from controller.checks import Rule
 
-from .arguments import SWITCH, checked, given_tables, memory_budget, out_folder, overrides, pandas_module, require
+from .arguments import (FMI_VERSION, SWITCH, checked, given_tables, memory_budget, out_folder, overrides, pandas_module,
+                        require)
 from ..errors import ScenarioError
 
 # the aliases of Run.plot's kinds: Figs. 3 and 4a are one figure
@@ -221,8 +222,9 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
     from ..loop.runner import scenario_toml
     from ..scenario.load import load_scenario
 
-    open_loop, force, figures, companion = checked(("open_loop", open_loop, SWITCH), ("force", force, SWITCH),
-                                                   ("figures", figures, SWITCH), ("companion", companion, SWITCH))
+    open_loop, force, figures, companion, fmi_version = checked(
+        ("open_loop", open_loop, SWITCH), ("force", force, SWITCH), ("figures", figures, SWITCH),
+        ("companion", companion, SWITCH), ("fmi_version", fmi_version, FMI_VERSION))
     path, tables, source = given_tables(scenario, "run")
     values = overrides(set)
     # open_loop=False is "not given", like a missing --open-loop: the scenario's own setting stands
@@ -234,8 +236,6 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
                               backend=backend, open_loop=True)
     # what the run will allocate, against the memory budget, before anything is allocated
     check_run(resolved, extra, figures=figures and out is not None, budget=memory_budget(max_memory))
-    if fmi_version not in (2, 3) or isinstance(fmi_version, bool):
-        raise ScenarioError(f"fmi_version = {fmi_version!r}: expected 2 or 3")
     if fmi_version == 3 and resolved.simulation.backend != "fmpy":
         raise ScenarioError(f"--fmi 3 runs the FMI 3.0 FMU with the fmpy backend only, not "
                             f"simulation.backend = {resolved.simulation.backend!r}")
@@ -250,7 +250,7 @@ def plan_run(scenario=None, *, set=None, step=None, stop=None, backend=None, ope
 
 
 def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loop=False, out=None,
-        progress=False, force=False, figures=True, companion=True, max_memory=None) -> Run:
+        progress=False, force=False, figures=True, companion=True, max_memory=None, fmi_version=2) -> Run:
     """Run one closed loop (or open loop), as ``cosim run`` does, and return it.
 
     With no argument this is the paper's closed loop (section 4) on the fmpy backend, with
@@ -288,6 +288,10 @@ def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loo
     max_memory : int or str, optional
         The memory budget in bytes, or a size such as ``"4G"`` (``--max-memory``; default:
         half the machine's memory).
+    fmi_version : int
+        The plant FMU the run steps: 2 (``CableFmu.fmu``) or 3 (``--fmi 3``: ``CableFmu3.fmu``, the
+        same plant as an FMI 3.0 FMU, fmpy backend only; the same trajectory bit for bit, and
+        ``metrics["fmi_version"] == "3.0"``).
 
     Returns
     -------
@@ -303,6 +307,7 @@ def run(scenario=None, *, set=None, step=None, stop=None, backend=None, open_loo
         The run failed (an FMI error, a diverged loop).
     """
     plan = plan_run(scenario, set=set, step=step, stop=stop, backend=backend, open_loop=open_loop, out=out,
-                     force=force, figures=figures, companion=companion, max_memory=max_memory)
+                     force=force, figures=figures, companion=companion, max_memory=max_memory,
+                     fmi_version=fmi_version)
     return plan.execute(progress=progress)
 
