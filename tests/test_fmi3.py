@@ -191,33 +191,64 @@ def test_c_host_without_python_is_fmpys_trajectory_bit_for_bit(host3, fmi3_dir, 
     assert statuses(run.stdout)["Terminate"] == 0
 
 
-def _fmusim() -> str | None:
-    """fmusim: $FMUSIM, else on the PATH. Reference-FMUs dropped it in v0.0.41 (commit 7b3fc08); README.md,
-    "The plant as an FMI 3.0 FMU", says how to build it from the sources before that with Debian's libraries."""
-    found = os.environ.get("FMUSIM") or shutil.which("fmusim")
-    return found if found and Path(found).is_file() else None
+FMUSIM_SOURCES = HERE / "third_party" / "fmusim"  # Reference-FMUs' fmusim before its removal (BSD-2, README.md there)
+# what fmusim's sources include beyond libc, and the Debian package that has it (.ci/run installs them)
+FMUSIM_HEADERS = {"libxml2/libxml/parser.h": "libxml2-dev", "zlib.h": "zlib1g-dev", "minizip/unzip.h": "libminizip-dev"}
+FMUSIM_LIBS = ("-lxml2", "-lz", "-lminizip", "-ldl", "-lm")
+# SUNDIALS' CVODE (Model Exchange only) where its headers are here, else our stub of its four functions
+CVODE_LIBS = ("-lsundials_cvode", "-lsundials_nvecserial", "-lsundials_sunlinsoldense", "-lsundials_sunmatrixdense")
 
 
-def test_fmusim_without_python_gives_fmpys_trajectory(fmi3_fmu, md3, tmp_path):
-    fmusim = _fmusim()
-    if fmusim is None:
-        pytest.skip("fmusim is not installed (set $FMUSIM): Reference-FMUs no longer ships it, and CI cannot fetch "
-                    "its sources")
+@pytest.fixture(scope="session")
+def fmusim(tmp_path_factory) -> str:
+    """fmusim: $FMUSIM if set, else compiled from tests/third_party/fmusim (about 10 s); skipped, naming the
+    Debian packages, where a library it needs has no headers here."""
+    if os.environ.get("FMUSIM"):
+        return os.environ["FMUSIM"]
+    missing = sorted({pkg for header, pkg in FMUSIM_HEADERS.items() if not (Path("/usr/include") / header).is_file()})
+    if missing:
+        pytest.skip(f"fmusim is compiled from tests/third_party/fmusim with Debian's {', '.join(missing)}, not "
+                    f"installed here (apt-get install {' '.join(missing)}; .ci/run does)")
+    src = FMUSIM_SOURCES
+    sources = sorted(str(p.relative_to(src)) for p in [*src.glob("fmusim/*.c"), *src.glob("src/*.c")])
+    cvode = Path("/usr/include/cvode/cvode.h").is_file()
+    if not cvode:
+        sources = [f for f in sources if f != "fmusim/FMICVode.c"] + ["absent/FMICVodeAbsent.c"]
+    exe = tmp_path_factory.mktemp("fmusim") / "fmusim"
+    cmd = [*launcher.find_compiler(), "-O1", "-w", "-DSUN_COMM_NULL=NULL", "-I", "include", "-I", "fmusim",
+           "-I", "/usr/include/minizip", "-I", "/usr/include/libxml2", "-o", str(exe), *sources, *FMUSIM_LIBS,
+           *(CVODE_LIBS if cvode else ())]
+    run = subprocess.run(cmd, cwd=src, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return str(exe)
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_fmusim_without_python_gives_fmpys_trajectory(fmusim, fmi, fmu3, fmi3_fmu, tmp_path):
+    """fmusim, a C host, with every Python hidden: CableFmu.fmu and CableFmu3.fmu step as in fmpy, to 1e-13
+    (fmusim's CSV prints 16 significant digits)."""
+    from fmpy import read_model_description
+
     reason = _namespace_error()
     if reason:
         pytest.skip(reason)
+    fmu = fmi3_fmu if fmi == 3 else fmu3
+    md = read_model_description(str(fmu))
     out = tmp_path / "fmusim.csv"
     run, sanity = run_without_python([fmusim, "--interface-type", "cs", "--stop-time", str(STEPS * H),
                                       "--output-interval", str(H), "--start-value", "u", str(U), "--output-file",
-                                      str(out), str(fmi3_fmu)])
+                                      str(out), str(fmu)])
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     assert all(rc != "0" for _, rc in sanity), sanity
-    rows = np.array([[float(x) for x in line.replace('"', "").replace(",", " ").split()]
-                     for line in out.read_text().splitlines()[1:]])
-    reference = _drive(_slave(md3, extract(fmi3_fmu, tmp_path / "x"), 3), _vr(md3), 3, STEPS, np.full(STEPS, U),
+    lines = out.read_text().splitlines()
+    # the outputs: y1..y3, or the array y, its elements in one field
+    assert lines[0].replace('"', "").split(",") == ["time", *(["y"] if fmi == 3 else ["y1", "y2", "y3"])], lines[0]
+    rows = np.array([[float(x) for x in line.replace('"', "").replace(",", " ").split()] for line in lines[1:]])
+    reference = _drive(_slave(md, extract(fmu, tmp_path / "x"), fmi), _vr(md), fmi, STEPS, np.full(STEPS, U),
                        None)[:, :N_MASSES]
     assert rows.shape == (STEPS + 1, 1 + N_MASSES)
     assert np.max(np.abs(rows[1:, 1:] - reference)) <= 1e-13
+    assert np.ptp(rows[:, 1]) > 1e-4  # it moved
 
 
 def test_refuses_what_the_fmi2_fmu_refuses_with_fmi3_statuses(host3, fmi3_dir, md3):
