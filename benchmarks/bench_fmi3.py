@@ -37,20 +37,14 @@ def _reference_fmu(checkout: Path, cc: list[str], dest: Path) -> tuple[Path, str
     return dest, re.search(r'instantiationToken="([^"]+)"', xml).group(1)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--reference-fmus", type=Path, default=os.environ.get("REFERENCE_FMUS"),
-                    help="a checkout of modelica/Reference-FMUs (default: $REFERENCE_FMUS)")
-    ap.add_argument("--runs", type=int, default=3, help="runs of the host (each prints its best of 31 rounds)")
-    args = ap.parse_args()
-    if args.reference_fmus is None or not (args.reference_fmus / "StateSpace" / "model.c").is_file():
-        print("skipped: no Reference-FMUs checkout (give --reference-fmus DIR or set $REFERENCE_FMUS)")
-        return 0
+def compare(checkout: Path, runs: int = 3) -> dict:
+    """``{"ours_ns": [...], "theirs_ns": [...], "ratios": [...]}``: per run, ns per step of CableFmu3 and StateSpace."""
     from cosim.fmu_cache import ensure_fmu3
     from fmu_kit.launcher import find_compiler
 
     cc = find_compiler()
     fmu = ensure_fmu3(3)
+    found = {"ours_ns": [], "theirs_ns": [], "ratios": []}
     with tempfile.TemporaryDirectory(prefix="bench_fmi3_") as tmp:
         tmp = Path(tmp)
         host = tmp / "host3"
@@ -60,18 +54,41 @@ def main() -> int:
             z.extractall(tmp / "cable")
         xml = (tmp / "cable" / "modelDescription.xml").read_text()
         token = re.search(r'instantiationToken="([^"]+)"', xml).group(1)
-        other, other_token = _reference_fmu(args.reference_fmus, cc, tmp / "statespace")
-        ratios = []
-        for _ in range(args.runs):
+        other, other_token = _reference_fmu(checkout, cc, tmp / "statespace")
+        for _ in range(runs):
             out = subprocess.run([str(host), str(tmp / "cable"), "CableFmu3", token, "2", "3", "3", "compare",
                                   str(other), "StateSpace", other_token, "9:3", "10", "3"],
                                  env={"PATH": "/usr/bin:/bin"}, capture_output=True, text=True, check=True).stdout
             ours, theirs = map(float, re.search(r"ns_per_step (\S+) (\S+)", out).groups())
-            ratios.append(ours / theirs)
-            print(f"C host, per step: CableFmu3 (N = 3) {ours:.1f} ns, Reference-FMUs StateSpace (C) {theirs:.1f} ns: "
-                  f"{ours / theirs:.2f}x")
-    worst = max(ratios)
-    print(f"ratio {min(ratios):.2f}x-{worst:.2f}x (target <= {TARGET:g}x): {'met' if worst <= TARGET else 'NOT met'}")
+            found["ours_ns"].append(ours)
+            found["theirs_ns"].append(theirs)
+            found["ratios"].append(ours / theirs)
+    return found
+
+
+def has_checkout(checkout) -> bool:
+    return checkout is not None and (Path(checkout) / "StateSpace" / "model.c").is_file()
+
+
+def report(found: dict, indent: str = "") -> None:
+    for ours, theirs, ratio in zip(found["ours_ns"], found["theirs_ns"], found["ratios"]):
+        print(f"{indent}C host, per step: CableFmu3 (N = 3) {ours:.1f} ns, Reference-FMUs StateSpace (C) "
+              f"{theirs:.1f} ns: {ratio:.2f}x")
+    worst = max(found["ratios"])
+    print(f"{indent}ratio {min(found['ratios']):.2f}x-{worst:.2f}x (target <= {TARGET:g}x): "
+          f"{'met' if worst <= TARGET else 'NOT met'}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reference-fmus", type=Path, default=os.environ.get("REFERENCE_FMUS"),
+                    help="a checkout of modelica/Reference-FMUs (default: $REFERENCE_FMUS)")
+    ap.add_argument("--runs", type=int, default=3, help="runs of the host (each prints its best of 31 rounds)")
+    args = ap.parse_args()
+    if not has_checkout(args.reference_fmus):
+        print("skipped: no Reference-FMUs checkout (give --reference-fmus DIR or set $REFERENCE_FMUS)")
+        return 0
+    report(compare(args.reference_fmus, args.runs))
     return 0
 
 

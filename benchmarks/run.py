@@ -1,6 +1,6 @@
 """The project's benchmarks, one table each, with their targets.
 
-Run: ``python benchmarks/run.py [--json FILE] [--figure FILE] [--quick]``
+Run: ``python benchmarks/run.py [--json FILE] [--figure FILE] [--quick] [--reference-fmus DIR]``
 
 1. The paper's closed loop at h = 1e-4 (100 000 steps) with each backend.
 2. A breakdown of one fmpy step: FMI calls, the plant step inside the FMU, the
@@ -13,6 +13,9 @@ Run: ``python benchmarks/run.py [--json FILE] [--figure FILE] [--quick]``
    the first-order C FMU of tests/third_party.
 8. 4 instances stepped by 1 and by 2 threads of one C host, this FMU beside that C FMU
    (benchmarks/bench_threads.py).
+9. FMI 3.0: the cost per step (fmi3SetFloat64 + fmi3DoStep + fmi3GetFloat64) of CableFmu3 beside
+   Reference-FMUs' StateSpace compiled as a C FMI 3.0 FMU (benchmarks/bench_fmi3.py; needs a
+   checkout of modelica/Reference-FMUs, ``--reference-fmus DIR`` or ``$REFERENCE_FMUS``).
 
 Targets are printed beside the figures ("ok" / "MISSED"); nothing here fails a build.
 ``--quick`` shortens every measurement (for a smoke check, not for the README).
@@ -40,6 +43,7 @@ from cosim.fmu_cache import ensure_fmu  # noqa: E402
 from cosim.loop.master import metrics, run_loop  # noqa: E402
 from cosim.scenario.load import load_scenario  # noqa: E402
 from benchmarks.bench_threads import c_host_run, report as report_threads, thread_speedup  # noqa: E402
+from benchmarks import bench_fmi3  # noqa: E402
 
 
 def _mark(ok: bool) -> str:
@@ -331,6 +335,9 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "error_vs_h.png"),
                     help="where the error-vs-h figure goes (default docs/figures/error_vs_h.png)")
     ap.add_argument("--quick", action="store_true", help="short runs: a smoke check, not for the README")
+    ap.add_argument("--reference-fmus", type=Path, default=os.environ.get("REFERENCE_FMUS"),
+                    help="a checkout of modelica/Reference-FMUs for section 9, CableFmu3 beside its StateSpace "
+                         "(default: $REFERENCE_FMUS; without one, section 9 is skipped)")
     args = ap.parse_args(argv)
     fmu = ensure_fmu(3)
     res = {"machine": machine(), "quick": args.quick}
@@ -405,6 +412,13 @@ def main(argv=None) -> int:
         report_threads(th)
     elif th:
         print(f"\n8. thread comparison failed: {th['error']}")
+    print("\n9. FMI 3.0: fmi3SetFloat64 + fmi3DoStep + fmi3GetFloat64 in one C host, CableFmu3 beside Reference-FMUs' "
+          "StateSpace (C)")
+    if bench_fmi3.has_checkout(args.reference_fmus):
+        res["fmi3_c_host"] = found = bench_fmi3.compare(Path(args.reference_fmus), runs=1 if args.quick else 3)
+        bench_fmi3.report(found, indent="   ")
+    else:
+        print("   skipped: no Reference-FMUs checkout (--reference-fmus DIR or $REFERENCE_FMUS)")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
         print(f"\nwrote {args.json}")
