@@ -191,33 +191,64 @@ def test_c_host_without_python_is_fmpys_trajectory_bit_for_bit(host3, fmi3_dir, 
     assert statuses(run.stdout)["Terminate"] == 0
 
 
-def _fmusim() -> str | None:
-    """fmusim: $FMUSIM, else on the PATH. Reference-FMUs dropped it in v0.0.41 (commit 7b3fc08); README.md,
-    "The plant as an FMI 3.0 FMU", says how to build it from the sources before that with Debian's libraries."""
-    found = os.environ.get("FMUSIM") or shutil.which("fmusim")
-    return found if found and Path(found).is_file() else None
+FMUSIM_SOURCES = HERE / "third_party" / "fmusim"  # Reference-FMUs' fmusim before its removal (BSD-2, README.md there)
+# what fmusim's sources include beyond libc, and the Debian package that has it (.ci/run installs them)
+FMUSIM_HEADERS = {"libxml2/libxml/parser.h": "libxml2-dev", "zlib.h": "zlib1g-dev", "minizip/unzip.h": "libminizip-dev"}
+FMUSIM_LIBS = ("-lxml2", "-lz", "-lminizip", "-ldl", "-lm")
+# SUNDIALS' CVODE (Model Exchange only) where its headers are here, else our stub of its four functions
+CVODE_LIBS = ("-lsundials_cvode", "-lsundials_nvecserial", "-lsundials_sunlinsoldense", "-lsundials_sunmatrixdense")
 
 
-def test_fmusim_without_python_gives_fmpys_trajectory(fmi3_fmu, md3, tmp_path):
-    fmusim = _fmusim()
-    if fmusim is None:
-        pytest.skip("fmusim is not installed (set $FMUSIM): Reference-FMUs no longer ships it, and CI cannot fetch "
-                    "its sources")
+@pytest.fixture(scope="session")
+def fmusim(tmp_path_factory) -> str:
+    """fmusim: $FMUSIM if set, else compiled from tests/third_party/fmusim (about 10 s); skipped, naming the
+    Debian packages, where a library it needs has no headers here."""
+    if os.environ.get("FMUSIM"):
+        return os.environ["FMUSIM"]
+    missing = sorted({pkg for header, pkg in FMUSIM_HEADERS.items() if not (Path("/usr/include") / header).is_file()})
+    if missing:
+        pytest.skip(f"fmusim is compiled from tests/third_party/fmusim with Debian's {', '.join(missing)}, not "
+                    f"installed here (apt-get install {' '.join(missing)}; .ci/run does)")
+    src = FMUSIM_SOURCES
+    sources = sorted(str(p.relative_to(src)) for p in [*src.glob("fmusim/*.c"), *src.glob("src/*.c")])
+    cvode = Path("/usr/include/cvode/cvode.h").is_file()
+    if not cvode:
+        sources = [f for f in sources if f != "fmusim/FMICVode.c"] + ["absent/FMICVodeAbsent.c"]
+    exe = tmp_path_factory.mktemp("fmusim") / "fmusim"
+    cmd = [*launcher.find_compiler(), "-O1", "-w", "-DSUN_COMM_NULL=NULL", "-I", "include", "-I", "fmusim",
+           "-I", "/usr/include/minizip", "-I", "/usr/include/libxml2", "-o", str(exe), *sources, *FMUSIM_LIBS,
+           *(CVODE_LIBS if cvode else ())]
+    run = subprocess.run(cmd, cwd=src, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return str(exe)
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_fmusim_without_python_gives_fmpys_trajectory(fmusim, fmi, fmu3, fmi3_fmu, tmp_path):
+    """fmusim, a C host, with every Python hidden: CableFmu.fmu and CableFmu3.fmu step as in fmpy, to 1e-13
+    (fmusim's CSV prints 16 significant digits)."""
+    from fmpy import read_model_description
+
     reason = _namespace_error()
     if reason:
         pytest.skip(reason)
+    fmu = fmi3_fmu if fmi == 3 else fmu3
+    md = read_model_description(str(fmu))
     out = tmp_path / "fmusim.csv"
     run, sanity = run_without_python([fmusim, "--interface-type", "cs", "--stop-time", str(STEPS * H),
                                       "--output-interval", str(H), "--start-value", "u", str(U), "--output-file",
-                                      str(out), str(fmi3_fmu)])
+                                      str(out), str(fmu)])
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     assert all(rc != "0" for _, rc in sanity), sanity
-    rows = np.array([[float(x) for x in line.replace('"', "").replace(",", " ").split()]
-                     for line in out.read_text().splitlines()[1:]])
-    reference = _drive(_slave(md3, extract(fmi3_fmu, tmp_path / "x"), 3), _vr(md3), 3, STEPS, np.full(STEPS, U),
+    lines = out.read_text().splitlines()
+    # the outputs: y1..y3, or the array y, its elements in one field
+    assert lines[0].replace('"', "").split(",") == ["time", *(["y"] if fmi == 3 else ["y1", "y2", "y3"])], lines[0]
+    rows = np.array([[float(x) for x in line.replace('"', "").replace(",", " ").split()] for line in lines[1:]])
+    reference = _drive(_slave(md, extract(fmu, tmp_path / "x"), fmi), _vr(md), fmi, STEPS, np.full(STEPS, U),
                        None)[:, :N_MASSES]
     assert rows.shape == (STEPS + 1, 1 + N_MASSES)
     assert np.max(np.abs(rows[1:, 1:] - reference)) <= 1e-13
+    assert np.ptp(rows[:, 1]) > 1e-4  # it moved
 
 
 def test_refuses_what_the_fmi2_fmu_refuses_with_fmi3_statuses(host3, fmi3_dir, md3):
@@ -248,16 +279,26 @@ def test_state_round_trip_is_bit_for_bit(host3, fmi3_dir, md3):
                                      "DeserializeFMUState", "SetFMUState", "FreeFMUState"))
 
 
-def test_cosim_run_fmi3_is_the_fmi2_run_bit_for_bit(fmu3, fmi3_fmu, tmp_path, monkeypatch, capsys):
-    from cosim.cli import main
+@pytest.fixture
+def both_cached(fmu3, fmi3_fmu, tmp_path, monkeypatch) -> Path:
+    """A fresh FMU cache holding the FMI 2.0 and 3.0 plant FMUs `cosim run` would build (the session's)."""
     from plant_fmu.build import source_digest
     from plant_fmu.fmi3_build import source_digest as source_digest3
 
     cache = tmp_path / "cache"
     cache.mkdir()
-    shutil.copy(fmu3, cache / f"CableFmu-n3-{source_digest(3)}.fmu")  # what `cosim run` builds, already there
+    shutil.copy(fmu3, cache / f"CableFmu-n3-{source_digest(3)}.fmu")
     shutil.copy(fmi3_fmu, cache / f"CableFmu3-n3-{source_digest3(3)}.fmu")
     monkeypatch.setenv("CABLE_COSIM_CACHE", str(cache))
+    return cache
+
+
+def test_cosim_run_fmi3_is_the_fmi2_run_bit_for_bit(both_cached, tmp_path, capsys):
+    from cosim.cli import main
+    from plant_fmu.build import source_digest
+    from plant_fmu.fmi3_build import source_digest as source_digest3
+
+    cache = both_cached
     for fmi in (2, 3):
         assert main(["run", "--fmi", str(fmi), "--no-figures", "--out", str(tmp_path / f"run{fmi}")]) == 0
     for name in ("results.csv", "results_open_loop.csv"):
@@ -270,6 +311,23 @@ def test_cosim_run_fmi3_is_the_fmi2_run_bit_for_bit(fmu3, fmi3_fmu, tmp_path, mo
     assert "fmpy backend only" in capsys.readouterr().err
     assert main(["build", "--fmi", "3", "--light", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_api_run_fmi_version_3_is_the_fmi2_run_bit_for_bit(both_cached):
+    import cosim
+    from cosim.errors import ScenarioError
+
+    runs = {fmi: cosim.run(stop=3.0, fmi_version=fmi) for fmi in (2, 3)}
+    for name in ("t", "y", "v", "u", "u_cmd", "sigma", "e"):
+        assert np.array_equal(getattr(runs[2], name), getattr(runs[3], name), equal_nan=True), name
+    assert runs[3].metrics["fmi_version"] == "3.0" and "fmi_version" not in runs[2].metrics
+    assert runs[2].y.shape == (3001, N_MASSES) and np.ptp(runs[2].y[:, -1]) > 1e-3
+    for bad in (4, True, 3.0, "3"):
+        with pytest.raises(ScenarioError) as refused:
+            cosim.run(fmi_version=bad)
+        assert str(refused.value) == f"fmi_version must be 2 or 3 (the plant FMU's FMI version), got {bad!r}"
+    with pytest.raises(ScenarioError, match="fmpy backend only"):
+        cosim.run(fmi_version=3, backend="inprocess")
 
 
 def test_cosim_validate_checks_fmi3_fmus(fmi3_fmu):
