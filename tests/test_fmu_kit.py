@@ -1,11 +1,13 @@
 """fmu_kit/ is the FMU machinery below both FMUs: it knows no model, and the controller FMU needs nothing of the plant's build."""
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-MODELS = {"plant_fmu", "controller", "controller_fmu", "cosim"}
+MODELS = {"plant_fmu", "controller", "controller_fmu", "loop_fmu", "cosim"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -41,3 +43,26 @@ def test_the_controller_fmu_s_cache_key_hashes_no_file_of_the_plant_s_build(monk
     plant = {p.resolve() for p in (ROOT / "plant_fmu").glob("*.py")} - {
         (ROOT / "plant_fmu" / n).resolve() for n in ("__init__.py", "cable_model.py", "cable_core.py")}
     assert read and not set(read) & plant, sorted(set(read) & plant)
+
+
+def test_an_fmu_build_works_in_a_python_host_that_has_run_one_of_our_fmus(fmu3, tmp_path):
+    """pythonfmu's wrapper puts a running FMU's resources/ first on sys.path, and its copy of
+    pythonfmu (no builder) then stands for the package: a notebook that ran our FMU in fmpy and
+    then builds one stopped with "No module named 'pythonfmu.builder'". The build gives the same
+    bytes as in a fresh process, and leaves the host's modules as they were."""
+    script = f"""
+import sys, fmpy
+fmpy.simulate_fmu({str(fmu3)!r}, stop_time=0.01)
+before = sys.modules["pythonfmu"]
+assert "resources" in before.__file__, before.__file__  # the situation this test is about
+from plant_fmu.build import build_fmu
+build_fmu({str(tmp_path / "after")!r}, 2, cross_check=False, light=True)
+assert sys.modules["pythonfmu"] is before
+"""
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    fresh = subprocess.run([sys.executable, "-c", "from plant_fmu.build import build_fmu; "
+                            f"build_fmu({str(tmp_path / 'fresh')!r}, 2, cross_check=False, light=True)"],
+                           capture_output=True, text=True, cwd=tmp_path)
+    assert fresh.returncode == 0, fresh.stderr[-2000:]
+    assert (tmp_path / "after" / "CableFmu.fmu").read_bytes() == (tmp_path / "fresh" / "CableFmu.fmu").read_bytes()
