@@ -112,57 +112,36 @@ def pythonfmu_build(script: Path, dest: Path, project_files: list, modules: list
     pythonfmu imports the sources from their temporary folder: ``sys.path`` is restored and the
     ``modules`` it imported (top-level names) are forgotten afterwards.
 
-    The build uses the installed pythonfmu even where a Python host (fmpy, a notebook) runs one of
-    our FMUs in this process: pythonfmu's wrapper puts that FMU's ``resources/`` first on
-    ``sys.path``, and its copy of pythonfmu, which has no builder, then stands for the package.
-    For the build, such folders leave ``sys.path`` and the modules that came from them are set
-    aside; both are put back as they were afterwards.
+    The build finds pythonfmu's builder even where a Python host (fmpy, a notebook) runs one of our
+    FMUs in this process: pythonfmu's wrapper puts that FMU's ``resources/`` first on ``sys.path``,
+    and its copy of pythonfmu, which has no builder, may then stand for the package
+    (:func:`_fmu_builder`).
     """
+    FmuBuilder = _fmu_builder()
     saved_path = list(sys.path)
-    aside = {name: sys.modules.pop(name) for name in [n for n, m in sys.modules.items() if _from_an_fmu(n, m)]}
-    sys.path[:] = [p for p in sys.path if not _fmu_resources(p)]
     try:
-        from pythonfmu import FmuBuilder
-
         return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files, **options))
     finally:
         sys.path[:] = saved_path
         for name in modules:
             sys.modules.pop(name, None)
-        if aside:  # the host's modules as they were (the build's copies go)
-            src = os.path.dirname(os.path.abspath(script)) + os.sep
-            for name in [n for n, m in sys.modules.items() if n in aside or _is_pythonfmu(n)
-                         or str(getattr(m, "__file__", None) or "").startswith(src)]:
-                sys.modules.pop(name, None)
-            sys.modules.update(aside)
 
 
-def _is_pythonfmu(module_name: str) -> bool:
-    return module_name == "pythonfmu" or module_name.startswith("pythonfmu.")
-
-
-def _from_an_fmu(name: str, module) -> bool:
-    """Whether ``module`` came from a pythonfmu FMU's ``resources/`` (a running one, or one whose
-    folder is gone): the FMU's copy of pythonfmu, its model's modules."""
-    path = getattr(module, "__file__", None)
-    if not isinstance(path, str) or not os.path.isabs(path):
-        return False
-    if not os.path.exists(path):
-        return _is_pythonfmu(name) or os.sep + "resources" + os.sep in path
-    folder = os.path.dirname(path)
-    for _ in range(4):
-        if _fmu_resources(folder):
-            return True
-        folder = os.path.dirname(folder)
-    return False
-
-
-def _fmu_resources(path: str) -> bool:
-    """Whether ``path`` (an entry of ``sys.path``) is a pythonfmu FMU's ``resources/`` folder."""
+def _fmu_builder():
+    """pythonfmu's ``FmuBuilder``; where the imported pythonfmu is an FMU's copy without the builder,
+    the installed package's folder joins that package's ``__path__``, so that the builder (and any
+    module the copy lacks) comes from the installation while the modules already imported, whose
+    ``Fmi2Slave`` the host's classes derive from, stay as they are."""
     try:
-        return os.path.isfile(os.path.join(path, "slavemodule.txt"))
-    except (TypeError, ValueError):
-        return False
+        from pythonfmu import FmuBuilder
+    except ImportError:
+        package = sys.modules.get("pythonfmu")
+        installed = str(importlib.metadata.distribution("pythonfmu").locate_file("pythonfmu"))
+        if package is None or installed in getattr(package, "__path__", [installed]):
+            raise
+        package.__path__.append(installed)
+        from pythonfmu import FmuBuilder
+    return FmuBuilder
 
 
 def finish_fmu(raw: Path, out_dir: Path, model_name: str, sources: str, light: bool, complete,
