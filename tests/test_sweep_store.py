@@ -252,7 +252,7 @@ def test_a_header_that_is_not_this_sweeps_is_refused_naming_the_line(base, tmp_p
     (copy / "summary.csv").write_bytes(body)
     r = resume(spec, copy, status=2)
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
-    assert f"{copy / 'summary.csv'}, line 1: expected the header of this sweep's 13 columns" in r.stderr
+    assert f"{copy / 'summary.csv'}, line 1: expected the header of this sweep's 14 columns" in r.stderr
     assert (copy / "summary.csv").read_bytes() == body and not (copy / "summary.damaged.csv").exists()
 
 
@@ -365,3 +365,23 @@ def test_the_advice_on_a_changed_spec_works_as_printed_with_a_relative_base(tmp_
     assert f"Resume with the original (copied to {out / 'spec.toml'})" in refused.stderr
     again = resume(out / "spec.toml", out)
     assert "3 already" in again.stdout and "0 missing" in again.stdout
+
+
+def test_a_store_written_before_the_worker_fingerprint_column_resumes_with_nothing_run_again(base, tmp_path):
+    spec, out, lines = base
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    header = next(csv.reader([lines[0].decode()]))
+    at = header.index("worker_fingerprint")
+    records = [next(csv.reader([line.decode()])) for line in lines]
+    assert len({r[at] for r in records[1:]}) == 1 and len(records[1][at]) == 64  # the local pool's workers record it
+    old = [[c for i, c in enumerate(r) if i != at] for r in records]  # as a store of 0.1.0 before it was written
+    with open(copy / "summary.csv", "w", newline="") as f:  # as the sweep wrote it: the header quoted, minimal quoting
+        f.write('"' + '","'.join(old[0]) + '"\n')
+        csv.writer(f, lineterminator="\n").writerows(old[1:])
+    r = resume(spec, copy)
+    assert f"{RUNS} already" in r.stdout and "0 missing" in r.stdout and "repaired" not in r.stderr, r.stderr
+    got = {x["run_id"]: x for x in rows(copy)}
+    assert list(got[records[1][0]])[at] == "worker_fingerprint" and {x["worker_fingerprint"] for x in got.values()} == {""}
+    assert {k: {c: v for c, v in x.items() if c != "worker_fingerprint"} for k, x in got.items()} == \
+        {x["run_id"]: {c: v for c, v in x.items() if c != "worker_fingerprint"} for x in rows(out)}

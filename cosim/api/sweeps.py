@@ -11,11 +11,15 @@ from pathlib import Path
 
 from controller.checks import plain
 
-from .arguments import SCHEDULER, SWITCH, WORKERS, checked, given_tables, memory_budget, out_folder, pandas_module
+from .arguments import (SCHEDULER, SWITCH, TIMEOUT, WORKERS, checked, given_tables, memory_budget, optional,
+                        out_folder, pandas_module)
 from ..errors import CosimError, ScenarioError
 
+WORKER_TIMEOUT = 60.0  # seconds a sweep on a scheduler waits for a worker of its version
 
-def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tables=None, text="", flag=""):
+
+def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tables=None, text="", flag="",
+               worker_timeout=None):
     """Check the pool options, plan the sweep into ``out`` and check its memory; nothing is written.
 
     Parameters
@@ -28,6 +32,9 @@ def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tab
         Local worker processes (default: the number of cores).
     scheduler : str, optional
         A dask.distributed scheduler's address.
+    worker_timeout : float, optional
+        With ``scheduler``: seconds to wait while no worker of this version is there
+        (default :data:`WORKER_TIMEOUT`).
     budget : int, optional
         The memory budget in bytes.
     tables : dict, optional
@@ -50,10 +57,15 @@ def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tab
     from ..scenario.budget import check_sweep_runs
     from ..study import plan
 
-    workers, scheduler = checked((f"{flag}workers", workers, WORKERS), (f"{flag}scheduler", scheduler, SCHEDULER))
+    name = f"{flag}worker{'-' if flag else '_'}timeout"
+    workers, scheduler, worker_timeout = checked((f"{flag}workers", workers, WORKERS),
+                                                 (f"{flag}scheduler", scheduler, SCHEDULER),
+                                                 (name, worker_timeout, optional(TIMEOUT)))
     if workers is not None and scheduler:
         raise ScenarioError(f"{flag}workers is for the local pool; with {flag}scheduler the cluster's workers "
                             "run the sweep")
+    if worker_timeout is not None and not scheduler:
+        raise ScenarioError(f"{name} is for {flag}scheduler: the local pool starts its own workers")
     p = plan(spec_path, out, budget=budget, tables=tables, text=text)
     # the parent's lists and, on local workers, the largest run's arrays once per worker
     count = 0 if scheduler else (workers or os.cpu_count() or 1)
@@ -61,11 +73,19 @@ def plan_sweep(spec_path, out, *, workers=None, scheduler=None, budget=None, tab
     return p, count
 
 
-def open_pool(scheduler, count: int):
-    """The dask.distributed pool at ``scheduler``, else ``count`` local worker processes."""
+def open_pool(scheduler, count: int, worker_timeout=None):
+    """The dask.distributed pool at ``scheduler`` (waiting up to ``worker_timeout`` s for a worker of
+    this version), else ``count`` local worker processes."""
     from ..study import DaskPool, LocalPool
 
-    return DaskPool(scheduler) if scheduler else LocalPool(count)
+    if not scheduler:
+        return LocalPool(count)
+    return DaskPool(scheduler, worker_timeout=WORKER_TIMEOUT if worker_timeout is None else float(worker_timeout))
+
+
+def left_line(report, again: str) -> str:
+    """Why the pool stopped, the runs left and ``again`` (how to finish): one line."""
+    return f"{report.stopped}; {report.missing} runs left, {again}"
 
 
 def lost_line(report, again: str) -> str:
@@ -111,7 +131,8 @@ def _toml_text(tables: dict) -> str:
         return "# the spec was given as a dict that is not TOML-ready:\n# " + json.dumps(tables, default=str) + "\n"
 
 
-def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figures=True, max_memory=None):
+def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figures=True, max_memory=None,
+          worker_timeout=None):
     """Run a robustness study, as ``cosim sweep`` does, and return its ``summary.csv`` as a table.
 
     Parameters
@@ -128,6 +149,9 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
         Local worker processes (default: the number of cores).
     scheduler : str, optional
         A dask.distributed scheduler's address, e.g. ``"tcp://10.0.0.5:8786"``.
+    worker_timeout : float, optional
+        With ``scheduler``: seconds to wait while the scheduler has no worker of this
+        version (default 60); then :class:`CosimError`, the finished runs kept in ``out``.
     progress : bool
         Show a progress bar.
     figures : bool
@@ -147,8 +171,8 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
     ScenarioError
         A bad spec, option or ``out`` (one holding another spec's sweep): nothing is written.
     CosimError
-        Workers were lost (call again with the same ``out`` to finish), or the folder is
-        in use by another sweep.
+        Workers were lost, the scheduler was lost or no worker came (call again with the same
+        ``out`` to finish), or the folder is in use by another sweep.
     KeyboardInterrupt
         Interrupted; ``out`` holds every finished run.
     ModuleNotFoundError
@@ -169,9 +193,9 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
     scratch = tempfile.TemporaryDirectory(prefix="cosim-sweep-") if out is None else None
     try:
         folder = Path(scratch.name) / "sweep" if scratch is not None else Path(out)
-        p, count = plan_sweep(path, folder, workers=workers, scheduler=scheduler, budget=max_memory, tables=tables,
-                              text=text)
-        pool = open_pool(scheduler, count)
+        p, count = plan_sweep(path, folder, workers=workers, scheduler=scheduler, budget=max_memory,
+                              tables=tables, text=text, worker_timeout=worker_timeout)
+        pool = open_pool(scheduler, count, worker_timeout)
         try:
             report = execute(p, pool, progress=progress, figures=figures and scratch is None, command="cosim.sweep()")
         except SweepLocked as e:
@@ -180,6 +204,10 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
             pool.close()
         if report.interrupted:
             raise KeyboardInterrupt
+        again = "call cosim.sweep again with the same out to finish" if scratch is None else \
+            "give out= to keep the finished runs"
+        if report.stopped:
+            raise CosimError(left_line(report, again))
         if report.lost:
             raise CosimError(lost_line(report, "call cosim.sweep again with the same out to retry" if scratch is None
                                        else "give out= to keep the finished runs and retry"))

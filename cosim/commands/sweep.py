@@ -26,8 +26,12 @@ worker); only the runs missing from summary.csv run, no row is ever written twic
 A DIR that holds another spec's sweep is refused. A run that fails (diverges, raises)
 is recorded with status "failed" and its error; the others go on.
 
+With --scheduler, each worker must run this very version (its sources' fingerprint is
+checked; another is refused, named in one line); with none there, the sweep waits
+--worker-timeout seconds for one.
+
 Exit status: 0 all runs recorded (some may have failed), 1 runs left missing (lost
-workers, rerun to finish), 2 bad input (nothing written), 130 interrupted by Ctrl-C,
+workers or scheduler, no worker came; rerun to finish), 2 bad input (nothing written), 130 interrupted by Ctrl-C,
 143 by SIGTERM.
 """
 
@@ -45,13 +49,15 @@ def add_parser(sub) -> None:
                    help=f"local worker processes (default: the number of cores, here {os.cpu_count()})")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on a dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (see `dask scheduler`)")
+    p.add_argument("--worker-timeout", type=float, metavar="S",
+                   help="with --scheduler: seconds to wait while no worker of this version is there (default 60)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_max_memory(p)
 
 
 def cmd_sweep(args) -> int:
-    from ..api.sweeps import lost_line, open_pool, plan_sweep
+    from ..api.sweeps import left_line, lost_line, open_pool, plan_sweep
     from ..errors import CosimError, ScenarioError
     from ..interrupt import INTERRUPT
     from ..study import SweepLocked, execute
@@ -60,12 +66,13 @@ def cmd_sweep(args) -> int:
 
     try:
         # the options, the spec, --out and the memory, checked before anything is written
-        p, workers = plan_sweep(resolve(args.spec, "sweep spec"), args.out, workers=args.workers, scheduler=args.scheduler,
-                                budget=args.max_memory, flag="--")
+        p, workers = plan_sweep(resolve(args.spec, "sweep spec"), args.out, workers=args.workers,
+                                scheduler=args.scheduler, budget=args.max_memory, flag="--",
+                                worker_timeout=args.worker_timeout)
     except ScenarioError as e:
         return fail(PROG, e.problems)
     try:
-        pool = open_pool(args.scheduler, workers)
+        pool = open_pool(args.scheduler, workers, args.worker_timeout)
     except CosimError as e:
         return fail(PROG, [str(e)], status=1)
     report = None  # stays None if an interrupt ends execute() outside its loop over the runs
@@ -90,6 +97,9 @@ def cmd_sweep(args) -> int:
         print(f"cosim sweep: interrupted ({INTERRUPT.name}); {summary} holds every finished run, run the same "
               f"command to finish", file=sys.stderr)
         return INTERRUPT.status
+    if report.stopped:
+        print(f"cosim sweep: {left_line(report, 'run the same command to finish')}", file=sys.stderr)
+        return 1
     if report.lost:
         print(f"cosim sweep: {lost_line(report, 'run the same command to retry')}", file=sys.stderr)
         return 1

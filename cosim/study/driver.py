@@ -5,12 +5,11 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fmu_kit.build import package_version
-
 from ..loop.backends import needs_fmu
 from ..textfile import read_bytes
 from .data import carried, digests, read_files
 from .expand import Run, expand, resolve
+from .sources import identity
 from .spec import SweepSpec, load_spec, parse_spec
 from .store import SweepFolder, fingerprint
 
@@ -37,6 +36,7 @@ class Report:
     interrupted: bool = False
     figures: list = field(default_factory=list)
     repaired: str = ""                  # what the repair of a damaged summary.csv moved, if any
+    stopped: str = ""                   # why the pool could not go on (the scheduler lost, no worker came)
 
     @property
     def missing(self) -> int:
@@ -74,6 +74,7 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
     ``KeyboardInterrupt`` (Ctrl-C, or SIGTERM turned into it by the CLI) stops the pool and
     leaves ``summary.csv`` holding every finished run; the report says ``interrupted``.
     """
+    from .cluster import PoolStopped
     from .pools import Task
 
     folder = p.folder
@@ -85,9 +86,9 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
     try:
         missing = [(r, s) for r, s in zip(p.runs, p.scenarios) if r.run_id not in done]
         fmus = _fmus([s for _, s in missing])
-        version = package_version()
+        version, sources = identity()
         tasks = [Task(r.run_id, s, p.spec.metrics, fmus.get(s.n) if needs_fmu(s.simulation.backend) else None,
-                      carried(s, p.files), version) for r, s in missing]
+                      carried(s, p.files), version, sources) for r, s in missing]
         by_id = {r.run_id: r for r, _ in missing}
         bar = _bar(report, progress)
         results = pool.results(tasks) if tasks else iter(())
@@ -108,6 +109,8 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
                     bar.set_postfix(failed=report.failed, refresh=False)
         except KeyboardInterrupt:
             report.interrupted = True
+        except PoolStopped as e:  # the runs not done stay missing: the same command finishes them
+            report.stopped = str(e)
         finally:
             close = getattr(results, "close", None)
             if close is not None:
@@ -117,7 +120,7 @@ def execute(p: Plan, pool, progress: bool = True, figures: bool = True, command:
                     report.interrupted = True
             if bar is not None:
                 bar.close()
-        if figures and not report.interrupted:
+        if figures and not report.interrupted and not report.stopped:
             from .figures import make_figures
 
             report.figures = make_figures(p.spec, list(folder.read_rows().values()), folder.out)

@@ -1,4 +1,4 @@
-"""Running a sweep's runs: in a local process pool or on a dask.distributed cluster.
+"""Running a sweep's runs: in a local process pool, or on a dask.distributed cluster (:mod:`cosim.study.cluster`).
 
 Both pools take the same :class:`Task` objects and give back one :class:`Outcome` per
 task as it finishes. A run that raises (diverges, a bad FMU, ...) comes back as a row
@@ -16,7 +16,6 @@ import os
 import socket
 import sys
 import time
-import uuid
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ class Task:
     fmu_path: str | None = None
     files: tuple = ()         # (path, text) of every file the run reads: the worker reads none of the client's
     version: str = ""         # the client's cable-cosim version: a worker of another one loses the run
+    sources: str = ""         # the fingerprint of the client's sources (cosim.study.sources): the same
 
 
 @dataclass(frozen=True)
@@ -66,9 +66,13 @@ def run_one(task: Task, fmu_blob: tuple | None = None) -> dict:
         from ..loop.master import metrics
         from ..loop.runner import run_scenario
         from ..loop.signals import given_files
+        from .sources import SHOWN, fingerprint
 
+        row["worker_fingerprint"] = fingerprint()
         if task.version and task.version != _version():
             raise WorkerUnfit(f"this worker runs cable-cosim {_version()}, the client {task.version}")
+        if task.sources and task.sources != fingerprint():
+            raise WorkerUnfit(f"this worker's sources are {fingerprint()[:SHOWN]}, the client's {task.sources[:SHOWN]}")
         try:
             fmu = _fmu_for(task, fmu_blob)
         except Exception as e:
@@ -112,15 +116,23 @@ def _fmu_for(task: Task, blob: tuple | None) -> str | None:
     from ..fmu_cache import cache_dir, ensure_fmu
 
     if blob is not None:
-        name, data = blob
-        target = cache_dir() / name
-        if not target.is_file():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_name(f".{name}.{os.getpid()}.tmp")
-            tmp.write_bytes(data)
-            os.replace(tmp, target)
-        return str(target)
+        return str(keep_fmu(*blob))
+    if task.fmu_path and (cache_dir() / Path(task.fmu_path).name).is_file():  # the client's, kept here by name
+        return str(cache_dir() / Path(task.fmu_path).name)
     return str(ensure_fmu(task.scenario.n, allow_light=True))
+
+
+def keep_fmu(name: str, data: bytes) -> Path:
+    """The FMU ``name`` in this worker's cache, written (atomically) from ``data`` if it is not there."""
+    from ..fmu_cache import cache_dir
+
+    target = cache_dir() / name
+    if not target.is_file():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, target)
+    return target
 
 
 def _init_worker(parent_pid: int):
@@ -224,73 +236,3 @@ def _stop(pool) -> None:
         if p.is_alive():  # pragma: no cover - a worker stuck in C code
             p.kill()
             p.join(timeout=5)
-
-
-# -- a dask.distributed cluster -----------------------------------------------------------
-class DaskPool:
-    """The same runs on a dask.distributed scheduler, through ``distributed.Client``.
-
-    Each run is one task; dask retries tasks whose worker died on other workers. The
-    parent's FMU is shipped to every worker once, so workers need the project installed
-    but nothing built.
-    """
-
-    def __init__(self, address: str, timeout: float = 10.0):
-        from ..errors import CosimError
-
-        try:
-            from distributed import Client
-        except ImportError:  # pragma: no cover
-            raise CosimError("--scheduler needs dask.distributed: pip install distributed") from None
-        self.address = address
-        try:
-            self.client = Client(address, timeout=f"{timeout}s")
-        except (OSError, TimeoutError) as e:
-            raise CosimError(f"--scheduler {address}: cannot reach a dask scheduler ({one_line(e)})") from None
-
-    def describe(self) -> str:
-        info = self.client.scheduler_info()
-        workers = info.get("workers", {})
-        threads = sum(w.get("nthreads", 1) for w in workers.values())
-        return f"dask scheduler {self.address} ({len(workers)} workers, {threads} threads)"
-
-    def results(self, tasks: list[Task]) -> Iterator[Outcome]:
-        from distributed import as_completed
-
-        blobs = {}
-        for t in tasks:
-            if t.fmu_path and t.fmu_path not in blobs:
-                p = Path(t.fmu_path)
-                blobs[t.fmu_path] = self.client.scatter((p.name, p.read_bytes()), broadcast=True, hash=False)
-        token = uuid.uuid4().hex[:8]
-        futures = {}
-        for t in tasks:
-            f = self.client.submit(run_one, t, blobs.get(t.fmu_path), key=f"cosim-run-{t.run_id}-{token}",
-                                   pure=False)
-            futures[f] = t.run_id
-        try:
-            for f in as_completed(futures):
-                rid = futures[f]
-                if f.status == "finished":
-                    try:
-                        yield outcome(rid, f.result())
-                        continue
-                    except Exception as e:  # lost between status and result
-                        yield Outcome(rid, None, lost=one_line(e))
-                        continue
-                try:
-                    exc = f.exception()
-                    reason = one_line(exc) if exc is not None else f.status
-                except Exception as e:  # cancelled
-                    reason = one_line(e)
-                yield Outcome(rid, None, lost=reason)
-        finally:
-            self.client.cancel(list(futures))
-            for b in blobs.values():
-                self.client.cancel(b)
-
-    def close(self):
-        try:
-            self.client.close(timeout=5)
-        except Exception:  # pragma: no cover - the scheduler went away
-            pass

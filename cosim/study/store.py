@@ -13,7 +13,9 @@ Only the parent process writes here, so rows never interleave. Layout of ``DIR``
     Every planned run: id, index, parameters and the ``--set`` overrides that repeat it
     with ``cosim run``; a resume restores it when it is missing or does not hold the plan's rows.
 ``summary.csv``
-    One row per finished run, appended, flushed and fsynced as each run finishes. A row is
+    One row per finished run, appended, flushed and fsynced as each run finishes; its
+    ``worker_fingerprint`` is the fingerprint of the sources the run's worker ran
+    (:mod:`cosim.study.sources`; empty in rows of a store written before it). A row is
     always one physical line (line breaks and NULs in a cell are written as spaces), so the
     file is read line by line and each line is checked on its own (:meth:`SweepFolder.read_rows`,
     :mod:`cosim.study.summary`).
@@ -40,7 +42,7 @@ from ..output.files import folder_problem, os_problem, write_file
 from ..textfile import read_bytes
 from .data import changed
 from .restore import same_rows, spec_copy
-from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
+from .summary import PLAN, PROVENANCE, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
 MANIFEST = "sweep.json"
 SPEC_COPY = "spec.toml"
@@ -54,10 +56,12 @@ class SweepLocked(RuntimeError):
     """Another ``cosim sweep`` holds the folder."""
 
 
-def columns(spec) -> list[str]:
-    """The header of ``summary.csv``."""
+def columns(spec, provenance: bool = True) -> list[str]:
+    """The header of ``summary.csv``; without ``provenance``, the header of a store written before
+    :data:`~cosim.study.summary.PROVENANCE` (such a store is read, and rewritten with it, on resume)."""
     head = ["run_id", "index", "status"] + (["case"] if spec.cases else [])
-    return head + list(spec.varied_keys) + list(spec.metrics) + ["seconds", "worker", "error"]
+    return head + list(spec.varied_keys) + list(spec.metrics) + ["seconds"] + ([PROVENANCE] if provenance else []) + \
+        ["worker", "error"]
 
 
 def fingerprint(spec, runs, scenarios, files: dict | None = None) -> str:
@@ -69,7 +73,7 @@ def fingerprint(spec, runs, scenarios, files: dict | None = None) -> str:
     """
     import hashlib
 
-    body = {"columns": columns(spec),
+    body = {"columns": columns(spec, provenance=False),  # which worker ran a run is not what it computed
             "runs": [[r.run_id, s.to_dict()] for r, s in zip(runs, scenarios)]}
     if files:  # none: the fingerprint of a sweep that reads no file is the one it always had
         body["files"] = files
@@ -122,7 +126,7 @@ class SweepFolder:
         self.files = dict(files or {})   # path -> digest of each file the runs read
         self.header = columns(spec)
         planned = {r.run_id: self._identity(r) for r in runs}
-        self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics)
+        self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics, columns(spec, provenance=False))
         self.repaired = ""   # the one-line note of the last repair of summary.csv, if any
         self.restored = ""   # the one-line note of the files a resume restored, if any
         self.copy = spec_copy(spec_text, spec.base)   # the text of spec.toml

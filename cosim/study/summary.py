@@ -22,6 +22,7 @@ SUMMARY = "summary.csv"
 DAMAGED = "summary.damaged.csv"
 PLAN = "runs.csv"
 STATUSES = ("ok", "failed")
+PROVENANCE = "worker_fingerprint"  # the column a store written before it lacks
 LISTED = 10  # damaged line numbers named in the repair message
 BOM = b"\xef\xbb\xbf"  # the UTF-8 byte order mark a spreadsheet may put first: not part of the header
 _RUN_ID = re.compile(rb"(?=([0-9a-f]{12}))")  # every 12-hex-digit window of a line: a run id may be among them
@@ -96,12 +97,22 @@ class SummaryCsv:
 
     ``planned`` maps each planned run id to the cells that say which run it is (index,
     case, parameters, as the writer spells them); ``metrics`` are the columns that
-    hold numbers, besides ``seconds``.
+    hold numbers, besides ``seconds``. ``legacy`` is the header of the same sweep's store
+    before :data:`PROVENANCE`: its rows are read with that column empty.
     """
 
-    def __init__(self, folder: Path, header: list[str], planned: dict[str, dict[str, str]], metrics):
+    def __init__(self, folder: Path, header: list[str], planned: dict[str, dict[str, str]], metrics,
+                 legacy: list[str] | None = None):
         self.folder, self.header, self.planned, self.metrics = Path(folder), header, planned, tuple(metrics)
+        self.legacy = legacy or header
         self.path = self.folder / SUMMARY
+
+    def _header_of(self, first: bytes) -> list[str] | None:
+        """Which header the first line (plain, with its newline) is: ours, the legacy one, or ``None``."""
+        for header in (self.header, self.legacy):
+            if first == header_line(header).encode() or _fields(first.rstrip(b"\n")) == header:
+                return header
+        return None
 
     def _read(self, first_line: bool = False) -> bytes:
         """The bytes of ``summary.csv`` (only its first line with ``first_line``)."""
@@ -119,7 +130,7 @@ class SummaryCsv:
         first = self._read(first_line=True) if first is None else first
         first = plain_line(first.removeprefix(BOM))
         expected = header_line(self.header)
-        if first and first != expected.encode() and _fields(first.rstrip(b"\n")) != self.header:
+        if first and self._header_of(first) is None:
             got = first[:60].decode("utf-8", "replace").rstrip("\n")
             raise ScenarioError(f"{self.path}, line 1: expected the header of this sweep's {len(self.header)} columns "
                                 f"({expected[:50].rstrip()}...), got {got!r}; refusing to guess which rows are "
@@ -137,22 +148,28 @@ class SummaryCsv:
         if not lines:  # an empty file: nothing to lose, the header is written again
             return Scan({}, [], [], canonical=False)
         self.check_header(lines[0])
+        header = self._header_of(plain_line(lines[0]))
+        plain = plain and header is self.header
         rows, good, damaged, first = {}, [], [], {}
         for number, raw in enumerate(lines[1:], start=2):
             line = plain_line(raw)
             plain = plain and line is raw
-            row, why = self.row(line)
+            row, why = self.row(line, header)
             if row is not None and row["run_id"] in rows:
                 row, why = None, f"run_id {row['run_id']} again (first on line {first[row['run_id']]})"
             if row is None:
                 damaged.append((number, raw, why))
                 continue
             rows[row["run_id"]], first[row["run_id"]] = row, number
+            if header is not self.header:  # a legacy row: the column it lacks, empty
+                row = rows[row["run_id"]] = {c: row.get(c, "") for c in self.header}
+                line = csv_line(row.values()).encode()
             good.append(line.decode("utf-8"))
         return Scan(rows, good, damaged, canonical=plain and not damaged and lines[0] == expected.encode())
 
-    def row(self, raw: bytes) -> tuple[dict | None, str]:
-        """One line of ``summary.csv`` as a row, or ``None`` and why it is damaged."""
+    def row(self, raw: bytes, header: list[str] | None = None) -> tuple[dict | None, str]:
+        """One line of ``summary.csv`` (of ``header``, ours by default) as a row, or ``None`` and why it is damaged."""
+        header = header or self.header
         if not raw.endswith(b"\n"):
             return None, "torn last line (no newline at its end)"
         values = _fields(raw[:-1])
@@ -160,9 +177,9 @@ class SummaryCsv:
             return None, "not one CSV record of UTF-8 text without NUL"
         if csv_line(values).encode() != raw:
             return None, "bad quoting (a stray quote, or a quoted field that does not end on its line)"
-        if len(values) != len(self.header):
-            return None, f"{len(values)} fields, expected {len(self.header)}"
-        row = dict(zip(self.header, values))
+        if len(values) != len(header):
+            return None, f"{len(values)} fields, expected {len(header)}"
+        row = dict(zip(header, values))
         planned = self.planned.get(row["run_id"])
         if planned is None:
             return None, f"run_id {row['run_id']!r} is not one of this sweep's runs ({PLAN})"
