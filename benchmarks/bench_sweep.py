@@ -104,7 +104,7 @@ def dask_cluster(folder: Path):
     return address, [workers, sched]
 
 
-def tiny(sizes: list[int]) -> list[dict]:
+def tiny(sizes: list[int], pools=("local", "dask")) -> list[dict]:
     results = []
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         tmp = Path(tmp)
@@ -112,7 +112,7 @@ def tiny(sizes: list[int]) -> list[dict]:
         try:
             for n in sizes:
                 spec = tiny_spec(tmp, n)
-                for kind in ("local", "dask"):
+                for kind in pools:
                     r = subprocess.run([sys.executable, __file__, "--child", kind, "--spec", str(spec), "--out",
                                         str(tmp / f"{kind}{n}"), "--scheduler", address],
                                        capture_output=True, text=True, check=True)
@@ -130,15 +130,17 @@ def tiny(sizes: list[int]) -> list[dict]:
     for r in results:
         if r["pool"] == "local":
             local[r["runs"]] = r["ms_per_run"]
-        ratio = r["ms_per_run"] / local[r["runs"]]
+        ratio = f"{r['ms_per_run'] / local[r['runs']]:>9.2f}x" if r["runs"] in local else f"{'':>10}"
         print(f"{r['runs']:>6} {r['pool']:>6} {r['plan_s']:>9.1f} {r['execute_s']:>12.2f} {r['ms_per_run']:>7.2f} "
-              f"{ratio:>9.2f}x {r['rss_after_plan_mb']:>12.0f} MB {r['peak_rss_mb']:>6.0f} MB")
+              f"{ratio} {r['rss_after_plan_mb']:>12.0f} MB {r['peak_rss_mb']:>6.0f} MB")
     return results
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiny", type=int, nargs="+", metavar="N", help="N tiny runs on the local pool and on dask")
+    ap.add_argument("--pools", nargs="+", choices=["local", "dask"], default=["local", "dask"],
+                    help="with --tiny: the pools to measure (default both)")
     ap.add_argument("--child", choices=["local", "dask"], help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--scheduler", help=argparse.SUPPRESS)
@@ -150,7 +152,7 @@ def main() -> None:
     if args.child:
         return child(args.child, args.spec, args.out, args.scheduler)
     if args.tiny:
-        results = tiny(args.tiny)
+        results = tiny(args.tiny, args.pools)
         if args.json:
             args.json.write_text(json.dumps({"cores": os.cpu_count(), "tiny": results}, indent=2) + "\n")
         return

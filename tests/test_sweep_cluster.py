@@ -90,6 +90,8 @@ def test_a_worker_of_other_sources_is_refused_and_the_sweep_completes_on_the_oth
         pids = workers_of(address, 2)
         bad_address = next(a for a, pid in pids.items() if pid == bad.pid)
         r = sweep(spec, tmp_path / "out", address)
+        stop(good)
+        alone = sweep(spec, tmp_path / "alone", address, "--worker-timeout", "0.5")  # no worker of ours is left
     finally:
         stop(good), stop(bad)
     assert r.returncode == 0, r.stderr
@@ -103,6 +105,18 @@ def test_a_worker_of_other_sources_is_refused_and_the_sweep_completes_on_the_oth
     assert f"refused the worker {bad_address} (cable-cosim" in refused[0]
     assert f"ours cable-cosim" in refused[0] and f"sources {next(iter(ours))[:12]}" in refused[0]
     assert refused[0].count("sources ") == 2 and len(set(refused[0].split("sources ")[1:])) == 2
+    why = refused[0].split(f"refused the worker {bad_address} (", 1)[1].split("); its runs")[0]
+    assert alone.returncode == 1 and alone.stderr.splitlines()[-1] == (
+        f"cosim sweep: no worker of this version joined {address} in 0.5 s: refused {bad_address} ({why}); "
+        "3 runs left, run the same command to finish")
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--worker-timeout", "0", "--scheduler", "tcp://127.0.0.1:1"], "--worker-timeout must be finite and > 0 [s], got 0.0"),
+    (["--worker-timeout", "5"], "--worker-timeout is for --scheduler: the local pool starts its own workers")])
+def test_a_bad_worker_timeout_is_one_line_and_exit_2(tmp_path, args, expected):
+    r = cosim("sweep", client_folder(tmp_path / "client"), "--out", tmp_path / "out", *args)
+    assert r.returncode == 2 and r.stderr == f"cosim sweep: error: {expected}\n" and not (tmp_path / "out").exists()
 
 
 def test_a_killed_worker_group_and_a_new_one_2_s_later_finish_the_sweep(tmp_path, scheduler):

@@ -102,7 +102,8 @@ class DaskPool:
         ours = identity()
         fmus = {Path(t.fmu_path).name: t.fmu_path for t in tasks if t.fmu_path}
         queue, singles = deque(tasks), deque()     # singles: runs of a batch that failed, one per task now
-        flight: dict = {}                          # future -> (batch, the workers it may run on, tries)
+        flight: dict = {}                          # future -> (batch, the workers it may run on)
+        self._tries: dict[str, int] = {}           # run id -> times its batch was cancelled under us
         per_run, done_runs, waiting, look, token, count = 0.0, 0, None, 0.0, uuid.uuid4().hex[:8], 0
         try:
             while queue or singles or flight:
@@ -118,7 +119,7 @@ class DaskPool:
                         raise PoolStopped(self._none_left())
                 else:
                     waiting = None
-                for f, (batch, allowed, tries) in list(flight.items()):
+                for f, (batch, allowed) in list(flight.items()):
                     if not allowed & self.good.keys():  # every worker it could run on is gone: send it again
                         f.cancel()
                         del flight[f]
@@ -133,13 +134,13 @@ class DaskPool:
                     count += 1
                     f = self.client.submit(run_batch, batch, ours[1], key=f"cosim-sweep-{token}-{count}",
                                            workers=sorted(self.good), allow_other_workers=False, pure=False)
-                    flight[f] = (batch, frozenset(self.good), 0)
+                    flight[f] = (batch, frozenset(self.good))
                 if not flight:
                     time.sleep(LOOK)
                     continue
                 for f in self._finished(flight):
-                    batch, _, tries = flight.pop(f)
-                    for o in self._outcomes(f, batch, tries, queue, singles, flight, ours):
+                    batch, _ = flight.pop(f)
+                    for o in self._outcomes(f, batch, queue, singles, ours):
                         if o.row is not None and o.row.get("status") == "ok":
                             done_runs += 1
                             per_run += (float(o.row.get("seconds") or 0.0) - per_run) / done_runs
@@ -163,7 +164,7 @@ class DaskPool:
             self._check()
             raise
 
-    def _outcomes(self, f, batch, tries, queue, singles, flight, ours) -> Iterator[Outcome]:
+    def _outcomes(self, f, batch, queue, singles, ours) -> Iterator[Outcome]:
         """What a finished batch gives: its rows, or it goes back to the queue."""
         if f.status == "finished":
             try:
@@ -180,7 +181,9 @@ class DaskPool:
             return
         if f.status == "cancelled":  # not by us: the scheduler went away, or dropped the task
             self._check()
-            if tries < TRIES:
+            tries = max(self._tries.get(t.run_id, 0) for t in batch) + 1
+            if tries <= TRIES:
+                self._tries.update((t.run_id, tries) for t in batch)
                 queue.extendleft(reversed(batch))
                 return
         try:
@@ -190,7 +193,7 @@ class DaskPool:
         if len(batch) > 1:  # one of its runs may be what kills the workers: each alone now
             singles.extend(batch)
             return
-        yield Outcome(batch[0].run_id, None, lost=reason)
+        yield Outcome(batch[0].run_id, None, lost=reason)  # cancelled again and again, or its worker died each time
 
     def _check(self) -> None:
         """Raise :class:`PoolStopped` if the scheduler is gone."""

@@ -12,7 +12,7 @@ import json
 import math
 import warnings
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 
 import tomli_w
 
@@ -108,6 +108,17 @@ def expand(spec: SweepSpec) -> tuple[Run, ...]:
     return tuple(runs)
 
 
+def shared(scenario, seen: dict):
+    """``scenario`` with each section that equals one already ``seen`` (same type, same ``repr``: -0.0
+    is not 0.0) replaced by that one: runs that differ in a key or two share the rest, so the client
+    holds about one section per run, not ten (sections are frozen)."""
+    for f in fields(scenario):
+        value = getattr(scenario, f.name)
+        if is_dataclass(value) or isinstance(value, tuple):
+            object.__setattr__(scenario, f.name, seen.setdefault((f.name, type(value), repr(value)), value))
+    return scenario
+
+
 def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
     """The scenario of every run, checked in the parent before anything is written.
 
@@ -141,7 +152,7 @@ def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
         raise ScenarioError(list(dict.fromkeys(problems)))
 
     ids: dict[str, Run] = {}
-    scenarios, bad = [], []
+    scenarios, bad, seen = [], [], {}
     for run in runs:
         if run.run_id in ids:
             bad.append(f"run {run.index} ({run.label()}) repeats run {ids[run.run_id].index}: "
@@ -151,7 +162,7 @@ def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                scenarios.append(load_scenario(spec.base, dict(run.assignments)))
+                scenarios.append(shared(load_scenario(spec.base, dict(run.assignments)), seen))
         except ScenarioError as e:
             bad += [f"run {run.index} ({run.label()}): {p}" for p in e.problems]
     if bad:

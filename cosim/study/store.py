@@ -73,12 +73,19 @@ def fingerprint(spec, runs, scenarios, files: dict | None = None) -> str:
     """
     import hashlib
 
-    body = {"columns": columns(spec, provenance=False),  # which worker ran a run is not what it computed
-            "runs": [[r.run_id, s.to_dict()] for r, s in zip(runs, scenarios)]}
+    # the bytes of json.dumps({"columns": ..., "files": ..., "runs": [[id, scenario], ...]}, sort_keys=True,
+    # compact), hashed run by run: the text of 50 000 runs is never held at once
+    def dumps(value) -> bytes:
+        return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str).encode()
+
+    h = hashlib.sha256(b'{"columns":' + dumps(columns(spec, provenance=False)))  # which worker ran it: not in it
     if files:  # none: the fingerprint of a sweep that reads no file is the one it always had
-        body["files"] = files
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
+        h.update(b',"files":' + dumps(files))
+    h.update(b',"runs":[')
+    for i, (r, s) in enumerate(zip(runs, scenarios)):
+        h.update((b"," if i else b"") + dumps([r.run_id, s.to_dict()]))
+    h.update(b"]}")
+    return h.hexdigest()
 
 
 def read_manifest(path: Path) -> dict:
