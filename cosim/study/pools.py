@@ -19,7 +19,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, NamedTuple
 
 from ..errors import WorkerUnfit
 
@@ -28,9 +28,12 @@ log = logging.getLogger("cosim.study")
 MAX_POOL_RESTARTS = 3
 
 
-@dataclass(frozen=True)
-class Task:
-    """What a worker needs for one run: the resolved scenario travels, not the spec file."""
+class Task(NamedTuple):
+    """What a worker needs for one run: the resolved scenario travels, not the spec file.
+
+    A named tuple: a sweep of 50 000 runs holds as many, at about 100 bytes each (a dataclass
+    instance with its ``__dict__`` takes four times that).
+    """
 
     run_id: str
     scenario: Any
