@@ -32,6 +32,7 @@ import io
 import json
 import os
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from controller.checks import shown
@@ -124,6 +125,23 @@ def _flatten(d, prefix=""):
     return out
 
 
+class _Identities(Mapping):
+    """Run id -> the cells that say which run a row is, made when a row is checked: a sweep of 50 000
+    runs does not hold 50 000 dicts of cells from the start."""
+
+    def __init__(self, runs: dict, identity):
+        self._runs, self._identity = runs, identity
+
+    def __getitem__(self, run_id):
+        return self._identity(self._runs[run_id])
+
+    def __iter__(self):
+        return iter(self._runs)
+
+    def __len__(self):
+        return len(self._runs)
+
+
 class SweepFolder:
     """``DIR`` of one sweep: checked read-only first, then opened, locked and appended to."""
 
@@ -132,7 +150,7 @@ class SweepFolder:
         self.spec, self.spec_text, self.runs, self.fp = spec, spec_text, runs, fp
         self.files = dict(files or {})   # path -> digest of each file the runs read
         self.header = columns(spec)
-        planned = {r.run_id: self._identity(r) for r in runs}
+        planned = _Identities({r.run_id: r for r in runs}, self._identity)
         self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics, columns(spec, provenance=False))
         self.repaired = ""   # the one-line note of the last repair of summary.csv, if any
         self.restored = ""   # the one-line note of the files a resume restored, if any
