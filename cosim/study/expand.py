@@ -22,7 +22,7 @@ from .spec import SweepSpec, round_sig
 MAX_LISTED = 10  # per-run problems shown before "... and N more"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # no __dict__: a plan of 50 000 runs holds as many
 class Run:
     """One closed-loop run of a sweep."""
 
@@ -85,6 +85,11 @@ def samples(spec: SweepSpec) -> list[dict]:
     return [{k: cols[k][i] for k in cols} for i in range(spec.samples)]
 
 
+def pair(key: str, value, seen: dict) -> tuple:
+    """``(key, value)``, the same tuple for every run that has it (same type and ``repr``: -0.0 is not 0.0)."""
+    return seen.setdefault((key, type(value), repr(value)), (key, value))
+
+
 def expand(spec: SweepSpec) -> tuple[Run, ...]:
     """Every run of ``spec``: cases (outermost), then the grid (first axis outermost), then samples."""
     fixed = dict(spec.set)
@@ -92,7 +97,7 @@ def expand(spec: SweepSpec) -> tuple[Run, ...]:
     points = list(itertools.product(*[a.values for a in spec.grid]))
     draws = samples(spec) or [{}]
     keys = spec.varied_keys
-    runs = []
+    runs, pairs = [], {}
     for case in cases:
         for point in points:
             for draw in draws:
@@ -102,9 +107,9 @@ def expand(spec: SweepSpec) -> tuple[Run, ...]:
                 varied.update(zip([a.key for a in spec.grid], point))
                 varied.update(draw)
                 assignments = {**fixed, **varied}
-                params = tuple((k, varied[k]) for k in keys if k in varied)
+                params = tuple(pair(k, varied[k], pairs) for k in keys if k in varied)
                 runs.append(Run(index=len(runs), run_id=run_id(assignments), case=case.label if case else "",
-                                params=params, assignments=tuple(assignments.items())))
+                                params=params, assignments=tuple(pair(k, v, pairs) for k, v in assignments.items())))
     return tuple(runs)
 
 
