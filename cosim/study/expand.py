@@ -12,7 +12,7 @@ import json
 import math
 import warnings
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 
 import tomli_w
 
@@ -22,7 +22,7 @@ from .spec import SweepSpec, round_sig
 MAX_LISTED = 10  # per-run problems shown before "... and N more"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # no __dict__: a plan of 50 000 runs holds as many
 class Run:
     """One closed-loop run of a sweep."""
 
@@ -85,6 +85,11 @@ def samples(spec: SweepSpec) -> list[dict]:
     return [{k: cols[k][i] for k in cols} for i in range(spec.samples)]
 
 
+def pair(key: str, value, seen: dict) -> tuple:
+    """``(key, value)``, the same tuple for every run that has it (same type and ``repr``: -0.0 is not 0.0)."""
+    return seen.setdefault((key, type(value), repr(value)), (key, value))
+
+
 def expand(spec: SweepSpec) -> tuple[Run, ...]:
     """Every run of ``spec``: cases (outermost), then the grid (first axis outermost), then samples."""
     fixed = dict(spec.set)
@@ -92,7 +97,7 @@ def expand(spec: SweepSpec) -> tuple[Run, ...]:
     points = list(itertools.product(*[a.values for a in spec.grid]))
     draws = samples(spec) or [{}]
     keys = spec.varied_keys
-    runs = []
+    runs, pairs = [], {}
     for case in cases:
         for point in points:
             for draw in draws:
@@ -102,10 +107,21 @@ def expand(spec: SweepSpec) -> tuple[Run, ...]:
                 varied.update(zip([a.key for a in spec.grid], point))
                 varied.update(draw)
                 assignments = {**fixed, **varied}
-                params = tuple((k, varied[k]) for k in keys if k in varied)
+                params = tuple(pair(k, varied[k], pairs) for k in keys if k in varied)
                 runs.append(Run(index=len(runs), run_id=run_id(assignments), case=case.label if case else "",
-                                params=params, assignments=tuple(assignments.items())))
+                                params=params, assignments=tuple(pair(k, v, pairs) for k, v in assignments.items())))
     return tuple(runs)
+
+
+def shared(scenario, seen: dict):
+    """``scenario`` with each section that equals one already ``seen`` (same type, same ``repr``: -0.0
+    is not 0.0) replaced by that one: runs that differ in a key or two share the rest, so the client
+    holds about one section per run, not ten (sections are frozen)."""
+    for f in fields(scenario):
+        value = getattr(scenario, f.name)
+        if is_dataclass(value) or isinstance(value, tuple):
+            object.__setattr__(scenario, f.name, seen.setdefault((f.name, type(value), repr(value)), value))
+    return scenario
 
 
 def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
@@ -141,7 +157,7 @@ def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
         raise ScenarioError(list(dict.fromkeys(problems)))
 
     ids: dict[str, Run] = {}
-    scenarios, bad = [], []
+    scenarios, bad, seen = [], [], {}
     for run in runs:
         if run.run_id in ids:
             bad.append(f"run {run.index} ({run.label()}) repeats run {ids[run.run_id].index}: "
@@ -151,7 +167,7 @@ def resolve(spec: SweepSpec, runs: tuple[Run, ...]) -> list:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                scenarios.append(load_scenario(spec.base, dict(run.assignments)))
+                scenarios.append(shared(load_scenario(spec.base, dict(run.assignments)), seen))
         except ScenarioError as e:
             bad += [f"run {run.index} ({run.label()}): {p}" for p in e.problems]
     if bad:
