@@ -208,15 +208,17 @@ class AdaptiveFlatness:
         self.delta0_per_mass = tuple(
             float(x) for x in unit.T[n - 1] - sum(unit.a[j] * unit.T[j - 1] for j in range(1, n)))
 
-    def derivatives(self, w: float, y, v, accel=None) -> list:
+    def derivatives(self, w: float, y, v, accel=None, rate=None) -> list:
         """``F, F', ..., F^(2N-1)`` from positions, velocities (lists of floats) and ``w``.
 
-        ``accel``: the constant acceleration of each mass besides its springs and the input
-        (gravity plus a disturbance, :mod:`controller.robust`); ``None``: ``g`` on every mass.
-        Then ``F^(2j) = w^j ell_j . y + w^(j-1) ell_(j-1) . accel``.
+        ``accel``: the acceleration of each mass besides its springs and the input (gravity
+        plus a disturbance, :mod:`controller.robust`); ``None``: ``g`` on every mass. Then
+        ``F^(2j) = w^j ell_j . y + w^(j-1) ell_(j-1) . accel``. ``rate``: that acceleration's
+        rate of change (its second derivative taken as zero); then
+        ``F^(2j+1) = w^j ell_j . v + w^(j-1) ell_(j-1) . rate``.
         """
         if accel is not None:
-            return self._derivatives_accel(w, y, v, accel)
+            return self._derivatives_accel(w, y, v, accel, rate)
         out = []
         w_power = 1.0
         g_over_w = self.g / w  # g w^(j-1) c_j = (g / w) c_j w^j, and c_0 = 0
@@ -230,20 +232,22 @@ class AdaptiveFlatness:
             w_power *= w
         return out
 
-    def _derivatives_accel(self, w: float, y, v, accel) -> list:
-        """:meth:`derivatives` with the acceleration ``accel`` of each mass in place of ``g``."""
+    def _derivatives_accel(self, w: float, y, v, accel, rate=None) -> list:
+        """:meth:`derivatives` with the acceleration ``accel`` (and its ``rate``) of each mass in place of ``g``."""
         out = []
         w_power = 1.0
-        on_accel = 0.0  # w^(j-1) ell_(j-1) . accel (0 for j = 0)
+        on_accel = on_rate = 0.0  # w^(j-1) ell_(j-1) . accel and . rate (0 for j = 0)
+        rate = rate if rate is not None else [0.0] * self.n
         for terms in self._ell_terms:
-            py = pv = pa = 0.0  # ell_j . y, ell_j . v and ell_j . accel
+            py = pv = pa = pr = 0.0  # ell_j . y, ell_j . v, ell_j . accel and ell_j . rate
             for i, a in terms:
                 py += a * y[i]
                 pv += a * v[i]
                 pa += a * accel[i]
+                pr += a * rate[i]
             out.append(w_power * py + on_accel)
-            out.append(w_power * pv)
-            on_accel = w_power * pa
+            out.append(w_power * pv + on_rate)
+            on_accel, on_rate = w_power * pa, w_power * pr
             w_power *= w
         return out
 

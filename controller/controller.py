@@ -13,6 +13,7 @@ estimate with ``adaptive = true``.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
 
 import numpy as np
@@ -53,6 +54,11 @@ class FlatnessController:
         Sampling period.
     reference : ndarray, shape (steps + 1, 2N + 1)
         ``F*, F*', ..., F*^(2N)`` on ``t_n = t0 + n h`` (e.g. ``Schedule.grid``).
+    bounds : (float, float)
+        The actuator's ``u_max`` [N] and ``du_max`` [N/s] (:class:`controller.Actuator`); only the
+        robust variant plans with them (docs/robust.md), the other laws ignore them.
+    t0 : float
+        The time of ``reference``'s first row (the robust variant's stretched plan needs it).
 
     Attributes
     ----------
@@ -62,7 +68,8 @@ class FlatnessController:
         The online estimate of ``k/m_c`` and ``1/m_c`` with ``adaptive = true``.
     """
 
-    def __init__(self, config: ControllerConfig, model: CableParams, h: float, reference: np.ndarray):
+    def __init__(self, config: ControllerConfig, model: CableParams, h: float, reference: np.ndarray,
+                 bounds: tuple = (math.inf, math.inf), t0: float = 0.0):
         found = config.problems() + problems([("h", h, POSITIVE)])
         if found:
             raise ValueError("; ".join(found))
@@ -83,7 +90,7 @@ class FlatnessController:
         self.adaptation = None
         delay = config.input_delay or 0
         if config.robust:
-            self._pipeline = robust_pipeline(config, model, h, self.surface, self.law, ref)
+            self._pipeline = robust_pipeline(config, model, h, self.surface, self.law, ref, bounds, t0)
             self.estimator = self._pipeline.estimator
         elif config.estimator == "observer":
             self.estimator = KalmanObserver(model, h, config.observer_q, config.observer_r)
@@ -112,6 +119,18 @@ class FlatnessController:
         (:class:`controller.interface.Pipeline`).
         """
         return self._pipeline.v_hat
+
+    @property
+    def planned_reference(self) -> np.ndarray | None:
+        """``F_r``, the flat output's reference actually planned (one value a row), where it is not the given one.
+
+        The robust variant replans (a transition, a stretch within the actuator's bound); the
+        others return ``None``.
+        """
+        planned = getattr(self._pipeline, "planned", None)
+        if planned is None or planned is self._pipeline.reference:
+            return None
+        return planned[:, 0].copy()
 
     def reset(self, y0: np.ndarray, u0: float = 0.0) -> None:
         """Start a run: the cable is at rest at ``y0`` at ``t0``; ``u0`` is the input held before ``t0``.

@@ -2,35 +2,40 @@
 
 The robust variant (:mod:`controller.robust`) needs, at every sample, the velocities of
 the masses, the ratio ``w = k/m_c`` and ``theta = 1/m_c`` of the plant (not of the model),
-and the force that pushes each mass besides its springs and the input. All three are
-states of one model, eqs. (1)-(3) with an unknown constant acceleration ``a_i`` on each
-mass (a step force ``f_i`` on mass ``i`` gives ``a_i = f_i / m_c``):
+and the force that pushes each mass besides its springs and the input, which may vary
+slowly. All are states of one model, eqs. (1)-(3) with an acceleration ``a_i`` on each mass
+(a force ``f_i`` on mass ``i`` gives ``a_i = f_i / m_c``) that moves at a rate ``r_i``:
 
 .. math::
 
     \\dot y = v, \\qquad \\dot v = w L y + g \\mathbf 1 + a + \\theta u e_1, \\qquad
-    \\dot w = \\dot\\theta = 0, \\qquad \\dot a = \\nu_a ,
+    \\dot w = \\dot\\theta = 0, \\qquad \\dot a = r, \\qquad \\dot r = \\nu_r ,
     :label: joint-model
 
 with ``L`` the chain pattern (:attr:`controller.flatness.FlatnessModel.stiffness` at
-``k = m_c = 1``) and ``nu_a`` white noise of intensity ``q_a``: the disturbances are random
-walks. With ``z = [y, v, w, theta, a]`` (``3N + 2`` states) and ``C = [I 0 0 0 0]``,
+``k = m_c = 1``) and ``nu_r`` white noise of intensity ``q_r``: each force is an integrated
+random walk, so that steps, ramps and slow sines (docs/robust.md, section 1) are all tracked.
+With ``z = [y, v, w, theta, a, r]`` (``4N + 2`` states) and ``C = [I 0 ...]``,
 :class:`JointEstimator` is the extended Kalman filter of (joint-model), eq. (J1)-(J4) below.
-It needs no backward difference, so the measurement noise reaches the controller filtered.
 
 The noise model comes from the measurement-noise std ``s`` alone (``R = s^2 I``). Per mass,
-``y, v, a`` form a triple integrator measured in white noise of spectral density
+``y, v, a, r`` form a quadruple integrator measured in white noise of spectral density
 ``s^2 h``; its steady-state Kalman filter has its poles on a circle of radius
 
 .. math::
 
-    \\omega_b = \\Big(\\frac{q_a}{s^2 h}\\Big)^{1/6}
-    \\quad\\Longrightarrow\\quad q_a = s^2 h\\, \\omega_b^6 ,
+    \\omega_b = \\Big(\\frac{q_r}{s^2 h}\\Big)^{1/8}
+    \\quad\\Longrightarrow\\quad q_r = s^2 h\\, \\omega_b^8 ,
     :label: bandwidth
 
-so ``q_a`` is set from the asked bandwidth ``omega_b`` and ``s``: the gains on the state
+so ``q_r`` is set from the asked bandwidth ``omega_b`` and ``s``: the gains on the state
 and the disturbances do not depend on ``s``, but how fast the data outweigh the prior on
 ``(w, theta)`` does (the information grows as ``1/s^2``).
+
+Once ``w`` and ``theta`` are held (:meth:`JointEstimator.hold_parameters`), (joint-model) is
+linear and time-invariant in ``x = [y, v, a, r]``: its Kalman gain converges to the steady
+gain of the discrete Riccati equation, which :meth:`JointEstimator.steady_observer` computes
+once (eq. (J5)), so that from then on the filter is one fixed matrix (:mod:`controller.robust`).
 """
 from __future__ import annotations
 
@@ -46,42 +51,50 @@ __all__ = ["JointEstimator", "NOISE_FLOOR"]
 NOISE_FLOOR = 1e-6
 
 
+def _expm(E: np.ndarray, terms: int = 24) -> np.ndarray:
+    """``exp(E)`` by its Taylor series, for the small ``|E|`` of one sampling period (``|E| < 0.5``)."""
+    out = term = np.eye(len(E))
+    for k in range(1, terms):
+        term = term @ E / k
+        out = out + term
+    return out
+
+
 class JointEstimator:
-    """Extended Kalman filter on ``z = [y, v, w, theta, a]`` of (joint-model), current-estimate form.
+    """Extended Kalman filter on ``z = [y, v, w, theta, a, r]`` of (joint-model), current-estimate form.
 
     Prediction over one sampling period with the input ``u`` held (eq. (J1)): for frozen
-    ``w, theta, a`` the positions and velocities obey ``x' = A x + c`` with
-    ``A = [[0, I], [w L, 0]]`` and ``c = [0, g 1 + a + theta u e_1]``, whose exact flow is
+    ``w, theta, r`` the positions and velocities obey ``x' = A x + c_0 + c_1 t`` with
+    ``A = [[0, I], [w L, 0]]``, ``c_0 = [0, g 1 + a + theta u e_1]`` and ``c_1 = [0, r]``, whose
+    exact flow is
 
     .. math::
 
-        x^- = x + \\sum_{k=1}^{5} \\frac{h^k}{k!} A^{k-1} (A x + c)
+        x^- = x + \\sum_{k=1}^{6} \\frac{h^k}{k!} A^{k-1} (A x + c_0)
+            + \\sum_{k=2}^{6} \\frac{h^k}{k!} A^{k-2} c_1, \\qquad a^- = a + r h
         \\tag{J1}
 
-    (the neglected terms are below ``(omega h)^6 / 720`` of ``x``). The covariance goes through
+    (the neglected terms are below ``(omega h)^7 / 5040`` of ``x``). The covariance goes through
     the Jacobian ``J`` of (joint-model) at the estimate,
 
     .. math::
 
         \\Phi = I + J h + \\frac{(J h)^2}{2} + \\frac{(J h)^3}{6}, \\qquad
-        P^- = \\Phi P \\Phi^\\top + Q h, \\qquad Q = \\operatorname{diag}(0, 0, 0, 0, q_a I),
+        P^- = \\Phi P \\Phi^\\top + Q h, \\qquad Q = \\operatorname{diag}(0, \\dots, 0, q_r I),
         \\tag{J2}
 
-    and the positions measured at the sample correct both (eqs. (J3)-(J4), Joseph form):
+    and the positions measured at the sample correct both, one position at a time (``R`` is
+    diagonal, so this is eq. (J3)-(J4) exactly, with scalar innovations):
 
     .. math::
 
-        K = P^- C^\\top (C P^- C^\\top + R)^{-1}, \\qquad \\hat z = z^- + K (y - C z^-),
+        K_i = \\frac{P e_i}{P_{ii} + s^2}, \\qquad \\hat z \\mathrel{+}= K_i (y_i - \\hat z_i), \\qquad
+        P \\mathrel{-}= K_i (P e_i)^\\top, \\qquad i = 1..N.
         \\tag{J3}
 
-    .. math::
-
-        P = (I - K C) P^- (I - K C)^\\top + K R K^\\top .
-        \\tag{J4}
-
-    The prior at the first sample is ``[y0, 0, w_0, theta_0, 0]`` (rest, the model's
+    The prior at the first sample is ``[y0, 0, w_0, theta_0, 0, 0]`` (rest, the model's
     parameters, no disturbance) with standard deviations ``s``, ``v_std``, ``param_std``
-    (relative to ``w_0``, ``theta_0``) and ``a_std``; the first sample only corrects it.
+    (relative to ``w_0``, ``theta_0``), ``a_std`` and ``r_std``; the first sample only corrects it.
 
     Parameters
     ----------
@@ -95,8 +108,8 @@ class JointEstimator:
         ``omega_b`` of (bandwidth) [rad/s].
     param_std : float
         Prior std of ``w`` and ``theta``, relative to the model's values.
-    a_std : float
-        Prior std of each disturbance acceleration [m/s^2].
+    a_std, r_std : float
+        Prior std of each disturbance acceleration [m/s^2] and of its rate [m/s^3].
     v_std : float
         Prior std of each velocity [m/s].
     clip : float
@@ -105,10 +118,10 @@ class JointEstimator:
     """
 
     def __init__(self, model, h: float, noise_std: float, bandwidth: float, param_std: float = 0.5,
-                 a_std: float = 0.01, v_std: float = 0.01, clip: float = 4.0):
+                 a_std: float = 0.01, v_std: float = 0.01, clip: float = 4.0, r_std: float = 0.01):
         require([("h", h, POSITIVE), ("bandwidth", bandwidth, POSITIVE), ("param_std", param_std, POSITIVE),
-                 ("a_std", a_std, POSITIVE), ("v_std", v_std, POSITIVE), ("clip", clip, above(1.0))],
-                prefix="joint estimator ")
+                 ("a_std", a_std, POSITIVE), ("v_std", v_std, POSITIVE), ("clip", clip, above(1.0)),
+                 ("r_std", r_std, POSITIVE)], prefix="joint estimator ")
         self.n = n = model.n
         self.h = h = float(h)
         self.g = float(model.g)
@@ -117,46 +130,54 @@ class JointEstimator:
         self.noise_std = max(float(noise_std), NOISE_FLOOR)
         self._box = ((self.w0 / clip, self.w0 * clip), (self.theta0 / clip, self.theta0 * clip))
         self.bandwidth = float(bandwidth)
-        r = self.noise_std ** 2
-        # q_a of eq. (bandwidth): the disturbances' random-walk intensity
-        self.q_a = r * h * self.bandwidth ** 6
+        self.r = r = self.noise_std ** 2
+        # q_r of eq. (bandwidth): the intensity of the random walk of the forces' rates
+        self.q_r = r * h * self.bandwidth ** 8
         self.L = np.array(unit_maps(n).stiffness)
-        m = self.m = 3 * n + 2
-        self.R = r * np.eye(n)
+        m = self.m = 4 * n + 2
+        self._a, self._r = slice(2 * n + 2, 3 * n + 2), slice(3 * n + 2, 4 * n + 2)
         self.Qh = np.zeros((m, m))
-        self.Qh[2 * n + 2:, 2 * n + 2:] = self.q_a * h * np.eye(n)
+        self.Qh[self._r, self._r] = self.q_r * h * np.eye(n)
         self._P0 = np.diag(np.concatenate([
             np.full(n, r), np.full(n, float(v_std) ** 2),
-            [(param_std * self.w0) ** 2, (param_std * self.theta0) ** 2], np.full(n, float(a_std) ** 2)]))
-        # the Jacobian's constant blocks: d y'/d v = I, d v'/d a = I
+            [(param_std * self.w0) ** 2, (param_std * self.theta0) ** 2], np.full(n, float(a_std) ** 2),
+            np.full(n, float(r_std) ** 2)]))
+        # the Jacobian's constant blocks: d y'/d v = I, d v'/d a = I, d a'/d r = I
         self._J = np.zeros((m, m))
         self._J[:n, n:2 * n] = np.eye(n)
-        self._J[n:2 * n, 2 * n + 2:] = np.eye(n)
+        self._J[n:2 * n, self._a] = np.eye(n)
+        self._J[self._a, self._r] = np.eye(n)
         self._eye = np.eye(m)
+        self.held = False
         self.reset(np.zeros(n))
 
     def reset(self, y0, u0: float = 0.0) -> None:
-        """Prior ``[y0, 0, w_0, theta_0, 0]`` at the first sample."""
+        """Prior ``[y0, 0, w_0, theta_0, 0, 0]`` at the first sample."""
         n = self.n
         y0 = np.asarray(y0, dtype=float)
         if y0.shape != (n,):
             raise ValueError(f"y0: expected shape ({n},), got {y0.shape}")
-        self.z = np.concatenate([y0, np.zeros(n), [self.w0, self.theta0], np.zeros(n)])
+        self.z = np.concatenate([y0, np.zeros(n), [self.w0, self.theta0], np.zeros(2 * n)])
         self.P = self._P0.copy()
         self._started = False
+        self.held = False
 
     def _predict(self, u: float) -> None:
         """Eqs. (J1)-(J2): the estimate and its covariance one sampling period on, ``u`` held."""
         n, h, z = self.n, self.h, self.z
-        y, v, w, theta, a = z[:n], z[n:2 * n], z[2 * n], z[2 * n + 1], z[2 * n + 2:]
+        y, v, w, theta = z[:n], z[n:2 * n], z[2 * n], z[2 * n + 1]
+        a, rate = z[self._a], z[self._r]
         L = self.L
-        # eq. (J1): x + sum_k h^k/k! A^(k-1) (A x + c), A [p, q] = [q, w L p]
         force = self.g + a
         force[0] += theta * u
         Ly = L @ y  # also the Jacobian's column of w below
+        # eq. (J1), the k = 1 and 2 terms, then the recursion d_(k+1) = h/(k+1) A d_k
         term_y, term_v = v * h, (w * Ly + force) * h
         new_y, new_v = y + term_y, v + term_v
-        for k in range(2, 6):
+        term_y, term_v = term_v * (h / 2), (w * (L @ term_y) + rate * h) * (h / 2)
+        new_y += term_y
+        new_v += term_v
+        for k in range(3, 7):
             term_y, term_v = term_v * (h / k), (w * (L @ term_y)) * (h / k)
             new_y += term_y
             new_v += term_v
@@ -170,30 +191,28 @@ class JointEstimator:
         Phi = self._eye + Jh + Jh2 * 0.5 + (Jh2 @ Jh) * (1.0 / 6.0)
         self.P = Phi @ self.P @ Phi.T + self.Qh
         z[:n], z[n:2 * n] = new_y, new_v
+        z[self._a] += rate * h
 
     def update(self, y, u_prev: float) -> np.ndarray:
         """Add the positions ``y`` measured at a sample; ``u_prev`` was held over the period before it.
 
-        Returns the estimate ``z = [y, v, w, theta, a]`` (the estimator's own array: do not modify).
+        Returns the estimate ``z = [y, v, w, theta, a, r]`` (the estimator's own array: do not modify).
         """
         n = self.n
         y = np.asarray(y, dtype=float)
         if self._started:
             self._predict(float(u_prev))
         self._started = True
-        P = self.P
-        # eq. (J3): gain and correction by the innovation
-        S = P[:n, :n] + self.R
-        K = np.linalg.solve(S, P[:n, :]).T
-        z = self.z
-        z += K @ (y - z[:n])
+        P, z, r = self.P, self.z, self.r
+        # eq. (J3): one position at a time
+        for i in range(n):
+            Pi = P[:, i].copy()
+            K = Pi / (Pi[i] + r)
+            z += K * (y[i] - z[i])
+            P -= np.multiply.outer(K, Pi)
         # w and theta within the clip box around the model
         for i, (lo, hi) in enumerate(self._box, start=2 * n):
             z[i] = min(max(z[i], lo), hi)
-        # eq. (J4), Joseph form, kept symmetric
-        IKC = self._eye.copy()
-        IKC[:, :n] -= K
-        P = IKC @ P @ IKC.T + K @ self.R @ K.T
         self.P = (P + P.T) * 0.5
         return self.z
 
@@ -208,6 +227,58 @@ class JointEstimator:
         n = self.n
         self.P[2 * n:2 * n + 2, :] = 0.0
         self.P[:, 2 * n:2 * n + 2] = 0.0
+        self.held = True
+
+    @property
+    def reduced(self) -> list:
+        """The indices in ``z`` of ``x = [y, v, a, r]``, the state once ``w`` and ``theta`` are held."""
+        n = self.n
+        return list(range(2 * n)) + list(range(2 * n + 2, 4 * n + 2))
+
+    def steady_observer(self, tol: float = 1e-12, max_iter: int = 60) -> np.ndarray:
+        """``M`` with ``x_n = M [x_(n-1), y_n, u_(n-1), 1]``: the steady filter at the held ``(w, theta)``.
+
+        With ``w, theta`` held, ``x = [y, v, a, r]`` obeys ``x' = A_c x + B u + G`` exactly
+        (``A_c`` the rows of (joint-model), ``B = theta e_(v_1)``, ``G = g`` on each ``v_i``),
+        so one period is ``x^- = A_d x + B_d u + G_d`` with ``[A_d B_d G_d] = exp(E h)`` of the
+        augmented matrix. The steady prediction covariance ``P^-`` solves the discrete Riccati
+        equation of the pair ``(A_d, C)`` with ``Q h`` and ``R``, found by the doubling algorithm
+        (until it moves by less than ``tol`` of its largest entry), ``K = P^- C^T (C P^- C^T + R)^(-1)``;
+
+        .. math::
+
+            x_n = (I - K C)(A_d x_{n-1} + B_d u_{n-1} + G_d) + K y_n .
+            \\tag{J5}
+        """
+        n, h = self.n, self.h
+        keep = self.reduced
+        m = len(keep)
+        w, theta = self.w, self.theta
+        E = np.zeros((m + 2, m + 2))
+        E[:n, n:2 * n] = np.eye(n)
+        E[n:2 * n, :n] = w * self.L
+        E[n:2 * n, 2 * n:3 * n] = np.eye(n)
+        E[2 * n:3 * n, 3 * n:4 * n] = np.eye(n)
+        E[n, m] = theta
+        E[n:2 * n, m + 1] = self.g
+        F = _expm(E * h)
+        Ad, Bd, Gd = F[:m, :m], F[:m, m], F[:m, m + 1]
+        C = np.zeros((n, m))
+        C[:, :n] = np.eye(n)
+        Qh = self.Qh[np.ix_(keep, keep)]
+        # the prediction covariance P^- solves the DARE; the structure-preserving doubling algorithm on its
+        # dual (A = A_d^T, G = C^T R^-1 C, H = Q h) converges quadratically: H_k -> P^-
+        A, G, H, eye = Ad.T.copy(), C.T @ C / self.r, Qh.copy(), np.eye(m)
+        for _ in range(max_iter):
+            Wi = np.linalg.inv(eye + G @ H)
+            A, G, H_new = A @ Wi @ A, G + A @ Wi @ G @ A.T, H + A.T @ H @ Wi @ A
+            done = np.max(np.abs(H_new - H)) <= tol * np.max(np.abs(H_new))
+            H = (H_new + H_new.T) * 0.5
+            if done:
+                break
+        K = np.linalg.solve(H[:n, :n] + self.r * np.eye(n), H[:n, :]).T
+        correct = np.eye(m) - K @ C
+        return np.hstack([correct @ Ad, K, (correct @ Bd)[:, None], (correct @ Gd)[:, None]])
 
     @property
     def w(self) -> float:
@@ -222,4 +293,9 @@ class JointEstimator:
     @property
     def forces(self) -> np.ndarray:
         """The estimated disturbance force on each mass [N], ``a_i / theta``."""
-        return self.z[2 * self.n + 2:] / self.theta
+        return self.z[self._a] / self.theta
+
+    @property
+    def force_rates(self) -> np.ndarray:
+        """The estimated rate of each disturbance force [N/s], ``r_i / theta``."""
+        return self.z[self._r] / self.theta

@@ -167,3 +167,47 @@ class Schedule:
 def paper_schedule(order: int = 6) -> Schedule:
     """The reference of section 4: 6 m, to 2 m over [1, 4] s, hold, back to 6 m over [5, 8] s."""
     return Schedule(((1.0, 4.0, 6.0, 2.0), (5.0, 8.0, 2.0, 6.0)), order=order)
+
+
+def moves_of(reference: np.ndarray, t0: float, h: float) -> list:
+    """The rest-to-rest moves ``(t_start, t_end, F_from, F_to)`` of a reference grid, found from its rows.
+
+    A move is a run of rows where some derivative of ``F*`` is not zero; it starts at the row
+    before and ends at the row after (exact when the moves start and end on samples, as the
+    paper's do; otherwise within ``h``).
+    """
+    moving = np.any(reference[:, 1:] != 0.0, axis=1)
+    out, n, rows = [], 0, len(reference)
+    while n < rows:
+        if not moving[n]:
+            n += 1
+            continue
+        start = n
+        while n < rows and moving[n]:
+            n += 1
+        a, b = max(start - 1, 0), min(n, rows - 1)
+        out.append((t0 + a * h, t0 + b * h, float(reference[a, 0]), float(reference[b, 0])))
+    return out
+
+
+def stretched(reference: np.ndarray, t0: float, h: float, factor: float, after: float) -> np.ndarray:
+    """``reference`` with every move that starts at or after ``after`` lasting ``factor`` times longer.
+
+    The holds between moves keep their length (later moves start later by what the earlier ones
+    gained); the grid keeps its rows, so a move pushed past its end is cut there. Moves under
+    way at ``after`` keep their timing.
+    """
+    moves = moves_of(reference, t0, h)
+    if not moves or factor == 1.0:
+        return reference.copy()
+    segments, shift = [], 0.0
+    for t_start, t_end, F_from, F_to in moves:
+        start = t_start + shift
+        if t_start >= after - 1e-12:
+            end = start + (t_end - t_start) * factor
+            shift = end - t_end
+        else:
+            end = t_end + shift
+        segments.append((start, end, F_from, F_to))
+    order = reference.shape[1] - 1
+    return Schedule(tuple(segments), order=order).grid(t0, h, len(reference) - 1, order)

@@ -3,13 +3,17 @@
 ``robust = true`` composes four stages (docs/robust.md):
 
 1. :class:`controller.joint.JointEstimator`: the state, ``w = k/m_c``, ``theta = 1/m_c``
-   and a constant acceleration ``a_i`` on each mass, from the sampled positions (an EKF);
-   ``w`` and ``theta`` are held from ``t0 + learn`` on, the ``a_i`` keep being estimated.
+   and a slowly varying acceleration ``a_i`` (and its rate ``r_i``) on each mass, from the
+   sampled positions (an EKF); ``w`` and ``theta`` are held from ``t0 + learn`` on, and from
+   then the filter is its steady gain, folded with the maps, the surface and the equivalent
+   control into one fixed matrix (eq. (R5)); the ``a_i`` keep being estimated.
 2. Warm-up: over ``[t0, t0 + warmup)`` the input holds the model's equilibrium input of
    ``F*(t0)``, eq. (14), while the estimator converges: no input is spent on identification.
 3. :func:`controller.transition.plan_transition`: at ``t0 + warmup`` the reference becomes
    ``F* + epsilon``, which starts at the estimated flat state and joins ``F*`` with the
-   smallest input peak.
+   smallest input peak. With an actuator bound (``bounds``), the moves of ``F*`` and the
+   transition are stretched in time by the smallest factor for which the planned input stays
+   within the bound less a margin for the feedback (eq. (R6)).
 4. The maps (15)-(21) at the estimate (:class:`controller.adaptive.AdaptiveFlatness`, with
    ``g + a_i`` as each mass's acceleration), the surface (24) and the equivalent-control law
    (:class:`controller.smc.EquivalentControlLaw`) with the switching gain and layer scaled by
@@ -26,22 +30,32 @@ from .estimators import positions
 from .joint import JointEstimator
 from .flatness import FlatnessModel
 from .interface import Pipeline
+from .ordered import ordered_view
 from .pipeline import at_estimate
+from .reference import stretched
 from .smc import SlidingSurface
 from .transition import plan_transition
 
 __all__ = ["RobustPipeline"]
 
 
+#: share of the actuator's bound the plan leaves to the feedback (eq. (R6))
+BOUND_MARGIN = 0.05
+#: the largest factor eq. (R3) puts on the surface's roots (a light, stiff cable: noise in u)
+MAX_ROOT_SCALE = 1.5
+#: the largest stretch the plan tries
+MAX_STRETCH = 3.0
+
+
 class RobustPipeline(Pipeline):
     """``robust = true``: the stages in turn (see the module docstring).
 
     After the warm-up, with ``F_r = F* + epsilon`` and the estimate
-    ``(y, v, w, theta, a)`` of :class:`controller.joint.JointEstimator`,
+    ``(y, v, w, theta, a, r)`` of :class:`controller.joint.JointEstimator`,
 
     .. math::
 
-        \\hat F = \\mathcal F(\\hat w, \\hat y, \\hat v, g \\mathbf 1 + \\hat a), \\qquad
+        \\hat F = \\mathcal F(\\hat w, \\hat y, \\hat v, g \\mathbf 1 + \\hat a, \\hat r), \\qquad
         \\hat\\sigma = c \\cdot (\\hat F - F_r), \\qquad
         \\hat u_{eq} = \\frac{1}{\\hat b}\\Big(F_r^{(2N)} + \\dot c \\cdot (F_r - \\hat F) - \\hat\\delta\\Big),
         \\tag{R1}
@@ -55,9 +69,18 @@ class RobustPipeline(Pipeline):
             - \\frac{\\lambda_r}{\\hat b} \\hat\\sigma, \\qquad s = \\Big(\\frac{\\hat w}{w_0}\\Big)^N,
         \\tag{R2}
 
-    the equivalent-control law called as ``law(sigma / s, u_eq, b / s)``: the part of
-    eq. (26) the estimate misses scales like the coefficients ``a_j`` of eq. (21), i.e.
-    like ``w^N``, so the gain that dominates it (condition (30)) does too.
+    the equivalent-control law called as ``law(sigma / s, u_eq, b / s)``. Once ``w`` and
+    ``theta`` are held, every stage before the law is affine in ``x = [y, v, a, r]``, the
+    sample and the held input, so that with the steady filter ``M`` of eq. (J5)
+
+    .. math::
+
+        \\begin{pmatrix} \\hat x_n \\\\ \\hat\\sigma_n - r^\\sigma_n \\\\ \\hat b\\, \\hat u_{eq,n} - r^u_n \\\\
+        \\hat b\\, u_{r,n} - r^f_n \\end{pmatrix} = \\begin{pmatrix} I \\\\ \\Lambda \\end{pmatrix} M
+        \\begin{pmatrix} \\hat x_{n-1} \\\\ y_n \\\\ u_{n-1} \\\\ 1 \\end{pmatrix},
+        \\tag{R5}
+
+    one product a step, with ``r^sigma, r^u, r^f`` the planned reference's parts, computed once.
 
     Parameters
     ----------
@@ -74,16 +97,20 @@ class RobustPipeline(Pipeline):
         ``q`` of eq. (R3) and the corner ``omega_u`` of eq. (R4).
     input_delay : int
         Steps from the output to the plant's input (:class:`controller.interface.Pipeline`).
+    bounds : (float, float)
+        The actuator's ``u_max`` [N] and ``du_max`` [N/s] (``inf``: none), eq. (R6).
+    t0 : float
+        The time of the reference's first row.
     """
 
     def __init__(self, estimator: JointEstimator, maps: AdaptiveFlatness, surface: SlidingSurface, law,
                  reference: np.ndarray, u_hold: float, warmup_steps: int, learn_steps: int, settle_steps: int,
                  transition_steps: int, gain_exponent: float = 0.0, input_filter: float = math.inf,
-                 input_delay: int = 0):
+                 input_delay: int = 0, bounds: tuple = (math.inf, math.inf), t0: float = 0.0):
         super().__init__(input_delay)
         self.estimator, self.maps, self.law = estimator, maps, law
         self.n = maps.n
-        self.reference = reference
+        self.reference = self.planned = reference
         self.u_hold = float(u_hold)
         self.warmup_steps, self.learn_steps = warmup_steps, learn_steps
         self.settle_steps, self.transition_steps = settle_steps, transition_steps
@@ -93,84 +120,189 @@ class RobustPipeline(Pipeline):
         self.smoothing = 1.0 - math.exp(-input_filter * estimator.h)
         self.w0 = estimator.w0
         self.b0 = maps.input_gain(estimator.w0, estimator.theta0)
+        self.bounds = (float(bounds[0]), float(bounds[1]))
+        self.t0 = float(t0)
         self._use_surface(surface)
         self.plan = None  # (first sample, epsilon on the samples of the transition), once planned
+        self.stretch, self.planned_peak = 1.0, None
         self.u_prev = self._u_ref_prev = 0.0
+        self._fold = None
 
     def _use_surface(self, surface: SlidingSurface) -> None:
         """The combinations of sigma (24) and u_eq (without delta and b) on ``surface``, and their reference parts."""
         self.surface = surface
-        sigma, u_eq, self._sigma_ref, self._ueq_ref = at_estimate(surface, self.n, self.reference)
+        sigma, u_eq, self._sigma_ref, self._ueq_ref = at_estimate(surface, self.n, self.planned)
         self._sigma_on_F, self._ueq_on_F = sigma.on_F.tolist(), u_eq.on_F.tolist()
         self._sigma_on_ref, self._ueq_on_ref = sigma.on_ref, u_eq.on_ref
 
     def reset(self, y0, u0: float = 0.0) -> None:
-        """Back to the prior of the estimator and the configured surface; the next transition is planned again."""
+        """Back to the prior of the estimator and the configured surface and reference; planned again."""
         self.u_prev = self._u_ref_prev = float(u0)  # u_r of eq. (R4) at the last sample
         self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
-        self.plan = None
-        if self.surface is not self.surface0:
+        self.plan, self._fold = None, None
+        self.stretch, self.planned_peak = 1.0, None
+        if self.surface is not self.surface0 or self.planned is not self.reference:
+            self.planned = self.reference
             self._use_surface(self.surface0)
 
     @property
     def v_hat(self) -> list:
-        """The velocities of the joint estimate ``z = [y, v, w, theta, a]`` at the last sample."""
+        """The velocities of the joint estimate at the last sample."""
+        self._sync()
         return self.estimator.z[self.n:2 * self.n].tolist()
+
+    def _sync(self) -> None:
+        """After the hold, the estimate lives in the fold's vector: copy it into the estimator's ``z``."""
+        if self._fold is not None:
+            self.estimator.z[self.estimator.reduced] = self._w[:4 * self.n]
 
     def _flat_state(self, z) -> tuple[list, list, float, float]:
         """``F_hat .. F_hat^(2N-1)``, each mass's acceleration ``g + a``, ``w`` and ``b`` at the estimate ``z``."""
         n = self.n
         w, theta = float(z[2 * n]), float(z[2 * n + 1])
-        accel = (self.maps.g + z[2 * n + 2:]).tolist()
-        F = self.maps.derivatives(w, z[:n].tolist(), z[n:2 * n].tolist(), accel)
+        accel = (self.maps.g + z[2 * n + 2:3 * n + 2]).tolist()
+        F = self.maps.derivatives(w, z[:n].tolist(), z[n:2 * n].tolist(), accel,
+                                  z[3 * n + 2:].tolist())
         return F, accel, w, self.maps.input_gain(w, theta)
 
-    def _plan(self, n: int, z) -> None:
-        """Eqs. (T1)-(T3) from the estimate at sample ``n``, the input ``u_hold`` held."""
+    def _planned_input(self, rows: np.ndarray, w: float, b: float, accel) -> np.ndarray:
+        """The flat feedforward ``(F_r^(2N) - delta(F_r)) / b`` of eq. (21) on reference ``rows``, at the estimate."""
+        n = self.n
+        return (rows[:, 2 * n] - self.maps.delta(w, [rows[:, 2 * j] for j in range(n)], accel)) / b
+
+    def _plan_for(self, n: int, z, factor: float, iterations: int):
+        """The reference stretched by ``factor`` from sample ``n``, ``epsilon`` on it, and the planned input's peak ratio."""
         F, accel, w, b = self._flat_state(z)
+        h = self.estimator.h
+        base = self.reference if factor == 1.0 else stretched(self.reference, self.t0, h, factor, self.t0 + n * h)
         # F^(2N) with the held input, eq. (21), makes the planned input continuous at t_s
         top = b * self.u_hold + self.maps.delta(w, F[0::2], accel)
-        end = min(n + self.transition_steps, len(self.reference) - 1)
+        end = min(n + int(round(self.transition_steps * factor)), len(base) - 1)
         if end <= n:
-            return
-        error = np.append(F, top) - self.reference[n]
+            return base, None, 0.0
+        error = np.append(F, top) - base[n]
+        eps = plan_transition(self.maps, w, float(z[2 * self.n + 1]), accel, error, base[n:end + 1], h,
+                              max(0, int(round(self.settle_steps * factor)) - n), iterations=iterations)
+        planned = base.copy()
+        planned[n:end + 1] += eps
+        u = self._planned_input(planned[n:], w, b, accel)
+        u_max, du_max = self.bounds
+        ratio = float(np.max(np.abs(u))) / u_max if math.isfinite(u_max) else 0.0
+        if math.isfinite(du_max) and len(u) > 1:
+            ratio = max(ratio, float(np.max(np.abs(np.diff(u)))) / (du_max * h))
+        return planned, (n, eps), ratio
+
+    def _plan(self, n: int, z) -> None:
+        """Eqs. (T1)-(T3) from the estimate at sample ``n``, the input ``u_hold`` held; stretched by eq. (R6)."""
+        _, _, _, b = self._flat_state(z)
         # eq. (R3): the surface's roots scaled by lambda = (b_hat / b_0)^q
-        lam = (b / self.b0) ** self.gain_exponent
-        if lam != 1.0:
-            self._use_surface(SlidingSurface(tuple(k * lam ** (i + 1) for i, k in enumerate(self.surface0.kappa))))
-        self.plan = (n, plan_transition(self.maps, w, float(z[2 * self.n + 1]), accel, error,
-                                        self.reference[n:end + 1], self.estimator.h,
-                                        max(0, self.settle_steps - n)))
+        lam = min((b / self.b0) ** self.gain_exponent, MAX_ROOT_SCALE)
+        limit = 1.0 - BOUND_MARGIN
+        planned, plan, ratio = self._plan_for(n, z, 1.0, 40)
+        if ratio > limit:
+            # eq. (R6): the smallest stretch within the bound, by bisection on [1, MAX_STRETCH]
+            lo, hi = 1.0, MAX_STRETCH
+            best = self._plan_for(n, z, hi, 15)
+            if best[2] <= limit:
+                for _ in range(7):
+                    mid = 0.5 * (lo + hi)
+                    trial = self._plan_for(n, z, mid, 15)
+                    if trial[2] <= limit:
+                        hi = mid
+                    else:
+                        lo = mid
+            self.stretch = hi
+            planned, plan, ratio = self._plan_for(n, z, hi, 40)
+        self.planned_peak = ratio * self.bounds[0] if math.isfinite(self.bounds[0]) else None
+        if plan is None:
+            return
+        self.planned, self.plan = planned, plan
+        self._use_surface(SlidingSurface(tuple(k * lam ** (i + 1) for i, k in enumerate(self.surface0.kappa))))
 
-    def _epsilon(self, n: int):
-        """The planned ``epsilon, ..., epsilon^(2N)`` at sample ``n`` (``None`` outside the transition)."""
-        if self.plan is not None and self.plan[0] <= n < self.plan[0] + len(self.plan[1]):
-            return self.plan[1][n - self.plan[0]]
-        return None
-
-    def _feedforward(self, n: int, eps, w: float, b: float, accel) -> float:
+    def _feedforward(self, n: int, w: float, b: float, accel) -> float:
         """The flat feedforward of ``F_r`` at the estimate, eq. (21): ``(F_r^(2N) - delta(F_r)) / b``."""
-        row = self.reference[n] if eps is None else self.reference[n] + eps
+        row = self.planned[n]
         return (float(row[2 * self.n]) - self.maps.delta(w, row[0:2 * self.n:2].tolist(), accel)) / b
+
+    def _build_fold(self) -> None:
+        """Eq. (R5): the steady filter (J5) with the maps, sigma, u_eq and the feedforward, at the held estimate."""
+        est, n, maps = self.estimator, self.n, self.maps
+        M = est.steady_observer()
+        m = 4 * n
+        w, theta = est.w, est.theta
+        b = maps.input_gain(w, theta)
+
+        def outputs(x):
+            y, v, a, r = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
+            accel = (maps.g + a).tolist()
+            F = maps.derivatives(w, y.tolist(), v.tolist(), accel, r.tolist())
+            sigma = sum(c * f for c, f in zip(self._sigma_on_F, F))
+            ueq = sum(c * f for c, f in zip(self._ueq_on_F, F)) - maps.delta(w, F[0::2], accel)
+            ff = -maps.delta(w, [0.0] * n, accel)
+            return np.array([sigma, ueq, ff])
+
+        base = outputs(np.zeros(m))
+        lin = np.column_stack([outputs(np.eye(m)[i]) - base for i in range(m)])
+        width = m + max(n, 3) + 2
+        S = np.zeros((width, width))
+        S[:m, :m], S[:m, m:m + n] = M[:, :m], M[:, m:m + n]
+        S[:m, width - 2], S[:m, width - 1] = M[:, m + n], M[:, m + n + 1]
+        S[m:m + 3] = lin @ S[:m]
+        S[m:m + 3, width - 1] += base
+        S[-1, -1] = 1.0
+        self._S = ordered_view(S)
+        self._w = np.zeros(width)
+        self._w[:m] = est.z[est.reduced]
+        self._w[width - 2], self._w[-1] = self.u_prev, 1.0
+        self._u_slot, self._y_slots = width - 2, slice(m, m + n)
+        # the planned reference's parts (rows from now on are read)
+        rows = self.planned
+        self._ff_ref = (rows[:, 2 * n] - maps.delta(w, [rows[:, 2 * j] for j in range(n)], [0.0] * n)).tolist()
+        self._sigma_list, self._ueq_list = list(self._sigma_ref), list(self._ueq_ref)
+        self._inv_b, scale = 1.0 / b, (w / self.w0) ** n
+        self._inv_scale, self._b_scaled = 1.0 / scale, b / scale
+        self._fold = True
+
+    def _fast_step(self, n: int, y) -> tuple[float, float]:
+        """Eq. (R5) and the law: the step once ``w`` and ``theta`` are held."""
+        w = self._w
+        w[self._y_slots] = y
+        if self._pending is not None:
+            w[self._u_slot] = self._held()
+        w = self._w = self._S @ w
+        m = 4 * self.n
+        sigma = w.item(m) + self._sigma_list[n]
+        inv_b = self._inv_b
+        u_eq = (w.item(m + 1) + self._ueq_list[n]) * inv_b
+        u = self.law(sigma * self._inv_scale, u_eq, self._b_scaled)
+        # eq. (R4)
+        u_ref = (w.item(m + 2) + self._ff_ref[n]) * inv_b
+        held = self.u_prev - self._u_ref_prev
+        u = u_ref + held + self.smoothing * (u - u_ref - held)
+        self._u_ref_prev = u_ref
+        w[self._u_slot] = u
+        self.u_prev = u
+        return u, sigma
+
+    def applied(self, u_act: float) -> None:
+        """The input held after the last step was ``u_act`` (an actuator limited the command)."""
+        self.u_prev = u_act
+        if self._fold is not None:
+            self._w[self._u_slot] = u_act
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
         y = positions(y, self.n)
+        if self._fold is not None:
+            return self._fast_step(n, y)
         est = self.estimator
         z = est.update(y, self._held())
-        if n == self.learn_steps:
-            est.hold_parameters()
         if n == self.warmup_steps and self.plan is None:
             self._plan(n, z)
         F, accel, w, b = self._flat_state(z)
         sigma = self._sigma_ref[n]
         u_eq = self._ueq_ref[n] - self.maps.delta(w, F[0::2], accel)
-        eps = self._epsilon(n)
-        if eps is not None:
-            # the planned part epsilon of F_r = F* + epsilon
-            sigma += float(self._sigma_on_ref @ eps[:len(self._sigma_on_ref)])
-            u_eq += float(self._ueq_on_ref @ eps[:len(self._ueq_on_ref)])
         for a, x in zip(self._sigma_on_F, F):
             sigma += a * x
         for a, x in zip(self._ueq_on_F, F):
@@ -182,16 +314,21 @@ class RobustPipeline(Pipeline):
             scale = (w / self.w0) ** self.n
             u = self.law(sigma / scale, u_eq / b, b / scale)
             # eq. (R4): the part of u beyond the planned feedforward, smoothed from the one last held
-            u_ref = self._feedforward(n, eps, w, b, accel)
+            u_ref = self._feedforward(n, w, b, accel)
             held = self.u_prev - self._u_ref_prev
             u = u_ref + held + self.smoothing * (u - u_ref - held)
             self._u_ref_prev = u_ref
         self.u_prev = u
+        if n == self.learn_steps:
+            est.hold_parameters()
+            if n >= self.warmup_steps:
+                self._build_fold()
         return u, sigma
 
     def info(self) -> dict:
         """The variant's settings and its estimates at the last sample, for ``metrics.json``."""
         est = self.estimator
+        self._sync()
         return {
             "robust": True,
             "robust_noise": est.noise_std,
@@ -204,10 +341,14 @@ class RobustPipeline(Pipeline):
             "k_over_m_c_estimate": est.w,
             "m_c_estimate": 1.0 / est.theta,
             "force_estimate": est.forces.tolist(),
+            "force_rate_estimate": est.force_rates.tolist(),
+            "stretch": self.stretch,
+            "planned_peak_u": self.planned_peak,
         }
 
 
-def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, reference: np.ndarray) -> RobustPipeline:
+def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, reference: np.ndarray,
+                    bounds: tuple = (math.inf, math.inf), t0: float = 0.0) -> RobustPipeline:
     """The stages of ``robust = true`` from :class:`controller.config.ControllerConfig` (times in steps of ``h``)."""
     noise = config.robust_noise if config.robust_noise is not None else 0.0
     estimator = JointEstimator(model, h, noise, config.robust_bandwidth)
@@ -219,4 +360,5 @@ def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, refer
 
     return RobustPipeline(estimator, AdaptiveFlatness(model.n, model.g), surface, law, reference, u_hold,
                           steps(config.warmup), steps(config.learn), steps(config.settle), steps(config.transition),
-                          config.robust_gain_exponent, config.robust_input_filter, config.input_delay or 0)
+                          config.robust_gain_exponent, config.robust_input_filter, config.input_delay or 0,
+                          bounds, t0)

@@ -30,12 +30,13 @@ class RunResult:
     x: np.ndarray          # positions y1..yN then velocities v1..vN
     u: np.ndarray          # the input the plant held: the command limited by the actuator, then delayed
     sigma: np.ndarray      # NaN in open loop
-    F_ref: np.ndarray      # the reference F*
+    F_ref: np.ndarray      # the reference F*: the one the controller planned, where it replanned (robust)
     loop_seconds: float
     backend: str
     open_loop: bool
     controller: dict = field(default_factory=dict)
     u_cmd: np.ndarray | None = None   # the controller's command u_cmd[n] = f(y(t_n)); None in open loop
+    F_paper: np.ndarray | None = None  # the scenario's reference, where the controller planned another (F_ref)
 
     @property
     def n(self) -> int:
@@ -105,7 +106,8 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     if not open_loop:
         from controller import Actuator, FlatnessController
 
-        ctrl = FlatnessController(scenario.controller, scenario.model, h, ref)
+        ctrl = FlatnessController(scenario.controller, scenario.model, h, ref,
+                                  (scenario.actuator.u_max, scenario.actuator.du_max), float(sim.start))
         U_cmd = np.empty(steps + 1)
         if scenario.actuator.limits:
             actuator = Actuator(scenario.actuator.u_max, scenario.actuator.du_max, h)
@@ -162,8 +164,12 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
             U[steps] = ring[steps % delay] if delay else u
     if not np.all(np.isfinite(X)):
         raise CosimError("the plant state became non-finite: the loop diverged")
-    return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref, loop_seconds=loop_seconds, backend=backend.name,
-                     open_loop=open_loop, controller={} if ctrl is None else ctrl.info(), u_cmd=U_cmd)
+    # the robust variant's error is against the reference it planned; the scenario's is kept beside it
+    planned = None if ctrl is None else ctrl.planned_reference
+    F_paper = None if planned is None else F_ref
+    return RunResult(t=t, x=X, u=U, sigma=S, F_ref=F_ref if planned is None else planned, loop_seconds=loop_seconds,
+                     backend=backend.name, open_loop=open_loop, controller={} if ctrl is None else ctrl.info(),
+                     u_cmd=U_cmd, F_paper=F_paper)
 
 
 def _progress(steps: int, enabled: bool):
