@@ -1,7 +1,10 @@
 """Cost of one ``FlatnessController.step`` for the paper's N = 3, reference precomputed.
 
 Run: ``python benchmarks/bench_controller.py [--steps 200000]``. Prints microseconds per
-step for every estimator and law (best of 5 repeats over a pre-recorded measurement record).
+step for every estimator and law (best of 5 repeats over a pre-recorded measurement record),
+then the robust variant beside the paper's law in the same in-process loop (``cosim run
+scenarios/robust.toml`` and its plant under law (28), h = 1e-3 s, 10 s, best of 3 each,
+alternated), with the ratio issue 25 bounds (<= 3x).
 """
 from __future__ import annotations
 
@@ -33,6 +36,24 @@ def bench(config: ControllerConfig, steps: int, repeats: int = 5) -> float:
     return best * 1e6
 
 
+def loop_side_by_side(repeats: int = 3) -> tuple[float, float]:
+    """Best ``us_per_step`` of the in-process loop: the paper's law (28) and the robust variant, same plant."""
+    from cosim.loop.master import metrics
+    from cosim.loop.runner import run_scenario
+    from cosim.scenario.load import load_scenario
+    from cosim.scenario.named import resolve
+
+    base = {"simulation.backend": "inprocess"}
+    robust = load_scenario(resolve("robust"), base)
+    paper = load_scenario(resolve("robust"), {**base, "controller.robust": False, "controller.law": "boundary_layer",
+                                     "controller.omega": 5.0, "controller.p": 5.0})
+    best = [float("inf"), float("inf")]
+    for _ in range(repeats):
+        for i, s in enumerate((paper, robust)):
+            best[i] = min(best[i], metrics(run_scenario(s))["us_per_step"])
+    return best[0], best[1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000)
@@ -44,6 +65,11 @@ def main() -> None:
     for est in ("backward1", "backward2"):
         us = bench(ControllerConfig(law="equivalent", adaptive=True, reach_rate=10.0, estimator=est), args.steps)
         print(f"{est:10s} {'adaptive':15s} {us:6.2f} us/step (equivalent, adaptive = true)")
+    us = bench(ControllerConfig(law="equivalent", robust=True, robust_noise=1e-5), args.steps)
+    print(f"{'joint':10s} {'robust':15s} {us:6.2f} us/step (equivalent, robust = true)")
+    paper, robust = loop_side_by_side()
+    print(f"in-process loop, scenarios/robust.toml: paper's law (28) {paper:.1f} us/step, robust {robust:.1f} us/step: "
+          f"{robust / paper:.2f}x (target <= 3x)")
 
 
 if __name__ == "__main__":

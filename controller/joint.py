@@ -63,18 +63,17 @@ def _expm(E: np.ndarray, terms: int = 24) -> np.ndarray:
 class JointEstimator:
     """Extended Kalman filter on ``z = [y, v, w, theta, a, r]`` of (joint-model), current-estimate form.
 
-    Prediction over one sampling period with the input ``u`` held (eq. (J1)): for frozen
-    ``w, theta, r`` the positions and velocities obey ``x' = A x + c_0 + c_1 t`` with
-    ``A = [[0, I], [w L, 0]]``, ``c_0 = [0, g 1 + a + theta u e_1]`` and ``c_1 = [0, r]``, whose
-    exact flow is
+    Prediction over one sampling period with the input ``u`` held (eq. (J1)): with ``f`` the
+    vector field of (joint-model) and ``J`` its Jacobian at the estimate, ``w``, ``theta`` and
+    ``u`` stay constant along the flow, so the column of ``J`` on ``w`` (``L y``) only ever
+    multiplies ``w' = 0`` and ``d^k z / dt^k = J^(k-1) f`` exactly:
 
     .. math::
 
-        x^- = x + \\sum_{k=1}^{6} \\frac{h^k}{k!} A^{k-1} (A x + c_0)
-            + \\sum_{k=2}^{6} \\frac{h^k}{k!} A^{k-2} c_1, \\qquad a^- = a + r h
+        z^- = z + \\sum_{k=1}^{6} \\frac{h^k}{k!} J^{k-1} f
         \\tag{J1}
 
-    (the neglected terms are below ``(omega h)^7 / 5040`` of ``x``). The covariance goes through
+    (the neglected terms are below ``(omega h)^7 / 5040`` of ``z``). The covariance goes through
     the Jacobian ``J`` of (joint-model) at the estimate,
 
     .. math::
@@ -148,6 +147,7 @@ class JointEstimator:
         self._J[n:2 * n, self._a] = np.eye(n)
         self._J[self._a, self._r] = np.eye(n)
         self._eye = np.eye(m)
+        self._f = np.zeros(m)
         self.held = False
         self.reset(np.zeros(n))
 
@@ -165,33 +165,31 @@ class JointEstimator:
     def _predict(self, u: float) -> None:
         """Eqs. (J1)-(J2): the estimate and its covariance one sampling period on, ``u`` held."""
         n, h, z = self.n, self.h, self.z
-        y, v, w, theta = z[:n], z[n:2 * n], z[2 * n], z[2 * n + 1]
-        a, rate = z[self._a], z[self._r]
-        L = self.L
-        force = self.g + a
-        force[0] += theta * u
-        Ly = L @ y  # also the Jacobian's column of w below
-        # eq. (J1), the k = 1 and 2 terms, then the recursion d_(k+1) = h/(k+1) A d_k
-        term_y, term_v = v * h, (w * Ly + force) * h
-        new_y, new_v = y + term_y, v + term_v
-        term_y, term_v = term_v * (h / 2), (w * (L @ term_y) + rate * h) * (h / 2)
-        new_y += term_y
-        new_v += term_v
-        for k in range(3, 7):
-            term_y, term_v = term_v * (h / k), (w * (L @ term_y)) * (h / k)
-            new_y += term_y
-            new_v += term_v
-        # eq. (J2): the Jacobian at the estimate before the step
+        w, theta = z[2 * n], z[2 * n + 1]
+        Ly = self.L @ z[:n]  # also the Jacobian's column of w
+        # the vector field of (joint-model) and its Jacobian J at the estimate
+        f = self._f
+        f[:n] = z[n:2 * n]
+        f[n:2 * n] = w * Ly + self.g + z[self._a]
+        f[n] += theta * u
+        f[self._a] = z[self._r]
         J = self._J
-        J[n:2 * n, :n] = w * L
+        J[n:2 * n, :n] = w * self.L
         J[n:2 * n, 2 * n] = Ly
         J[n, 2 * n + 1] = u
         Jh = J * h
         Jh2 = Jh @ Jh
+        # eq. (J1): along the flow w, theta and u are constant, so d^k z/dt^k = J^(k-1) f exactly
+        # and z(h) = z + h (f + Jh f / 2 + Jh^2 f / 6 + ...), here to the (Jh)^5 term
+        g1 = Jh @ f
+        g2 = Jh2 @ f
+        g3 = Jh @ g2
+        g4 = Jh2 @ g2
+        g5 = Jh @ g4
+        z += h * (f + g1 * 0.5 + g2 * (1.0 / 6.0) + g3 * (1.0 / 24.0) + g4 * (1.0 / 120.0) + g5 * (1.0 / 720.0))
+        # eq. (J2)
         Phi = self._eye + Jh + Jh2 * 0.5 + (Jh2 @ Jh) * (1.0 / 6.0)
         self.P = Phi @ self.P @ Phi.T + self.Qh
-        z[:n], z[n:2 * n] = new_y, new_v
-        z[self._a] += rate * h
 
     def update(self, y, u_prev: float) -> np.ndarray:
         """Add the positions ``y`` measured at a sample; ``u_prev`` was held over the period before it.

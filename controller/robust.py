@@ -40,7 +40,7 @@ __all__ = ["RobustPipeline"]
 
 
 #: share of the actuator's bound the plan leaves to the feedback (eq. (R6))
-BOUND_MARGIN = 0.05
+BOUND_MARGIN = 0.03
 #: the largest factor eq. (R3) puts on the surface's roots (a light, stiff cable: noise in u)
 MAX_ROOT_SCALE = 1.5
 #: the largest stretch the plan tries
@@ -199,7 +199,7 @@ class RobustPipeline(Pipeline):
         # eq. (R3): the surface's roots scaled by lambda = (b_hat / b_0)^q
         lam = min((b / self.b0) ** self.gain_exponent, MAX_ROOT_SCALE)
         limit = 1.0 - BOUND_MARGIN
-        planned, plan, ratio = self._plan_for(n, z, 1.0, 40)
+        planned, plan, ratio = self._plan_for(n, z, 1.0, 25)
         if ratio > limit:
             # eq. (R6): the smallest stretch within the bound, by bisection on [1, MAX_STRETCH]
             lo, hi = 1.0, MAX_STRETCH
@@ -213,7 +213,7 @@ class RobustPipeline(Pipeline):
                     else:
                         lo = mid
             self.stretch = hi
-            planned, plan, ratio = self._plan_for(n, z, hi, 40)
+            planned, plan, ratio = self._plan_for(n, z, hi, 25)
         self.planned_peak = ratio * self.bounds[0] if math.isfinite(self.bounds[0]) else None
         if plan is None:
             return

@@ -48,6 +48,7 @@ from numpy.polynomial import chebyshev
 
 from .adaptive import AdaptiveFlatness
 from .checks import COUNT, POSITIVE, require
+from .ordered import ordered_view
 
 __all__ = ["plan_transition"]
 
@@ -66,10 +67,10 @@ def _bases(x: np.ndarray, degree: int, order: int, T: float) -> list:
     """``[B_0 .. B_order]``: ``B_i c`` are the ``i``-th ``s``-derivatives of ``epsilon`` at ``s = (x + 1) T / 2``."""
     V = chebyshev.chebvander(x, degree)
     D = _chebyshev_derivative_matrix(degree) * (2.0 / T)
-    out, Di = [V], np.eye(degree + 1)
+    out, Di, Vo, Do = [V], np.eye(degree + 1), ordered_view(V), ordered_view(D)  # numpy's loop, not BLAS's threads
     for _ in range(order):
-        Di = D @ Di
-        out.append(V @ Di)
+        Di = Do @ Di
+        out.append(Vo @ Di)
     return out
 
 
@@ -137,17 +138,23 @@ def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error
     rhs = np.zeros(m_c + len(d_eq))
     rhs[m_c:] = d_eq
     weights = np.full(points, 1.0 / points)
+    du_view = ordered_view(du)
     for _ in range(max(1, iterations)):
         # eq. (T3): weighted least squares under the end conditions
         root = np.sqrt(weights)[:, None]
         A = np.vstack([du * root, penalty])
         target = np.concatenate([-u_ref * root[:, 0], np.zeros(int(band.sum()))])
-        kkt[:m_c, :m_c] = A.T @ A
-        rhs[:m_c] = A.T @ target
+        At = ordered_view(A.T)  # numpy's own loop, not BLAS: no threads to wait for on a shared machine
+        kkt[:m_c, :m_c] = At @ A
+        rhs[:m_c] = At @ target
         c = np.linalg.solve(kkt, rhs)[:m_c]
-        weights = weights * np.abs(u_ref + du @ c)
+        weights = weights * np.abs(u_ref + du_view @ c)
         weights /= weights.sum()
-    fine = _bases(np.linspace(-1.0, 1.0, K + 1), degree, order, T)
-    out = np.column_stack([Bi @ c for Bi in fine])
+    # on the samples: the Chebyshev series of each derivative, D^i c, in one product
+    D = _chebyshev_derivative_matrix(degree) * (2.0 / T)
+    series = [c]
+    for _ in range(order):
+        series.append(D @ series[-1])
+    out = ordered_view(chebyshev.chebvander(np.linspace(-1.0, 1.0, K + 1), degree)) @ np.column_stack(series)
     out[-1] = 0.0
     return out
