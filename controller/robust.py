@@ -43,8 +43,8 @@ __all__ = ["RobustPipeline"]
 BOUND_MARGIN = 0.03
 #: the largest factor eq. (R3) puts on the surface's roots (a light, stiff cable: noise in u)
 MAX_ROOT_SCALE = 1.5
-#: the largest stretch the plan tries
-MAX_STRETCH = 3.0
+#: the largest stretch the plan tries, and the step of its coarse scan
+MAX_STRETCH, STRETCH_STEP = 3.0, 0.1
 
 
 class RobustPipeline(Pipeline):
@@ -124,7 +124,7 @@ class RobustPipeline(Pipeline):
         self.t0 = float(t0)
         self._use_surface(surface)
         self.plan = None  # (first sample, epsilon on the samples of the transition), once planned
-        self.stretch, self.planned_peak = 1.0, None
+        self.stretch, self.planned_peak, self.feasible = 1.0, None, True
         self.u_prev = self._u_ref_prev = 0.0
         self._fold = None
 
@@ -141,7 +141,7 @@ class RobustPipeline(Pipeline):
         self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
         self.plan, self._fold = None, None
-        self.stretch, self.planned_peak = 1.0, None
+        self.stretch, self.planned_peak, self.feasible = 1.0, None, True
         if self.surface is not self.surface0 or self.planned is not self.reference:
             self.planned = self.reference
             self._use_surface(self.surface0)
@@ -201,17 +201,18 @@ class RobustPipeline(Pipeline):
         limit = 1.0 - BOUND_MARGIN
         planned, plan, ratio = self._plan_for(n, z, 1.0, 25)
         if ratio > limit:
-            # eq. (R6): the smallest stretch within the bound, by bisection on [1, MAX_STRETCH]
-            lo, hi = 1.0, MAX_STRETCH
-            best = self._plan_for(n, z, hi, 15)
-            if best[2] <= limit:
-                for _ in range(7):
-                    mid = 0.5 * (lo + hi)
-                    trial = self._plan_for(n, z, mid, 15)
-                    if trial[2] <= limit:
-                        hi = mid
-                    else:
-                        lo = mid
+            # eq. (R6): the smallest stretch within the bound: the first of a coarse scan that fits, then bisection
+            lo = hi = 1.0
+            while hi < MAX_STRETCH and ratio > limit:
+                lo, hi = hi, min(hi + STRETCH_STEP, MAX_STRETCH)
+                ratio = self._plan_for(n, z, hi, 15)[2]
+            self.feasible = ratio <= limit
+            for _ in range(4 if self.feasible else 0):
+                mid = 0.5 * (lo + hi)
+                if self._plan_for(n, z, mid, 15)[2] <= limit:
+                    hi = mid
+                else:
+                    lo = mid
             self.stretch = hi
             planned, plan, ratio = self._plan_for(n, z, hi, 25)
         self.planned_peak = ratio * self.bounds[0] if math.isfinite(self.bounds[0]) else None
@@ -344,6 +345,7 @@ class RobustPipeline(Pipeline):
             "force_rate_estimate": est.force_rates.tolist(),
             "stretch": self.stretch,
             "planned_peak_u": self.planned_peak,
+            "plan_within_bounds": self.feasible,
         }
 
 

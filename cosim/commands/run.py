@@ -103,6 +103,10 @@ def _summary(m: dict) -> None:
     ctrl = m.get("controller", {})
     print(f"closed loop, {m['steps']} steps of {m['h']:g} s ({m['backend']}), law {ctrl.get('law')}, "
           f"gains {ctrl.get('gains_form')} {ctrl.get('kappa')}")
+    if ctrl.get("robust"):  # issue 25: the reference it planned, and by how much the moves were stretched
+        peak = ctrl.get("planned_peak_u")
+        print(f"  planned reference  the moves and the transition stretched {ctrl.get('stretch', 1.0):.3f}x"
+              + ("" if peak is None else f", planned peak |u| {peak:.3f} N") + "; e is against it")
     if m.get("max_abs_error_after_transient") is not None:
         print(f"  max |e| after 2 s  {m['max_abs_error_after_transient']:.3e} m")
     print(f"  |e| at t = {m['stop_time']:g} s  {m['final_abs_error']:.3e} m")

@@ -73,7 +73,10 @@ def closed_loop_figure(result, kind: str):
         fig, ax = _figure((7, 4))
         for i in range(n - 1):
             ax.plot(t, result.y[:, i], lw=0.8, alpha=0.6, label=f"y{i + 1}")
-        ax.plot(t, result.F_ref, "--", color="k", lw=1.2, label="F*")
+        paper = getattr(result, "F_paper", None)
+        if paper is not None:  # the robust variant replanned: its reference beside the scenario's
+            ax.plot(t, paper, ":", color="gray", lw=1.2, label="F* (the scenario's)")
+        ax.plot(t, result.F_ref, "--", color="k", lw=1.2, label="F* (planned)" if paper is not None else "F*")
         ax.plot(t, result.y[:, n - 1], color="C3", lw=1.2, label=f"F = y{n}")
         ax.set(xlabel="time [s]", ylabel="position [m]",
                title="Figs. 3/4a: tracking with the sliding-mode controller")
