@@ -180,7 +180,7 @@ class RobustPipeline(Pipeline):
         top = b * self.u_hold + self.maps.delta(w, F[0::2], accel)
         end = min(n + int(round(self.transition_steps * factor)), len(base) - 1)
         if end <= n:
-            return base, None, 0.0
+            return base, None, 0.0, None
         error = np.append(F, top) - base[n]
         eps = plan_transition(self.maps, w, float(z[2 * self.n + 1]), accel, error, base[n:end + 1], h,
                               max(0, int(round(self.settle_steps * factor)) - n), iterations=iterations)
@@ -188,10 +188,11 @@ class RobustPipeline(Pipeline):
         planned[n:end + 1] += eps
         u = self._planned_input(planned[n:], w, b, accel)
         u_max, du_max = self.bounds
-        ratio = float(np.max(np.abs(u))) / u_max if math.isfinite(u_max) else 0.0
+        peak = float(np.max(np.abs(u)))
+        ratio = peak / u_max if math.isfinite(u_max) else 0.0
         if math.isfinite(du_max) and len(u) > 1:
             ratio = max(ratio, float(np.max(np.abs(np.diff(u)))) / (du_max * h))
-        return planned, (n, eps), ratio
+        return planned, (n, eps), ratio, peak
 
     def _plan(self, n: int, z) -> None:
         """Eqs. (T1)-(T3) from the estimate at sample ``n``, the input ``u_hold`` held; stretched by eq. (R6)."""
@@ -199,7 +200,7 @@ class RobustPipeline(Pipeline):
         # eq. (R3): the surface's roots scaled by lambda = (b_hat / b_0)^q
         lam = min((b / self.b0) ** self.gain_exponent, MAX_ROOT_SCALE)
         limit = 1.0 - BOUND_MARGIN
-        planned, plan, ratio = self._plan_for(n, z, 1.0, 25)
+        planned, plan, ratio, peak = self._plan_for(n, z, 1.0, 25)
         if ratio > limit:
             # eq. (R6): the smallest stretch within the bound: the first of a coarse scan that fits, then bisection
             lo = hi = 1.0
@@ -214,8 +215,8 @@ class RobustPipeline(Pipeline):
                 else:
                     lo = mid
             self.stretch = hi
-            planned, plan, ratio = self._plan_for(n, z, hi, 25)
-        self.planned_peak = ratio * self.bounds[0] if math.isfinite(self.bounds[0]) else None
+            planned, plan, ratio, peak = self._plan_for(n, z, hi, 25)
+        self.planned_peak = peak
         if plan is None:
             return
         self.planned, self.plan = planned, plan

@@ -1,0 +1,139 @@
+"""The robust variant of issue 25: forces that vary, an actuator bound it plans for, its cost structure."""
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.joint import JointEstimator
+from cosim.loop.master import metrics
+from cosim.loop.runner import run_scenario
+from cosim.scenario.load import load_scenario
+from plant_fmu.cable_model import CableParams, ZohStepper
+
+from test_robust_controller import SCENARIO, feedforward_peak
+
+# issue 25's table
+MAX_E, FINAL_E, TV, PEAK_FACTOR = 1e-2, 1e-3, 1.0, 1.3
+
+
+def run(**overrides):
+    """``(metrics, RunResult)`` of scenarios/robust.toml with ``overrides``, in process."""
+    result = run_scenario(load_scenario(SCENARIO, {"simulation.backend": "inprocess", **overrides}))
+    return metrics(result), result
+
+
+def ramp(folder: Path, amplitude: float, start: float, duration: float) -> str:
+    """A CSV force rising from 0 at ``start`` to ``amplitude`` over ``duration`` s, then held."""
+    path = folder / f"ramp_{amplitude}_{start}_{duration}.csv"
+    path.write_text(f"t,force\n0,0\n{start},0\n{start + duration},{amplitude}\n20,{amplitude}\n")
+    return str(path)
+
+
+def meets_the_table(m: dict, peak_limit: float) -> tuple:
+    figures = (m["max_abs_error_after_transient"], m["final_abs_error"], m["u_total_variation_late"], m["peak_abs_u"])
+    ok = figures[0] <= MAX_E and figures[1] <= FINAL_E and figures[2] <= TV and figures[3] <= peak_limit
+    return ok, figures
+
+
+SINE = {"disturbance.0.kind": "sine", "disturbance.0.amplitude": 0.01, "disturbance.0.frequency": 0.2,
+        "disturbance.0.start": 2.0}
+# each corner of the box with a 0.02 N step on mass 2, and a 0.2 Hz sine and a ramp to -0.02 N over 1 s on
+# its hard mass (that of tests/test_robust_controller.py); a 0.02 N step on mass 3, the output's, is outside
+# the table (docs/robust.md, "Limits")
+CORNERS = ((0.07, 0.7, 3), (0.07, 1.3, 3), (0.13, 0.7, 2), (0.13, 1.3, 3))
+CASES = [(m_c, k, kind, mass if kind != "step" else 2) for m_c, k, mass in CORNERS for kind in ("step", "sine", "ramp")]
+
+
+@pytest.mark.parametrize("m_c, k, kind, mass", CASES)
+def test_the_corners_meet_the_table_with_a_varying_force(m_c, k, kind, mass, tmp_path):
+    force = {"ramp": {"disturbance.0.kind": "csv", "disturbance.0.file": ramp(tmp_path, -0.02, 3.0, 1.0),
+                      "disturbance.0.start": 0.0},
+             "sine": SINE,
+             "step": {"disturbance.0.amplitude": 0.02, "disturbance.0.start": 4.5}}[kind]
+    m, _ = run(**{"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, "noise.seed": 2, **force})
+    ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(m_c, k))
+    assert ok, figures
+
+
+def test_a_bound_the_schedule_fits_in_is_met_at_the_heavy_soft_corner():
+    # 8 N: the true feedforward needs 6.86 N; the paper's schedule is kept (no stretch)
+    m, r = run(**{"actuator.u_max": 8.0, "disturbance.0.amplitude": 0.02})
+    ok, figures = meets_the_table(m, 8.0)
+    assert ok, figures
+    assert m["controller"]["stretch"] == 1.0 and m["controller"]["plan_within_bounds"] is True
+
+
+def test_a_bound_below_the_schedules_need_stretches_it_and_the_loop_tracks_the_new_plan(tmp_path):
+    # 6.5 N < 6.86 N: the moves are stretched until the planned input fits in 97 % of the bound
+    m, r = run(**{"actuator.u_max": 6.5})
+    info = m["controller"]
+    assert 1.0 < info["stretch"] < 1.2 and info["plan_within_bounds"] is True  # measured 1.0375
+    assert info["planned_peak_u"] <= 0.97 * 6.5 + 1e-9
+    ok, figures = meets_the_table(m, 6.5)
+    assert ok, figures
+    # the error is against the reference planned, which is not the scenario's
+    assert r.F_paper is not None and np.max(np.abs(r.F_ref - r.F_paper)) > 0.1
+    assert np.allclose(r.error, r.F_ref - r.y[:, 2])
+    # 6 N cannot be met by any schedule: holding F* = 2 m in this plant takes 6.25 N; the run says so
+    m6, _ = run(**{"actuator.u_max": 6.0, "simulation.stop": 0.5})  # the plan is made at 0.1 s
+    assert m6["controller"]["plan_within_bounds"] is False
+
+
+def test_the_bounds_hold_exactly_in_results_csv(tmp_path):
+    import cosim
+
+    cosim.run("robust", set={"simulation.backend": "inprocess", "actuator.u_max": 6.5, "actuator.du_max": 200.0},
+              out=tmp_path / "run", figures=False, companion=False)
+    with open(tmp_path / "run" / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    u = np.array([float(r["u"]) for r in rows])
+    assert np.max(np.abs(u)) <= 6.5
+    assert np.max(np.abs(np.diff(u))) <= 200.0 * 1e-3 * (1 + 1e-12)
+    e = np.array([float(r["e"]) for r in rows])
+    assert np.max(np.abs(e[1999:])) <= MAX_E  # tracked, against the planned F_ref it logs
+    assert "planned reference" not in rows[0]  # the columns are the usual ones
+
+
+def test_no_windup_after_a_saturated_interval():
+    # the heavy, soft corner at 6.5 N with a rate limit of 50 N/s: the actuator saturates at the
+    # start of the plan; afterwards the error decreases, with no second peak
+    m, r = run(**{"actuator.u_max": 6.5, "actuator.du_max": 50.0, "noise.std": 0.0,
+                  "disturbance.0.amplitude": 0.0})
+    limited = np.flatnonzero((np.abs(r.u) >= 6.5) | (np.abs(np.diff(r.u, append=r.u[-1])) >= 50e-3 * (1 - 1e-9)))
+    assert len(limited) > 0
+    end = limited[-1]
+    e = np.abs(r.error)
+    first = e[: end + 1].max()
+    assert e[end + 1:].max() <= 1.1 * max(first, 1e-3)
+    assert m["final_abs_error"] <= FINAL_E
+
+
+@pytest.mark.parametrize("kind", ["ramp", "sine"])
+def test_the_estimator_recovers_a_ramp_and_a_sine(kind):
+    """Open loop, the filter alone: from 1 s after a force starts on the last mass, it is known within 10 %.
+
+    The ramp (to 0.02 N over 3 s) within 10 % of its value at each sample, the 0.2 Hz sine (0.01 N)
+    within 10 % of its amplitude.
+    """
+    plant, h = CableParams(m_c=0.07, k=1.3), 1e-3
+    stepper = ZohStepper(plant)
+    est = JointEstimator(CableParams(), h, noise_std=1e-5, bandwidth=10.0)
+    rng = np.random.default_rng(3)
+    x = np.array([2.95, 4.95, 6.05, 0.0, 0.0, 0.0])
+    est.reset(x[:3])
+    u_prev, start, errors = 0.0, 1000, []
+    for n in range(4000):
+        if n == 500:
+            est.hold_parameters()
+        est.update(x[:3] + rng.normal(0.0, 1e-5, 3), u_prev)
+        s = (n - start) * h
+        force = 0.0 if n < start else (0.02 * min(s / 3.0, 1.0) if kind == "ramp" else
+                                       0.01 * np.sin(2 * np.pi * 0.2 * s))
+        if n >= start + 1000:
+            scale = abs(force_prev) if kind == "ramp" else 0.01
+            errors.append(abs(est.forces[2] - force_prev) / scale)
+        u = 0.114 + 0.5 * np.sin(3e-3 * n)
+        x = stepper.step(x, u, h, np.array([0.0, 0.0, force]))
+        u_prev, force_prev = u, force
+    assert max(errors) <= 0.1, max(errors)
