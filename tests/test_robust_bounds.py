@@ -5,13 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.joint import JointEstimator
 from cosim.loop.master import metrics
 from cosim.loop.runner import run_scenario
 from cosim.scenario.load import load_scenario
-from plant_fmu.cable_model import CableParams, ZohStepper
 
-from test_robust_controller import SCENARIO, feedforward_peak
+from test_robust_controller import SCENARIO, drive_filter, feedforward_peak
 
 # issue 25's table
 MAX_E, FINAL_E, TV, PEAK_FACTOR = 1e-2, 1e-3, 1.0, 1.3
@@ -116,24 +114,12 @@ def test_the_estimator_recovers_a_ramp_and_a_sine(kind):
     The ramp (to 0.02 N over 3 s) within 10 % of its value at each sample, the 0.2 Hz sine (0.01 N)
     within 10 % of its amplitude.
     """
-    plant, h = CableParams(m_c=0.07, k=1.3), 1e-3
-    stepper = ZohStepper(plant)
-    est = JointEstimator(CableParams(), h, noise_std=1e-5, bandwidth=10.0)
-    rng = np.random.default_rng(3)
-    x = np.array([2.95, 4.95, 6.05, 0.0, 0.0, 0.0])
-    est.reset(x[:3])
-    u_prev, start, errors = 0.0, 1000, []
-    for n in range(4000):
-        if n == 500:
-            est.hold_parameters()
-        est.update(x[:3] + rng.normal(0.0, 1e-5, 3), u_prev)
-        s = (n - start) * h
-        force = 0.0 if n < start else (0.02 * min(s / 3.0, 1.0) if kind == "ramp" else
-                                       0.01 * np.sin(2 * np.pi * 0.2 * s))
-        if n >= start + 1000:
-            scale = abs(force_prev) if kind == "ramp" else 0.01
-            errors.append(abs(est.forces[2] - force_prev) / scale)
-        u = 0.114 + 0.5 * np.sin(3e-3 * n)
-        x = stepper.step(x, u, h, np.array([0.0, 0.0, force]))
-        u_prev, force_prev = u, force
+    def force(t):
+        s = t - 1.0
+        if s < 0.0:
+            return 0.0
+        return 0.02 * min(s / 3.0, 1.0) if kind == "ramp" else 0.01 * np.sin(2 * np.pi * 0.2 * s)
+
+    errors = [abs(est.forces[2] - held) / (abs(held) if kind == "ramp" else 0.01)
+              for n, est, held in drive_filter(10.0, 4000, 500, force) if n >= 2000]
     assert max(errors) <= 0.1, max(errors)

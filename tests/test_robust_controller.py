@@ -73,26 +73,37 @@ def test_the_nominal_noiseless_plant_tracks_as_well_as_the_paper_law():
     assert m["max_abs_error_after_transient"] <= NOMINAL_MAX_E
 
 
-def test_the_estimator_recovers_a_force_without_the_loop():
-    """Open loop, the EKF alone: parameters first, then a step force on the last mass."""
+def drive_filter(bandwidth: float, steps: int, hold: int, force):
+    """The joint filter alone on the light, stiff plant's open loop (noise 1e-5 m), ``force(t)`` on the last mass.
+
+    Yields ``(n, estimator, the force held over the period before sample n)`` after each update;
+    ``w`` and ``theta`` are held from sample ``hold``.
+    """
     from plant_fmu.cable_model import ZohStepper
 
     plant, h = CableParams(m_c=0.07, k=1.3), 1e-3
     stepper = ZohStepper(plant)
-    est = JointEstimator(CableParams(), h, noise_std=1e-5, bandwidth=15.0)
+    est = JointEstimator(CableParams(), h, noise_std=1e-5, bandwidth=bandwidth)
     rng = np.random.default_rng(3)
     x = np.array([2.95, 4.95, 6.05, 0.0, 0.0, 0.0])
     est.reset(x[:3])
-    u_prev = 0.0
-    for n in range(3000):
-        if n == 1000:
+    u_prev = f_prev = 0.0
+    for n in range(steps):
+        if n == hold:
             est.hold_parameters()
         est.update(x[:3] + rng.normal(0.0, 1e-5, 3), u_prev)
-        u = 0.114 + 0.5 * np.sin(3e-3 * n)
-        x = stepper.step(x, u, h, np.array([0.0, 0.0, 0.01]) if n >= 1500 else None)
-        u_prev = u
-    assert est.w == pytest.approx(plant.k / plant.m_c, rel=1e-3)
-    assert est.theta == pytest.approx(1.0 / plant.m_c, rel=1e-3)
+        yield n, est, f_prev
+        u, f = 0.114 + 0.5 * np.sin(3e-3 * n), force(n * h)
+        x = stepper.step(x, u, h, np.array([0.0, 0.0, f]))
+        u_prev, f_prev = u, f
+
+
+def test_the_estimator_recovers_a_force_without_the_loop():
+    """Open loop, the EKF alone: parameters first, then a step force on the last mass."""
+    for _, est, _ in drive_filter(15.0, 3000, 1000, lambda t: 0.01 if t >= 1.5 - 1e-9 else 0.0):
+        pass
+    assert est.w == pytest.approx(1.3 / 0.07, rel=1e-3)
+    assert est.theta == pytest.approx(1.0 / 0.07, rel=1e-3)
     assert est.forces[2] == pytest.approx(0.01, rel=0.1)
 
 
