@@ -65,11 +65,11 @@ def test_a_bound_the_schedule_fits_in_is_met_at_the_heavy_soft_corner():
 def test_a_bound_below_the_schedules_need_stretches_it_and_the_loop_tracks_the_new_plan(tmp_path):
     # 6.5 N < 6.86 N: the moves are stretched until the planned input fits in 97 % of the bound
     m, r = run(**{"actuator.u_max": 6.5})
+    ok, figures = meets_the_table(m, 6.5)
+    assert ok, figures
     info = m["controller"]
     assert 1.0 < info["stretch"] < 1.2 and info["plan_within_bounds"] is True  # measured 1.0375
     assert info["planned_peak_u"] <= 0.97 * 6.5 + 1e-9
-    ok, figures = meets_the_table(m, 6.5)
-    assert ok, figures
     # the error is against the reference planned, which is not the scenario's
     assert r.F_paper is not None and np.max(np.abs(r.F_ref - r.F_paper)) > 0.1
     assert np.allclose(r.error, r.F_ref - r.y[:, 2])
