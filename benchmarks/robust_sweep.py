@@ -1,6 +1,9 @@
 """Worst case of each controller over a finished ``scenarios/sweep-robust.toml``, and its figure.
 
-Run: ``python benchmarks/robust_sweep.py runs/sweep-robust [--figure docs/figures/sweep_robust.png]``.
+Run: ``python benchmarks/robust_sweep.py runs/sweep-robust [--figure docs/figures/sweep_robust.png]``, or
+``python benchmarks/robust_sweep.py --issue25 [--workers 2] [--csv FILE]`` for issue 25's table (run here, in
+process: steps, sines and ramps, each unbounded and with u_max = 1.15x the true feedforward peak;
+:mod:`robust_cases`).
 Prints the Markdown table of ``docs/robust.md``: per controller (the spec's cases), how many runs
 meet all four targets of issue 15 and the worst value of each, with the run it came from. The
 input-peak target is ``2 x`` the peak of the true plant's flat feedforward ``u*(t)`` (eq. (10) with
@@ -88,9 +91,19 @@ def figure(rows: list[dict], path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("sweep", type=Path, help="the --out folder of cosim sweep scenarios/sweep-robust.toml")
+    parser.add_argument("sweep", type=Path, nargs="?", help="the --out folder of cosim sweep scenarios/sweep-robust.toml")
     parser.add_argument("--figure", type=Path, help="write the scatter figure here (PNG)")
+    parser.add_argument("--issue25", action="store_true", help="run issue 25's cases and print its table")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--csv", type=Path, help="--issue25: write every run's figures here")
     args = parser.parse_args()
+    if args.issue25:
+        from robust_cases import main as cases_main
+
+        cases_main(args.workers, args.csv)
+        return
+    if args.sweep is None:
+        parser.error("give the sweep folder, or --issue25")
     with open(args.sweep / "summary.csv", newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     for r in rows:
