@@ -42,7 +42,7 @@ __all__ = ["RobustPipeline"]
 #: share of the actuator's bound the plan leaves to the feedback (eq. (R6))
 BOUND_MARGIN = 0.03
 #: the largest factor eq. (R3) puts on the surface's roots (a light, stiff cable: noise in u)
-MAX_ROOT_SCALE = 1.5
+MAX_ROOT_SCALE = 1.3
 #: the largest stretch the plan tries, and the step of its coarse scan
 MAX_STRETCH, STRETCH_STEP = 3.0, 0.1
 

@@ -250,8 +250,9 @@ class CableController(FmiSlave):
             return (f"the reference needs {last + 1} samples from t0 = {t0!r} with h = {h!r}, more than the FMU "
                     f"precomputes ({MAX_REFERENCE_VALUES // (2 * self.n + 1)}); set a stopTime or shorten segments")
         reference = reference_rows(self.n, float(v["F0"]), segments, t0, h, last)
-        ctrl = FlatnessController(config, model, h, reference)
         actuator = Actuator(v["u_max"], v["du_max"], h)
+        # the robust variant plans within the actuator's bounds (issue 25); the other laws ignore them
+        ctrl = FlatnessController(config, model, h, reference, (actuator.u_max, actuator.du_max), t0)
         return ctrl, actuator, reference
 
     @fmi_call("fmi2DoStep", refused=False)
