@@ -31,23 +31,14 @@ from .joint import JointEstimator
 from .flatness import FlatnessModel
 from .interface import Pipeline
 from .ordered import ordered_view
+from .robust_plan import SATURATED, REPLAN, PlannedReference
 from .pipeline import at_estimate
-from .reference import stretched
 from .smc import SlidingSurface
-from .transition import plan_transition
 
 __all__ = ["RobustPipeline"]
 
 
-#: share of the actuator's bound the plan leaves to the feedback (eq. (R6))
-BOUND_MARGIN = 0.03
-#: the largest factor eq. (R3) puts on the surface's roots (a light, stiff cable: noise in u)
-MAX_ROOT_SCALE = 1.3
-#: the largest stretch the plan tries, and the step of its coarse scan
-MAX_STRETCH, STRETCH_STEP = 3.0, 0.1
-
-
-class RobustPipeline(Pipeline):
+class RobustPipeline(PlannedReference, Pipeline):
     """``robust = true``: the stages in turn (see the module docstring).
 
     After the warm-up, with ``F_r = F* + epsilon`` and the estimate
@@ -125,6 +116,7 @@ class RobustPipeline(Pipeline):
         self._use_surface(surface)
         self.plan = None  # (first sample, epsilon on the samples of the transition), once planned
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
+        self.replans, self._saturated, self._replanned = 0, 0, -SATURATED
         self.u_prev = self._u_ref_prev = 0.0
         self._fold = None
 
@@ -142,6 +134,7 @@ class RobustPipeline(Pipeline):
         self.estimator.reset(y0, self.u_prev)
         self.plan, self._fold = None, None
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
+        self.replans, self._saturated, self._replanned = 0, 0, -SATURATED
         if self.surface is not self.surface0 or self.planned is not self.reference:
             self.planned = self.reference
             self._use_surface(self.surface0)
@@ -165,62 +158,6 @@ class RobustPipeline(Pipeline):
         F = self.maps.derivatives(w, z[:n].tolist(), z[n:2 * n].tolist(), accel,
                                   z[3 * n + 2:].tolist())
         return F, accel, w, self.maps.input_gain(w, theta)
-
-    def _planned_input(self, rows: np.ndarray, w: float, b: float, accel) -> np.ndarray:
-        """The flat feedforward ``(F_r^(2N) - delta(F_r)) / b`` of eq. (21) on reference ``rows``, at the estimate."""
-        n = self.n
-        return (rows[:, 2 * n] - self.maps.delta(w, [rows[:, 2 * j] for j in range(n)], accel)) / b
-
-    def _plan_for(self, n: int, z, factor: float, iterations: int):
-        """The reference stretched by ``factor`` from sample ``n``, ``epsilon`` on it, and the planned input's peak ratio."""
-        F, accel, w, b = self._flat_state(z)
-        h = self.estimator.h
-        base = self.reference if factor == 1.0 else stretched(self.reference, self.t0, h, factor, self.t0 + n * h)
-        # F^(2N) with the held input, eq. (21), makes the planned input continuous at t_s
-        top = b * self.u_hold + self.maps.delta(w, F[0::2], accel)
-        end = min(n + int(round(self.transition_steps * factor)), len(base) - 1)
-        if end <= n:
-            return base, None, 0.0, None
-        error = np.append(F, top) - base[n]
-        eps = plan_transition(self.maps, w, float(z[2 * self.n + 1]), accel, error, base[n:end + 1], h,
-                              max(0, int(round(self.settle_steps * factor)) - n), iterations=iterations)
-        planned = base.copy()
-        planned[n:end + 1] += eps
-        u = self._planned_input(planned[n:], w, b, accel)
-        u_max, du_max = self.bounds
-        peak = float(np.max(np.abs(u)))
-        ratio = peak / u_max if math.isfinite(u_max) else 0.0
-        if math.isfinite(du_max) and len(u) > 1:
-            ratio = max(ratio, float(np.max(np.abs(np.diff(u)))) / (du_max * h))
-        return planned, (n, eps), ratio, peak
-
-    def _plan(self, n: int, z) -> None:
-        """Eqs. (T1)-(T3) from the estimate at sample ``n``, the input ``u_hold`` held; stretched by eq. (R6)."""
-        _, _, _, b = self._flat_state(z)
-        # eq. (R3): the surface's roots scaled by lambda = (b_hat / b_0)^q
-        lam = min((b / self.b0) ** self.gain_exponent, MAX_ROOT_SCALE)
-        limit = 1.0 - BOUND_MARGIN
-        planned, plan, ratio, peak = self._plan_for(n, z, 1.0, 25)
-        if ratio > limit:
-            # eq. (R6): the smallest stretch within the bound: the first of a coarse scan that fits, then bisection
-            lo = hi = 1.0
-            while hi < MAX_STRETCH and ratio > limit:
-                lo, hi = hi, min(hi + STRETCH_STEP, MAX_STRETCH)
-                ratio = self._plan_for(n, z, hi, 15)[2]
-            self.feasible = ratio <= limit
-            for _ in range(4 if self.feasible else 0):
-                mid = 0.5 * (lo + hi)
-                if self._plan_for(n, z, mid, 15)[2] <= limit:
-                    hi = mid
-                else:
-                    lo = mid
-            self.stretch = hi
-            planned, plan, ratio, peak = self._plan_for(n, z, hi, 25)
-        self.planned_peak = peak
-        if plan is None:
-            return
-        self.planned, self.plan = planned, plan
-        self._use_surface(SlidingSurface(tuple(k * lam ** (i + 1) for i, k in enumerate(self.surface0.kappa))))
 
     def _feedforward(self, n: int, w: float, b: float, accel) -> float:
         """The flat feedforward of ``F_r`` at the estimate, eq. (21): ``(F_r^(2N) - delta(F_r)) / b``."""
@@ -258,13 +195,16 @@ class RobustPipeline(Pipeline):
         self._w[:m] = est.z[est.reduced]
         self._w[width - 2], self._w[-1] = self.u_prev, 1.0
         self._u_slot, self._y_slots = width - 2, slice(m, m + n)
-        # the planned reference's parts (rows from now on are read)
-        rows = self.planned
-        self._ff_ref = (rows[:, 2 * n] - maps.delta(w, [rows[:, 2 * j] for j in range(n)], [0.0] * n)).tolist()
-        self._sigma_list, self._ueq_list = list(self._sigma_ref), list(self._ueq_ref)
+        self._reference_parts()
         self._inv_b, scale = 1.0 / b, (w / self.w0) ** n
         self._inv_scale, self._b_scaled = 1.0 / scale, b / scale
         self._fold = True
+
+    def _reference_parts(self) -> None:
+        """The planned reference's parts ``r^sigma, r^u, r^f`` of eq. (R5), as lists (rows from now on are read)."""
+        rows, n, w = self.planned, self.n, self.estimator.w
+        self._ff_ref = (rows[:, 2 * n] - self.maps.delta(w, [rows[:, 2 * j] for j in range(n)], [0.0] * n)).tolist()
+        self._sigma_list, self._ueq_list = list(self._sigma_ref), list(self._ueq_ref)
 
     def _fast_step(self, n: int, y) -> tuple[float, float]:
         """Eq. (R5) and the law: the step once ``w`` and ``theta`` are held."""
@@ -285,6 +225,12 @@ class RobustPipeline(Pipeline):
         self._u_ref_prev = u_ref
         w[self._u_slot] = u
         self.u_prev = u
+        u_max = self.bounds[0]
+        if u_max < math.inf:
+            self._saturated = self._saturated + 1 if abs(u) > u_max else 0
+            if self._saturated == SATURATED and (n - self._replanned) * self.estimator.h >= REPLAN:
+                self._replan(n, min(max(u, -u_max), u_max))
+                self._replanned = n
         return u, sigma
 
     def applied(self, u_act: float) -> None:
@@ -347,6 +293,7 @@ class RobustPipeline(Pipeline):
             "stretch": self.stretch,
             "planned_peak_u": self.planned_peak,
             "plan_within_bounds": self.feasible,
+            "replans": self.replans,
         }
 
 

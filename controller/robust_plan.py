@@ -1,0 +1,119 @@
+"""The robust variant's reference: planned at the end of the warm-up within the actuator's bound, and again
+after a saturation (eqs. (R6), (R7); docs/robust.md, section 2).
+
+:class:`PlannedReference` is the part of :class:`controller.robust.RobustPipeline` that plans:
+the transition ``epsilon`` of :func:`controller.transition.plan_transition` on the reference, whose
+moves are stretched by the smallest factor for which the planned input stays within the bounds.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .reference import stretched
+from .smc import SlidingSurface
+from .transition import plan_transition
+
+__all__ = ["PlannedReference", "BOUND_MARGIN", "MAX_ROOT_SCALE", "MAX_STRETCH", "STRETCH_STEP", "SATURATED", "REPLAN"]
+
+#: share of the actuator's bound the plan leaves to the feedback (eq. (R6))
+BOUND_MARGIN = 0.03
+#: the largest factor eq. (R3) puts on the surface's roots (a light, stiff cable: noise in u)
+MAX_ROOT_SCALE = 1.3
+#: samples of a command beyond u_max after which the transition is planned again (eq. (R7)), and its length [s]
+SATURATED, REPLAN = 20, 1.5
+#: the largest stretch the plan tries, and the step of its coarse scan
+MAX_STRETCH, STRETCH_STEP = 3.0, 0.1
+
+
+class PlannedReference:
+    """The planning stage of :class:`controller.robust.RobustPipeline` (a mixin: it uses the pipeline's
+    estimator, maps, bounds, reference and surfaces)."""
+
+    def _planned_input(self, rows: np.ndarray, w: float, b: float, accel) -> np.ndarray:
+        """The flat feedforward ``(F_r^(2N) - delta(F_r)) / b`` of eq. (21) on reference ``rows``, at the estimate."""
+        n = self.n
+        return (rows[:, 2 * n] - self.maps.delta(w, [rows[:, 2 * j] for j in range(n)], accel)) / b
+
+    def _plan_for(self, n: int, z, factor: float, iterations: int, base=None, u_held=None, length=None,
+                  settle=None):
+        """The reference stretched by ``factor`` from sample ``n``, ``epsilon`` on it, and the planned input's peak ratio.
+
+        ``base``, ``u_held``, ``length``, ``settle``: a re-plan's reference, held input, transition and
+        penalty start (steps from ``n``); by default the scenario's, ``u_hold`` and the configured ones.
+        """
+        F, accel, w, b = self._flat_state(z)
+        h = self.estimator.h
+        if base is None:
+            base = self.reference if factor == 1.0 else stretched(self.reference, self.t0, h, factor, self.t0 + n * h)
+        # F^(2N) with the held input, eq. (21), makes the planned input continuous at t_s
+        top = b * (self.u_hold if u_held is None else u_held) + self.maps.delta(w, F[0::2], accel)
+        length = int(round(self.transition_steps * factor)) if length is None else length
+        end = min(n + length, len(base) - 1)
+        if end <= n:
+            return base, None, 0.0, None
+        error = np.append(F, top) - base[n]
+        settle = max(0, int(round(self.settle_steps * factor)) - n) if settle is None else settle
+        eps = plan_transition(self.maps, w, float(z[2 * self.n + 1]), accel, error, base[n:end + 1], h,
+                              settle, iterations=iterations)
+        planned = base.copy()
+        planned[n:end + 1] += eps
+        u = self._planned_input(planned[n:], w, b, accel)
+        u_max, du_max = self.bounds
+        peak = float(np.max(np.abs(u)))
+        ratio = peak / u_max if math.isfinite(u_max) else 0.0
+        if math.isfinite(du_max) and len(u) > 1:
+            ratio = max(ratio, float(np.max(np.abs(np.diff(u)))) / (du_max * h))
+        return planned, (n, eps), ratio, peak
+
+    def _plan(self, n: int, z) -> None:
+        """Eqs. (T1)-(T3) from the estimate at sample ``n``, the input ``u_hold`` held; stretched by eq. (R6)."""
+        _, _, _, b = self._flat_state(z)
+        # eq. (R3): the surface's roots scaled by lambda = (b_hat / b_0)^q
+        lam = min((b / self.b0) ** self.gain_exponent, MAX_ROOT_SCALE)
+        limit = 1.0 - BOUND_MARGIN
+        planned, plan, ratio, peak = self._plan_for(n, z, 1.0, 25)
+        if ratio > limit:
+            # eq. (R6): the smallest stretch within the bound: the first of a coarse scan that fits, then bisection
+            lo = hi = 1.0
+            while hi < MAX_STRETCH and ratio > limit:
+                lo, hi = hi, min(hi + STRETCH_STEP, MAX_STRETCH)
+                ratio = self._plan_for(n, z, hi, 15)[2]
+            self.feasible = ratio <= limit
+            for _ in range(4 if self.feasible else 0):
+                mid = 0.5 * (lo + hi)
+                if self._plan_for(n, z, mid, 15)[2] <= limit:
+                    hi = mid
+                else:
+                    lo = mid
+            self.stretch = hi
+            planned, plan, ratio, peak = self._plan_for(n, z, hi, 25)
+        self.planned_peak = peak
+        if plan is None:
+            return
+        self.planned, self.plan = planned, plan
+        self._use_surface(SlidingSurface(tuple(k * lam ** (i + 1) for i, k in enumerate(self.surface0.kappa))))
+
+    def _replan(self, n: int, u_held: float) -> None:
+        """Eq. (R7): after ``SATURATED`` samples of a command beyond ``u_max``, a new transition from the estimate.
+
+        The loop cannot follow the reference within the bound (a force it did not plan for), so
+        the error would grow while the input is clipped and be removed afterwards by a surface
+        that asks for more than the bound again: windup. Planning ``epsilon`` afresh from the
+        estimated flat state at ``n``, with the input held, back onto the planned reference over
+        ``REPLAN`` seconds, gives a reference the actuator can follow from where the cable is.
+        """
+        self._sync()
+        h = self.estimator.h
+        for seconds in (REPLAN, 2 * REPLAN, 3 * REPLAN):  # the shortest within the bound
+            length = int(round(seconds / h))
+            planned, plan, ratio, _ = self._plan_for(n, self.estimator.z, 1.0, 25, base=self.planned,
+                                                     u_held=u_held, length=length, settle=length)
+            if plan is None or ratio <= 1.0 - BOUND_MARGIN:
+                break
+        if plan is None:
+            return
+        self.planned, self.replans = planned, self.replans + 1
+        self._use_surface(self.surface)
+        self._reference_parts()
