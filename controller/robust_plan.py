@@ -106,12 +106,9 @@ class PlannedReference:
         """
         self._sync()
         h = self.estimator.h
-        for seconds in (REPLAN, 2 * REPLAN, 3 * REPLAN):  # the shortest within the bound
-            length = int(round(seconds / h))
-            planned, plan, ratio, _ = self._plan_for(n, self.estimator.z, 1.0, 25, base=self.planned,
-                                                     u_held=u_held, length=length, settle=length)
-            if plan is None or ratio <= 1.0 - BOUND_MARGIN:
-                break
+        length = int(round(REPLAN / h))
+        planned, plan, _, _ = self._plan_for(n, self.estimator.z, 1.0, 25, base=self.planned, u_held=u_held,
+                                             length=length, settle=length)
         if plan is None:
             return
         self.planned, self.replans = planned, self.replans + 1
