@@ -132,6 +132,11 @@ class FlatnessController:
             return None
         return planned[:, 0].copy()
 
+    def planned_value(self, n: int) -> float | None:
+        """``F_r`` at row ``n`` of the reference the robust variant planned; ``None`` for the other laws (the given one)."""
+        planned = getattr(self._pipeline, "planned", None)
+        return None if planned is None else float(planned[n, 0])
+
     def reset(self, y0: np.ndarray, u0: float = 0.0) -> None:
         """Start a run: the cable is at rest at ``y0`` at ``t0``; ``u0`` is the input held before ``t0``.
 

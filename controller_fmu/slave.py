@@ -290,7 +290,10 @@ class CableController(FmiSlave):
             self._mode = ERROR
             return self._error(f"fmi2DoStep: the controller's output u = {float(u)!r} at t = {current_time!r} is "
                                f"not finite: the loop diverged")
-        v["u"], v["sigma"], v["F_ref"] = float(u), float(sigma), float(self._reference[row, 0])
+        # the reference the controller tracks: the robust variant's planned one (issue 25)
+        planned = self._ctrl.planned_value(row)
+        v["u"], v["sigma"] = float(u), float(sigma)
+        v["F_ref"] = float(self._reference[row, 0]) if planned is None else planned
         for i, name in enumerate(self._v_names):
             v[name] = float(vel[i])
         self._time = current_time + step_size
