@@ -250,8 +250,9 @@ class CableController(FmiSlave):
             return (f"the reference needs {last + 1} samples from t0 = {t0!r} with h = {h!r}, more than the FMU "
                     f"precomputes ({MAX_REFERENCE_VALUES // (2 * self.n + 1)}); set a stopTime or shorten segments")
         reference = reference_rows(self.n, float(v["F0"]), segments, t0, h, last)
-        ctrl = FlatnessController(config, model, h, reference)
         actuator = Actuator(v["u_max"], v["du_max"], h)
+        # the robust variant plans within the actuator's bounds (issue 25); the other laws ignore them
+        ctrl = FlatnessController(config, model, h, reference, (actuator.u_max, actuator.du_max), t0)
         return ctrl, actuator, reference
 
     @fmi_call("fmi2DoStep", refused=False)
@@ -289,7 +290,10 @@ class CableController(FmiSlave):
             self._mode = ERROR
             return self._error(f"fmi2DoStep: the controller's output u = {float(u)!r} at t = {current_time!r} is "
                                f"not finite: the loop diverged")
-        v["u"], v["sigma"], v["F_ref"] = float(u), float(sigma), float(self._reference[row, 0])
+        # the reference the controller tracks: the robust variant's planned one (issue 25)
+        planned = self._ctrl.planned_value(row)
+        v["u"], v["sigma"] = float(u), float(sigma)
+        v["F_ref"] = float(self._reference[row, 0]) if planned is None else planned
         for i, name in enumerate(self._v_names):
             v[name] = float(vel[i])
         self._time = current_time + step_size
