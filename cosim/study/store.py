@@ -13,7 +13,9 @@ Only the parent process writes here, so rows never interleave. Layout of ``DIR``
     Every planned run: id, index, parameters and the ``--set`` overrides that repeat it
     with ``cosim run``; a resume restores it when it is missing or does not hold the plan's rows.
 ``summary.csv``
-    One row per finished run, appended, flushed and fsynced as each run finishes. A row is
+    One row per finished run, appended, flushed and fsynced as each run finishes; its
+    ``worker_fingerprint`` is the fingerprint of the sources the run's worker ran
+    (:mod:`cosim.study.sources`; empty in rows of a store written before it). A row is
     always one physical line (line breaks and NULs in a cell are written as spaces), so the
     file is read line by line and each line is checked on its own (:meth:`SweepFolder.read_rows`,
     :mod:`cosim.study.summary`).
@@ -30,6 +32,7 @@ import io
 import json
 import os
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from controller.checks import shown
@@ -40,7 +43,7 @@ from ..output.files import folder_problem, os_problem, write_file
 from ..textfile import read_bytes
 from .data import changed
 from .restore import same_rows, spec_copy
-from .summary import PLAN, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
+from .summary import PLAN, PROVENANCE, SUMMARY, SummaryCsv, cell, csv_line, header_line, unbroken
 
 MANIFEST = "sweep.json"
 SPEC_COPY = "spec.toml"
@@ -54,10 +57,12 @@ class SweepLocked(RuntimeError):
     """Another ``cosim sweep`` holds the folder."""
 
 
-def columns(spec) -> list[str]:
-    """The header of ``summary.csv``."""
+def columns(spec, provenance: bool = True) -> list[str]:
+    """The header of ``summary.csv``; without ``provenance``, the header of a store written before
+    :data:`~cosim.study.summary.PROVENANCE` (such a store is read, and rewritten with it, on resume)."""
     head = ["run_id", "index", "status"] + (["case"] if spec.cases else [])
-    return head + list(spec.varied_keys) + list(spec.metrics) + ["seconds", "worker", "error"]
+    return head + list(spec.varied_keys) + list(spec.metrics) + ["seconds"] + ([PROVENANCE] if provenance else []) + \
+        ["worker", "error"]
 
 
 def fingerprint(spec, runs, scenarios, files: dict | None = None) -> str:
@@ -69,12 +74,19 @@ def fingerprint(spec, runs, scenarios, files: dict | None = None) -> str:
     """
     import hashlib
 
-    body = {"columns": columns(spec),
-            "runs": [[r.run_id, s.to_dict()] for r, s in zip(runs, scenarios)]}
+    # the bytes of json.dumps({"columns": ..., "files": ..., "runs": [[id, scenario], ...]}, sort_keys=True,
+    # compact), hashed run by run: the text of 50 000 runs is never held at once
+    def dumps(value) -> bytes:
+        return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str).encode()
+
+    h = hashlib.sha256(b'{"columns":' + dumps(columns(spec, provenance=False)))  # which worker ran it: not in it
     if files:  # none: the fingerprint of a sweep that reads no file is the one it always had
-        body["files"] = files
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
+        h.update(b',"files":' + dumps(files))
+    h.update(b',"runs":[')
+    for i, (r, s) in enumerate(zip(runs, scenarios)):
+        h.update((b"," if i else b"") + dumps([r.run_id, s.to_dict()]))
+    h.update(b"]}")
+    return h.hexdigest()
 
 
 def read_manifest(path: Path) -> dict:
@@ -113,6 +125,23 @@ def _flatten(d, prefix=""):
     return out
 
 
+class _Identities(Mapping):
+    """Run id -> the cells that say which run a row is, made when a row is checked: a sweep of 50 000
+    runs does not hold 50 000 dicts of cells from the start."""
+
+    def __init__(self, runs: dict, identity):
+        self._runs, self._identity = runs, identity
+
+    def __getitem__(self, run_id):
+        return self._identity(self._runs[run_id])
+
+    def __iter__(self):
+        return iter(self._runs)
+
+    def __len__(self):
+        return len(self._runs)
+
+
 class SweepFolder:
     """``DIR`` of one sweep: checked read-only first, then opened, locked and appended to."""
 
@@ -121,8 +150,8 @@ class SweepFolder:
         self.spec, self.spec_text, self.runs, self.fp = spec, spec_text, runs, fp
         self.files = dict(files or {})   # path -> digest of each file the runs read
         self.header = columns(spec)
-        planned = {r.run_id: self._identity(r) for r in runs}
-        self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics)
+        planned = _Identities({r.run_id: r for r in runs}, self._identity)
+        self.summary = SummaryCsv(self.out, self.header, planned, spec.metrics, columns(spec, provenance=False))
         self.repaired = ""   # the one-line note of the last repair of summary.csv, if any
         self.restored = ""   # the one-line note of the files a resume restored, if any
         self.copy = spec_copy(spec_text, spec.base)   # the text of spec.toml
