@@ -149,15 +149,15 @@ def sweep(spec, *, out=None, workers=None, scheduler=None, progress=False, figur
         Local worker processes (default: the number of cores).
     scheduler : str, optional
         A dask.distributed scheduler's address, e.g. ``"tcp://10.0.0.5:8786"``.
-    worker_timeout : float, optional
-        With ``scheduler``: seconds to wait while the scheduler has no worker of this
-        version (default 60); then :class:`CosimError`, the finished runs kept in ``out``.
     progress : bool
         Show a progress bar.
     figures : bool
         Draw the sweep's figures into ``out`` (never with ``out=None``).
     max_memory : int or str, optional
         The memory budget in bytes, or a size such as ``"4G"`` (``--max-memory``).
+    worker_timeout : float, optional
+        With ``scheduler``: seconds to wait while the scheduler has no worker of this
+        version (default 60); then :class:`CosimError`, the finished runs kept in ``out``.
 
     Returns
     -------
