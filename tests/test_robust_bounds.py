@@ -73,9 +73,7 @@ def test_a_bound_below_the_schedules_need_stretches_it_and_the_loop_tracks_the_n
     # the error is against the reference planned, which is not the scenario's
     assert r.F_paper is not None and np.max(np.abs(r.F_ref - r.F_paper)) > 0.1
     assert np.allclose(r.error, r.F_ref - r.y[:, 2])
-    # 6 N cannot be met by any schedule: holding F* = 2 m in this plant takes 6.25 N; the run says so
-    m6, _ = run(**{"actuator.u_max": 6.0, "simulation.stop": 0.5})  # the plan is made at 0.1 s
-    assert m6["controller"]["plan_within_bounds"] is False
+    # 6 N cannot be met by any schedule: test_cosim_run_warns_in_one_line_when_no_plan_fits_the_bound
 
 
 def test_the_bounds_hold_exactly_in_results_csv(tmp_path):
@@ -123,3 +121,21 @@ def test_the_estimator_recovers_a_ramp_and_a_sine(kind):
     errors = [abs(est.forces[2] - held) / (abs(held) if kind == "ramp" else 0.01)
               for n, est, held in drive_filter(10.0, 4000, 500, force) if n >= 2000]
     assert max(errors) <= 0.1, max(errors)
+
+
+def test_cosim_run_warns_in_one_line_when_no_plan_fits_the_bound(tmp_path, capsys):
+    """u_max = 6 N is below what holding F* = 2 m takes at this corner (6.25 N): the summary says
+    the stretch and the planned peak, and one warning line on stderr says the bound cannot be met."""
+    from cosim.cli import main
+
+    import json
+
+    # the whole run: a run that stops before the transition ends plans on a cut reference
+    args = ["run", str(SCENARIO), "--backend", "inprocess", "--no-figures", "--no-companion", "--out"]
+    for u_max, warned in ((6.0, 1), (8.0, 0)):
+        out = tmp_path / f"u{u_max}"
+        assert main([*args, str(out), "--set", f"actuator.u_max={u_max}"]) in (0, None)
+        err = capsys.readouterr().err
+        lines = [line for line in err.splitlines() if "no plan fits the actuator's bound" in line]
+        assert len(lines) == warned, err
+        assert json.loads((out / "metrics.json").read_text())["controller"]["plan_within_bounds"] is (not warned)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ..errors import CosimError, ScenarioError
 from ..interrupt import INTERRUPT
@@ -109,6 +110,9 @@ def _summary(m: dict) -> None:
         peak = ctrl.get("planned_peak_u")
         print(f"  planned reference  the moves and the transition stretched {ctrl.get('stretch', 1.0):.3f}x"
               + ("" if peak is None else f", planned peak |u| {peak:.3f} N") + "; e is against it")
+        if ctrl.get("plan_within_bounds") is False:
+            print(f"  warning: no plan fits the actuator's bound, even stretched {ctrl.get('stretch', 1.0):.3f}x "
+                  "(the largest tried): the reference cannot be tracked within u_max", file=sys.stderr)
     if m.get("max_abs_error_after_transient") is not None:
         print(f"  max |e| after 2 s  {m['max_abs_error_after_transient']:.3e} m")
     print(f"  |e| at t = {m['stop_time']:g} s  {m['final_abs_error']:.3e} m")
