@@ -25,6 +25,10 @@ import pytest
 
 from cosim.loop.runner import run_scenario
 from cosim.scenario.load import load_scenario
+# imported before any test runs CableLoop.fmu in this process: pythonfmu's wrapper puts a running
+# FMU's resources/ first on sys.path, and that FMU's copy of loop_fmu (no build module) would then
+# stand for the package (README, "Our FMUs in a Python host")
+from loop_fmu.build import source_digest
 from fmu_hosts import extract, host  # noqa: F401 (fixture)
 from hidden_python import _namespace_error, run_without_python
 
@@ -165,7 +169,6 @@ def test_loop_fmu_refuses_a_step_other_than_h(export, tmp_path, capfd):
 
 def test_loop_fmu_is_the_same_bytes_built_again_and_its_guid_follows_the_values(export, tmp_path):
     from cosim.loop.system_fmu import loop_start_values
-    from loop_fmu.build import source_digest
 
     # built in a process of its own: one that has run an FMU imports pythonfmu from the FMU's resources
     code = ("from cosim.loop.system_fmu import write_loop_fmu; from cosim.scenario.load import load_scenario; "
