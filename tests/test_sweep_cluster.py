@@ -119,8 +119,9 @@ def test_a_bad_worker_timeout_is_one_line_and_exit_2(tmp_path, args, expected):
     assert r.returncode == 2 and r.stderr == f"cosim sweep: error: {expected}\n" and not (tmp_path / "out").exists()
 
 
-def test_a_killed_worker_group_and_a_new_one_2_s_later_finish_the_sweep(tmp_path, scheduler):
+def test_a_killed_worker_group_and_a_new_one_2_s_later_finish_the_sweep(tmp_path, scheduler, monkeypatch):
     address, _ = scheduler
+    monkeypatch.setenv("PYTHONFAULTHANDLER", "1")  # should the sweep hang, SIGABRT shows where (below)
     out = tmp_path / "out"
     first = worker(address, "--nworkers", "2", cache=tmp_path / "cache1")
     second = None
@@ -131,7 +132,12 @@ def test_a_killed_worker_group_and_a_new_one_2_s_later_finish_the_sweep(tmp_path
         stop(first)  # the whole group, nannies and workers, at once
         time.sleep(2)
         second = worker(address, "--nworkers", "2", cache=tmp_path / "cache2")
-        _, err = proc.communicate(timeout=180)
+        try:
+            _, err = proc.communicate(timeout=180)
+        except subprocess.TimeoutExpired:  # seen once in CI (2026-12-22), not reproduced: keep the threads' stacks
+            proc.send_signal(signal.SIGABRT)
+            _, err = proc.communicate(timeout=60)
+            pytest.fail("the sweep hung after its worker group was replaced; its threads:\n" + err[-8000:])
     finally:
         stop(first)
         if second is not None:
