@@ -189,3 +189,29 @@ def test_a_lost_scheduler_is_one_line_and_exit_1(tmp_path, scheduler):
     assert left > 0
     assert err.splitlines()[1:] == [f"cosim sweep: lost the scheduler {address}; {left} runs left, "
                                     "run the same command to finish"], err
+
+
+def test_a_finished_batch_whose_rows_cannot_be_fetched_is_sent_again_not_waited_for():
+    """A batch that finished on a worker which then died: its result is recomputed by the scheduler
+    on the workers the batch was restricted to, all gone, so fetching it would wait forever (the
+    hang seen once in CI). The fetch is bounded; the batch goes back to the queue, the future is
+    cancelled."""
+    from collections import deque
+
+    from cosim.study import cluster
+
+    class Lost:
+        status = "finished"
+        cancelled = False
+
+        def result(self, timeout=None):
+            assert timeout is not None, "an unbounded wait for a result whose worker is gone"
+            raise TimeoutError
+
+        def cancel(self):
+            self.cancelled = True
+
+    pool = object.__new__(cluster.DaskPool)
+    f, queue, batch = Lost(), deque(["later"]), ("a", "b")
+    assert list(pool._outcomes(f, batch, queue, deque(), ("0.1.0", "x"))) == []
+    assert list(queue) == ["a", "b", "later"] and f.cancelled

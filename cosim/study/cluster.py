@@ -38,6 +38,7 @@ from .sources import described, identity
 BATCH_SECONDS = 0.2       # the work a task carries, once the cost of a run is known
 LOOK = 0.25               # seconds between two looks at the scheduler's workers
 TRIES = 3                 # a batch cancelled under us is sent again this many times
+RESULT_WAIT = 20.0        # seconds to fetch a finished batch's rows before it is sent again
 QUIET = ("distributed", "tornado", "asyncio")   # their tracebacks are replaced by our one line
 
 
@@ -168,9 +169,15 @@ class DaskPool:
         """What a finished batch gives: its rows, or it goes back to the queue."""
         if f.status == "finished":
             try:
-                kind, address, payload = f.result()
+                # a bounded wait: a result whose worker died after it finished is recomputed by the
+                # scheduler on the workers the batch was restricted to, which may all be gone
+                kind, address, payload = f.result(timeout=RESULT_WAIT)
             except Exception:  # lost between its status and its result
                 kind = "again"
+                try:
+                    f.cancel()
+                except Exception:  # the scheduler is gone: the next look says so
+                    pass
             if kind == "rows":
                 for t, row in zip(batch, payload):
                     yield outcome(t.run_id, row)
