@@ -37,7 +37,7 @@ from pythonfmu.enums import Fmi2Initial
 
 # the FMI glue and the call-order table (FMI 2.0.4, section 4.2.4), shared with the plant FMU
 from fmu_kit.fmi_modes import ERROR, INITIALIZATION, INSTANTIATED, STEPPING, TERMINATED
-from fmu_kit.fmi_slave import FmiSlave, fmi_call, rejected
+from fmu_kit.fmi_slave import FmiSlave, fmi_call, getter, rejected, setter
 
 # the parameter table and what the values mean
 from .parameters import PARAMETERS, config_of, parse_segments, read_config, reference_rows
@@ -134,21 +134,10 @@ class CableController(FmiSlave):
             return [fallback] * len(vrs)
         return [self._values[var.name] for var in found]
 
-    @fmi_call("fmi2GetReal", refused=None)
-    def get_real(self, vrs):
-        return self._get(vrs, Real, "fmi2GetReal", math.nan)
-
-    @fmi_call("fmi2GetBoolean", refused=None)
-    def get_boolean(self, vrs):
-        return self._get(vrs, Boolean, "fmi2GetBoolean", False)
-
-    @fmi_call("fmi2GetString", refused=None)
-    def get_string(self, vrs):
-        return self._get(vrs, String, "fmi2GetString", "")
-
-    @fmi_call("fmi2GetInteger", refused=None)
-    def get_integer(self, vrs):
-        return self._get(vrs, Integer, "fmi2GetInteger", 0)
+    get_real = getter(Real, math.nan)
+    get_boolean = getter(Boolean, False)
+    get_string = getter(String, "")
+    get_integer = getter(Integer, 0)
 
     def _set(self, vrs, values, kind, call):
         """All the values or none: any refused value leaves every variable as it was."""
@@ -177,21 +166,10 @@ class CableController(FmiSlave):
             return rejected(name, value, "parameters must be finite" + (" (or inf)" if inf_ok else ""))
         return None
 
-    @fmi_call("fmi2SetReal", refused=None)
-    def set_real(self, vrs, values):
-        self._set(vrs, values, Real, "fmi2SetReal")
-
-    @fmi_call("fmi2SetBoolean", refused=None)
-    def set_boolean(self, vrs, values):
-        self._set(vrs, [bool(v) for v in values], Boolean, "fmi2SetBoolean")
-
-    @fmi_call("fmi2SetString", refused=None)
-    def set_string(self, vrs, values):
-        self._set(vrs, [str(v) for v in values], String, "fmi2SetString")
-
-    @fmi_call("fmi2SetInteger", refused=None)
-    def set_integer(self, vrs, values):
-        self._set(vrs, values, Integer, "fmi2SetInteger")
+    set_real = setter(Real)  # _set floats the values
+    set_boolean = setter(Boolean, bool)
+    set_string = setter(String, str)
+    set_integer = setter(Integer)
 
     # -- state machine ---------------------------------------------------------------------
     @fmi_call("fmi2SetupExperiment", refused=None)

@@ -11,7 +11,9 @@ two share (the same idea as the Reference FMUs' ``fmi2Functions.c``):
 * **the value-reference lookup** (:meth:`FmiSlave.lookup`, :meth:`FmiSlave.variables`);
 * **the all-or-nothing set** (:meth:`FmiSlave.all_or_nothing`): any refused value leaves
   every variable as it was;
-* **the fixed-parameter rule** (:meth:`FmiSlave.fixed_refusal`) and the messages.
+* **the fixed-parameter rule** (:meth:`FmiSlave.fixed_refusal`) and the messages;
+* **the typed get/set entry points** (:func:`getter`, :func:`setter`) of a slave that keeps its
+  values behind ``_get``/``_set`` (the controller's and the loop's).
 
 Nothing raises: pythonfmu turns a Python exception into ``fmi2Fatal`` and drops the instance,
 so every refusal logs one message with ``fmi2Error`` status (the FMU's launcher turns it into
@@ -49,6 +51,29 @@ def fmi_call(name, refused=False):
         return checked
 
     return wrap
+
+
+def getter(kind, fallback):
+    """``fmi2Get<kind>`` of a slave with ``_get(vrs, kind, call, fallback)``: ``fallback`` each after a refusal."""
+    call = f"fmi2Get{kind.__name__}"
+
+    @fmi_call(call, refused=None)
+    def get(self, vrs):
+        return self._get(vrs, kind, call, fallback)
+
+    return get
+
+
+def setter(kind, convert=None):
+    """``fmi2Set<kind>`` of a slave with ``_set(vrs, values, kind, call)``: all the values (each
+    ``convert``-ed, if given) or none."""
+    call = f"fmi2Set{kind.__name__}"
+
+    @fmi_call(call, refused=None)
+    def set_(self, vrs, values):
+        self._set(vrs, values if convert is None else [convert(v) for v in values], kind, call)
+
+    return set_
 
 
 def rejected(name, value, why):

@@ -29,7 +29,7 @@ import os
 
 from controller_fmu.slave import CableController
 from fmu_kit.fmi_modes import ERROR, INITIALIZATION, INSTANTIATED, STEPPING, TERMINATED
-from fmu_kit.fmi_slave import FmiSlave, fmi_call, rejected
+from fmu_kit.fmi_slave import FmiSlave, fmi_call, getter, rejected, setter
 from plant_fmu.cable_core import ROWS, WIDTH, CableParams, equilibrium, propagator, step_into
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial
@@ -61,28 +61,6 @@ def read_plant_start(resources, n):
         start = {}
     values.update({k: float(v) for k, v in start.items() if k in values})
     return values
-
-
-def _getter(kind, fallback):
-    """``fmi2Get<kind>``: the values of the variables of ``kind``, ``fallback`` each after a refusal."""
-    call = f"fmi2Get{kind.__name__}"
-
-    @fmi_call(call, refused=None)
-    def get(self, vrs):
-        return self._get(vrs, kind, call, fallback)
-
-    return get
-
-
-def _setter(kind, convert):
-    """``fmi2Set<kind>``: all the values (each ``convert``-ed) or none."""
-    call = f"fmi2Set{kind.__name__}"
-
-    @fmi_call(call, refused=None)
-    def set_(self, vrs, values):
-        self._set(vrs, [convert(v) for v in values], kind, call)
-
-    return set_
 
 
 class CableLoop(FmiSlave):
@@ -156,10 +134,10 @@ class CableLoop(FmiSlave):
             return [fallback] * len(vrs)
         return [self._value(var.name) for var in found]
 
-    get_real = _getter(Real, math.nan)
-    get_integer = _getter(Integer, 0)
-    get_boolean = _getter(Boolean, False)
-    get_string = _getter(String, "")
+    get_real = getter(Real, math.nan)
+    get_integer = getter(Integer, 0)
+    get_boolean = getter(Boolean, False)
+    get_string = getter(String, "")
 
     def _set(self, vrs, values, kind, call):
         """All the values or none: any refused value leaves every variable as it was."""
@@ -190,10 +168,10 @@ class CableLoop(FmiSlave):
             return self.fixed_refusal(name, value, self._mode)
         return None
 
-    set_real = _setter(Real, float)
-    set_integer = _setter(Integer, int)
-    set_boolean = _setter(Boolean, bool)
-    set_string = _setter(String, str)
+    set_real = setter(Real, float)
+    set_integer = setter(Integer, int)
+    set_boolean = setter(Boolean, bool)
+    set_string = setter(String, str)
 
     # -- state machine: the controller's, then the plant's ---------------------------------------
     @fmi_call("fmi2SetupExperiment", refused=None)
