@@ -27,6 +27,7 @@ from .estimators import BackwardDifference, KalmanObserver
 from .flatness import FlatnessModel
 from .ordered import norm
 from .pipeline import AdaptivePipeline, DifferencePipeline, ObserverPipeline
+from .reference import Schedule
 from .robust import robust_pipeline
 from .smc import BoundaryLayerLaw, EquivalentControlLaw, SignLaw, SlidingSurface
 
@@ -59,6 +60,11 @@ class FlatnessController:
         robust variant plans with them (docs/robust.md), the other laws ignore them.
     t0 : float
         The time of ``reference``'s first row (the robust variant's stretched plan needs it).
+    schedule : Schedule, optional
+        The :class:`controller.Schedule` that ``reference`` samples. The robust variant plans on
+        its moves, on a grid that covers the whole schedule (stretched) and the transition, so
+        that the plan is the same whatever the number of rows of ``reference`` (a run's stop
+        time); without it, the moves are found from the rows, and the last row is held on.
 
     Attributes
     ----------
@@ -69,7 +75,7 @@ class FlatnessController:
     """
 
     def __init__(self, config: ControllerConfig, model: CableParams, h: float, reference: np.ndarray,
-                 bounds: tuple = (math.inf, math.inf), t0: float = 0.0):
+                 bounds: tuple = (math.inf, math.inf), t0: float = 0.0, schedule: Schedule | None = None):
         found = config.problems() + problems([("h", h, POSITIVE)])
         if found:
             raise ValueError("; ".join(found))
@@ -83,6 +89,9 @@ class FlatnessController:
             raise ValueError(f"reference: expected shape (steps + 1, {2 * n + 1}), got {ref.shape}")
         if not np.all(np.isfinite(ref)):
             raise ValueError("reference: every value must be finite")
+        if schedule is not None and not isinstance(schedule, Schedule):
+            raise ValueError(f"schedule: expected a controller.Schedule or None, got {type(schedule).__name__}")
+        self._given_rows = len(ref)
         self.kappa = config.kappa(n)
         self.surface = SlidingSurface(self.kappa)
         self.mu_r = config.mu_r if config.mu_r is not None else config.mu_r_steps * config.W_r * h
@@ -90,7 +99,7 @@ class FlatnessController:
         self.adaptation = None
         delay = config.input_delay or 0
         if config.robust:
-            self._pipeline = robust_pipeline(config, model, h, self.surface, self.law, ref, bounds, t0)
+            self._pipeline = robust_pipeline(config, model, h, self.surface, self.law, ref, bounds, t0, schedule)
             self.estimator = self._pipeline.estimator
         elif config.estimator == "observer":
             self.estimator = KalmanObserver(model, h, config.observer_q, config.observer_r)
@@ -130,7 +139,13 @@ class FlatnessController:
         planned = getattr(self._pipeline, "planned", None)
         if planned is None or planned is self._pipeline.reference:
             return None
-        return planned[:, 0].copy()
+        return planned[:self._given_rows, 0].copy()
+
+    @property
+    def rows(self) -> int:
+        """The rows :meth:`step` reads: those of ``reference``, or the robust variant's longer planning grid."""
+        planned = getattr(self._pipeline, "planned", None)
+        return self._given_rows if planned is None else len(planned)
 
     def planned_value(self, n: int) -> float | None:
         """``F_r`` at row ``n`` of the reference the robust variant planned; ``None`` for the other laws (the given one)."""

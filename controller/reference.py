@@ -190,17 +190,13 @@ def moves_of(reference: np.ndarray, t0: float, h: float) -> list:
     return out
 
 
-def stretched(reference: np.ndarray, t0: float, h: float, factor: float, after: float) -> np.ndarray:
-    """``reference`` with every move that starts at or after ``after`` lasting ``factor`` times longer.
+def stretch_moves(moves, factor: float, after: float) -> list:
+    """``moves`` ``(t_start, t_end, F_from, F_to)`` with every one that starts at or after ``after`` ``factor`` times longer.
 
     The holds between moves keep their length (later moves start later by what the earlier ones
-    gained); the grid keeps its rows, so a move pushed past its end is cut there. Moves under
-    way at ``after`` keep their timing.
+    gained); moves under way at ``after`` keep their timing.
     """
-    moves = moves_of(reference, t0, h)
-    if not moves or factor == 1.0:
-        return reference.copy()
-    segments, shift = [], 0.0
+    out, shift = [], 0.0
     for t_start, t_end, F_from, F_to in moves:
         start = t_start + shift
         if t_start >= after - 1e-12:
@@ -208,6 +204,31 @@ def stretched(reference: np.ndarray, t0: float, h: float, factor: float, after: 
             shift = end - t_end
         else:
             end = t_end + shift
-        segments.append((start, end, F_from, F_to))
+        out.append((start, end, F_from, F_to))
+    return out
+
+
+def moves_grid(moves, F0: float, t0: float, h: float, steps: int, order: int) -> np.ndarray:
+    """``F*, ..., F*^(order)`` of the schedule of ``moves`` on ``t_n = t0 + n h``, ``n = 0..steps``.
+
+    ``F0`` is the value held when there is no move (:meth:`Schedule.grid` otherwise).
+    """
+    if not moves:
+        out = np.zeros((steps + 1, order + 1))
+        out[:, 0] = F0
+        return out
+    with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused), overflowing for large N
+        return Schedule(tuple(moves), order=order).grid(t0, h, steps, order)
+
+
+def stretched(reference: np.ndarray, t0: float, h: float, factor: float, after: float) -> np.ndarray:
+    """``reference`` with every move that starts at or after ``after`` lasting ``factor`` times longer.
+
+    The moves are those of :func:`moves_of`, stretched by :func:`stretch_moves`; the grid keeps its
+    rows, so a move pushed past its end is cut there.
+    """
+    moves = moves_of(reference, t0, h)
+    if not moves or factor == 1.0:
+        return reference.copy()
     order = reference.shape[1] - 1
-    return Schedule(tuple(segments), order=order).grid(t0, h, len(reference) - 1, order)
+    return moves_grid(stretch_moves(moves, factor, after), float(reference[0, 0]), t0, h, len(reference) - 1, order)

@@ -31,7 +31,7 @@ from .joint import JointEstimator
 from .flatness import FlatnessModel
 from .interface import Pipeline
 from .ordered import ordered_view
-from .robust_plan import SATURATED, REPLAN, PlannedReference
+from .robust_plan import SATURATED, REPLAN, PlannedReference, planning_grid
 from .pipeline import at_estimate
 from .smc import SlidingSurface
 
@@ -80,6 +80,8 @@ class RobustPipeline(PlannedReference, Pipeline):
     surface : SlidingSurface
     law : controller.smc.EquivalentControlLaw
     reference : ndarray, shape (steps + 1, 2N + 1)
+        The rows of ``F*, ..., F*^(2N)`` the caller steps through; the plan is made on the longer
+        grid of :func:`controller.robust_plan.planning_grid` (:attr:`reference`).
     u_hold : float
         The input of the warm-up.
     warmup_steps, learn_steps, settle_steps, transition_steps : int
@@ -92,16 +94,20 @@ class RobustPipeline(PlannedReference, Pipeline):
         The actuator's ``u_max`` [N] and ``du_max`` [N/s] (``inf``: none), eq. (R6).
     t0 : float
         The time of the reference's first row.
+    moves : sequence of (t_start, t_end, F_from, F_to), optional
+        The reference's rest-to-rest moves (a :class:`controller.Schedule`'s segments), so that the
+        plan does not depend on how many rows ``reference`` has; by default found from its rows.
     """
 
     def __init__(self, estimator: JointEstimator, maps: AdaptiveFlatness, surface: SlidingSurface, law,
                  reference: np.ndarray, u_hold: float, warmup_steps: int, learn_steps: int, settle_steps: int,
                  transition_steps: int, gain_exponent: float = 0.0, input_filter: float = math.inf,
-                 input_delay: int = 0, bounds: tuple = (math.inf, math.inf), t0: float = 0.0):
+                 input_delay: int = 0, bounds: tuple = (math.inf, math.inf), t0: float = 0.0, moves=None):
         super().__init__(input_delay)
         self.estimator, self.maps, self.law = estimator, maps, law
         self.n = maps.n
-        self.reference = self.planned = reference
+        self.moves, self.reference = planning_grid(reference, moves, t0, estimator.h, warmup_steps, transition_steps)
+        self.planned = self.reference
         self.u_hold = float(u_hold)
         self.warmup_steps, self.learn_steps = warmup_steps, learn_steps
         self.settle_steps, self.transition_steps = settle_steps, transition_steps
@@ -298,8 +304,11 @@ class RobustPipeline(PlannedReference, Pipeline):
 
 
 def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, reference: np.ndarray,
-                    bounds: tuple = (math.inf, math.inf), t0: float = 0.0) -> RobustPipeline:
-    """The stages of ``robust = true`` from :class:`controller.config.ControllerConfig` (times in steps of ``h``)."""
+                    bounds: tuple = (math.inf, math.inf), t0: float = 0.0, schedule=None) -> RobustPipeline:
+    """The stages of ``robust = true`` from :class:`controller.config.ControllerConfig` (times in steps of ``h``).
+
+    ``schedule``: the :class:`controller.Schedule` of ``reference`` (its moves are planned on), or ``None``.
+    """
     noise = config.robust_noise if config.robust_noise is not None else 0.0
     estimator = JointEstimator(model, h, noise, config.robust_bandwidth)
     # eq. (14): the model's equilibrium input for F*(t0), held over the warm-up
@@ -311,4 +320,5 @@ def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, refer
     return RobustPipeline(estimator, AdaptiveFlatness(model.n, model.g), surface, law, reference, u_hold,
                           steps(config.warmup), steps(config.learn), steps(config.settle), steps(config.transition),
                           config.robust_gain_exponent, config.robust_input_filter, config.input_delay or 0,
-                          bounds, t0)
+                          bounds, t0, None if schedule is None else
+                          [(s.t_start, s.t_end, s.F_from, s.F_to) for s in schedule.segments])

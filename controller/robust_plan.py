@@ -11,11 +11,11 @@ import math
 
 import numpy as np
 
-from .reference import stretched
+from .reference import moves_grid, moves_of, stretch_moves
 from .smc import SlidingSurface
 from .transition import plan_transition
 
-__all__ = ["PlannedReference", "BOUND_MARGIN", "MAX_ROOT_SCALE", "MAX_STRETCH", "STRETCH_STEP", "SATURATED", "REPLAN"]
+__all__ = ["PlannedReference", "planning_grid", "BOUND_MARGIN", "MAX_ROOT_SCALE", "MAX_STRETCH", "STRETCH_STEP", "SATURATED", "REPLAN"]
 
 #: share of the actuator's bound the plan leaves to the feedback (eq. (R6))
 BOUND_MARGIN = 0.03
@@ -27,9 +27,37 @@ SATURATED, REPLAN = 20, 1.5
 MAX_STRETCH, STRETCH_STEP = 3.0, 0.1
 
 
+def planning_grid(reference: np.ndarray, moves, t0: float, h: float, warmup_steps: int,
+                  transition_steps: int) -> tuple[list, np.ndarray]:
+    """``(moves, grid)``: the reference's moves and the rows the plan is made on, whatever the run's length.
+
+    The plan (eq. (R6)) compares the planned input over every move of the schedule, and a
+    transition or a stretched move may end after the run's last sample; a grid cut at the stop
+    time would make the plan depend on it (a 3 s transition squeezed into 0.4 s). So the grid
+    covers the whole schedule stretched by ``MAX_STRETCH``, the longest transition, and a re-plan
+    (``REPLAN``) from the last given row; it has at least the rows of ``reference``.
+
+    ``moves`` ``(t_start, t_end, F_from, F_to)`` are the schedule's (exact); ``None``: those of
+    :func:`controller.reference.moves_of` on ``reference``, which then must end on a hold (it is held on).
+    """
+    order = reference.shape[1] - 1
+    given = moves is None
+    moves = moves_of(reference, t0, h) if given else [tuple(float(v) for v in m) for m in moves]
+    t_s = t0 + warmup_steps * h
+    ends = [t_s + MAX_STRETCH * transition_steps * h] + [m[1] for m in stretch_moves(moves, MAX_STRETCH, t_s)]
+    rows = max(len(reference), math.ceil((max(ends) - t0) / h - 1e-9) + 1) + int(round(REPLAN / h)) + 1
+    if given:
+        grid = np.empty((rows, order + 1))
+        grid[:len(reference)] = reference
+        grid[len(reference):] = reference[-1]
+    else:
+        grid = moves_grid(moves, float(reference[0, 0]), t0, h, rows - 1, order)
+    return moves, grid
+
+
 class PlannedReference:
     """The planning stage of :class:`controller.robust.RobustPipeline` (a mixin: it uses the pipeline's
-    estimator, maps, bounds, reference and surfaces)."""
+    estimator, maps, bounds, reference (the rows of :func:`planning_grid`), moves and surfaces)."""
 
     def _planned_input(self, rows: np.ndarray, w: float, b: float, accel) -> np.ndarray:
         """The flat feedforward ``(F_r^(2N) - delta(F_r)) / b`` of eq. (21) on reference ``rows``, at the estimate."""
@@ -46,7 +74,9 @@ class PlannedReference:
         F, accel, w, b = self._flat_state(z)
         h = self.estimator.h
         if base is None:
-            base = self.reference if factor == 1.0 else stretched(self.reference, self.t0, h, factor, self.t0 + n * h)
+            base = self.reference if factor == 1.0 else moves_grid(
+                stretch_moves(self.moves, factor, self.t0 + n * h), float(self.reference[0, 0]), self.t0, h,
+                len(self.reference) - 1, 2 * self.n)
         # F^(2N) with the held input, eq. (21), makes the planned input continuous at t_s
         top = b * (self.u_hold if u_held is None else u_held) + self.maps.delta(w, F[0::2], accel)
         length = int(round(self.transition_steps * factor)) if length is None else length

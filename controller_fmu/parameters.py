@@ -185,7 +185,8 @@ def read_config(resources):
 
 
 def reference_rows(n, F0, segments, t0, h, last):
-    """``F*, F*', ..., F*^(2N)`` on ``t_k = t0 + k h`` for ``k = 0..last`` (:class:`controller.Schedule`).
+    """``(schedule, rows)``: the :class:`controller.Schedule` of the moves (``None`` if there is none) and
+    ``F*, F*', ..., F*^(2N)`` on ``t_k = t0 + k h`` for ``k = 0..last``.
 
     The moves ``(t_start, t_end, F_end)`` start where the previous one ended (``F0`` first),
     as ``cosim``'s ``reference_grid`` reads ``reference.segments``.
@@ -196,10 +197,11 @@ def reference_rows(n, F0, segments, t0, h, last):
     if not segments:
         out = np.zeros((last + 1, 2 * n + 1))
         out[:, 0] = F0
-        return out
+        return None, out
     moves, F = [], F0
     for t_start, t_end, F_end in segments:
         moves.append((t_start, t_end, F, F_end))
         F = F_end
     with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused)
-        return Schedule(tuple(moves), order=2 * n).grid(t0, h, last, 2 * n)
+        schedule = Schedule(tuple(moves), order=2 * n)
+        return schedule, schedule.grid(t0, h, last, 2 * n)

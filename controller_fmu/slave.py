@@ -227,10 +227,11 @@ class CableController(FmiSlave):
         if (last + 1) * (2 * self.n + 1) > MAX_REFERENCE_VALUES:
             return (f"the reference needs {last + 1} samples from t0 = {t0!r} with h = {h!r}, more than the FMU "
                     f"precomputes ({MAX_REFERENCE_VALUES // (2 * self.n + 1)}); set a stopTime or shorten segments")
-        reference = reference_rows(self.n, float(v["F0"]), segments, t0, h, last)
+        schedule, reference = reference_rows(self.n, float(v["F0"]), segments, t0, h, last)
         actuator = Actuator(v["u_max"], v["du_max"], h)
-        # the robust variant plans within the actuator's bounds (issue 25); the other laws ignore them
-        ctrl = FlatnessController(config, model, h, reference, (actuator.u_max, actuator.du_max), t0)
+        # the robust variant plans within the actuator's bounds (issue 25), on the whole schedule (not cut at
+        # the last move or stopTime, so the plan is the master's); the other laws ignore both
+        ctrl = FlatnessController(config, model, h, reference, (actuator.u_max, actuator.du_max), t0, schedule)
         return ctrl, actuator, reference
 
     @fmi_call("fmi2DoStep", refused=False)
@@ -250,7 +251,7 @@ class CableController(FmiSlave):
         if n >= rows and not self._holds:
             return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r} is past the stopTime "
                                f"given to fmi2SetupExperiment")
-        row = min(n, rows - 1)  # after the last move F* holds: every later row is this one
+        row = min(n, self._ctrl.rows - 1)  # after the last row F* holds: every later row is this one
         y = [float(v[name]) for name in self._y_names]
         try:
             if not self._started:

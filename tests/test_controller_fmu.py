@@ -202,8 +202,9 @@ def _set_parameters(slave, md, values):
             slave.setReal([v.valueReference], [float(value)])
 
 
-def _library_and_fmu(ctrl_dir, scenario, steps):
-    """``(u, sigma)`` of the FMU and of the library, each ``(steps,)``, on the in-process plant.
+def _library_and_fmu(ctrl_dir, scenario, steps, stop=None):
+    """``(u, sigma)`` of the FMU (given ``stop`` as its stopTime) and of the library (the scenario's
+    whole run), each ``(steps,)``, on the in-process plant.
 
     Every call loads the one extracted copy: the FMU's binary stays loaded until the process
     exits, so extracting it again over a loaded copy would rewrite mapped code (a crash).
@@ -213,18 +214,20 @@ def _library_and_fmu(ctrl_dir, scenario, steps):
 
     from controller import FlatnessController
     from controller.actuator import Actuator
-    from cosim.loop.signals import reference_grid, time_grid
+    from cosim.loop.signals import reference_grid, reference_schedule, time_grid
     from plant_fmu.cable_model import CableModel
 
     h, n = scenario.simulation.step, scenario.n
     t = time_grid(scenario)
-    ctrl = FlatnessController(scenario.controller, scenario.model, h, reference_grid(scenario, t))
     act = Actuator(scenario.actuator.u_max, scenario.actuator.du_max, h)
+    ctrl = FlatnessController(scenario.controller, scenario.model, h, reference_grid(scenario, t),
+                              (act.u_max, act.du_max), scenario.simulation.start, reference_schedule(scenario))
     md = read_model_description(str(ctrl_dir))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     slave = FMU2Slave(guid=md.guid, unzipDirectory=str(ctrl_dir), modelIdentifier=MODEL_NAME, instanceName="c")
     slave.instantiate()
-    slave.setupExperiment(startTime=scenario.simulation.start)
+    # a stopTime before the end of the schedule cuts the FMU's reference rows, not the robust variant's plan
+    slave.setupExperiment(startTime=scenario.simulation.start, stopTime=stop)
     slave.enterInitializationMode()
     _set_parameters(slave, md, start_values(scenario))
     slave.exitInitializationMode()
@@ -278,6 +281,15 @@ def test_robust_variant_gives_the_libraries_u_bit_for_bit(ctrl_dir, overrides):
     # the warm-up holds one input, then the law acts
     warmup = round(scenario.controller.warmup / scenario.simulation.step)
     assert np.ptp(fmu[0][:warmup]) == 0.0 and np.ptp(fmu[0][warmup:]) > 1e-2
+
+
+def test_robust_fmu_plans_as_the_library_whatever_its_stop_time(ctrl_dir):
+    # a bound below the paper schedule's need at this corner (6.86 N): the plan stretches the moves;
+    # stopped at 0.5 s, the FMU's rows end before the transition does, and it plans all the same
+    scenario = _quiet_robust(**{"actuator.u_max": 6.5})
+    fmu, lib = _library_and_fmu(ctrl_dir, scenario, 500, stop=0.5)
+    assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
+    assert np.max(np.abs(fmu[0])) <= 6.5
 
 
 @pytest.mark.parametrize("variant, path, overrides, steps", [

@@ -76,6 +76,24 @@ def test_a_bound_below_the_schedules_need_stretches_it_and_the_loop_tracks_the_n
     # 6 N cannot be met by any schedule: test_cosim_run_warns_in_one_line_when_no_plan_fits_the_bound
 
 
+def test_the_plan_does_not_depend_on_the_stop_time():
+    """The plan covers the whole schedule: a run stopped at 0.5 s (before the 3 s transition ends, and
+    before the first move) plans what a 10 s run plans, and its rows are the 10 s run's first rows.
+    On a reference cut at the stop time, 0.5 s planned a 29,684 N peak (stretch 3, no fit)."""
+    runs = {stop: run(**{"actuator.u_max": 6.5, "simulation.stop": stop}) for stop in (0.5, 3.0, 10.0)}
+    plans = {stop: (m["controller"]["stretch"], m["controller"]["planned_peak_u"], m["controller"]["plan_within_bounds"])
+             for stop, (m, _) in runs.items()}
+    assert plans[0.5] == plans[3.0] == plans[10.0], plans
+    assert 1.0 < plans[10.0][0] < 1.2 and plans[10.0][1] <= 0.97 * 6.5
+    short = runs[0.5][1]
+    k = len(short.t)
+    assert k == 501
+    for stop in (3.0, 10.0):
+        long = runs[stop][1]
+        assert np.array_equal(short.F_ref, long.F_ref[:k]) and np.array_equal(short.F_paper, long.F_paper[:k])
+        assert np.array_equal(short.u_cmd, long.u_cmd[:k]) and np.array_equal(short.x, long.x[:k])
+
+
 def test_the_bounds_hold_exactly_in_results_csv(tmp_path):
     import cosim
 

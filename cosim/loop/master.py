@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import CosimError
 from ..interrupt import INTERRUPT
-from .signals import disturbance_grid, noise_grid, reference_grid, time_grid
+from .signals import disturbance_grid, noise_grid, reference_grid, reference_schedule, time_grid
 
 
 @dataclass
@@ -106,8 +106,10 @@ def run_loop(scenario, backend, progress: bool = False) -> RunResult:
     if not open_loop:
         from controller import Actuator, FlatnessController
 
+        # the schedule beside its rows: the robust variant's plan covers all of it, whatever the stop time
         ctrl = FlatnessController(scenario.controller, scenario.model, h, ref,
-                                  (scenario.actuator.u_max, scenario.actuator.du_max), float(sim.start))
+                                  (scenario.actuator.u_max, scenario.actuator.du_max), float(sim.start),
+                                  reference_schedule(scenario))
         U_cmd = np.empty(steps + 1)
         if scenario.actuator.limits:
             actuator = Actuator(scenario.actuator.u_max, scenario.actuator.du_max, h)

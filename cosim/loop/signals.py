@@ -33,10 +33,7 @@ def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
     if not ref.segments:
         out[:, 0] = ref.F0
         return out
-    segments, F = [], ref.F0
-    for t0, t1, F1 in ref.segments:
-        segments.append((t0, t1, F, F1))
-        F = F1
+    segments = _moves(scenario)
     starts = np.array([s[0] for s in segments])
     ends = np.array([s[1] for s in segments])
     for i in range(0, len(t), chunk):
@@ -51,6 +48,25 @@ def reference_grid(scenario, t: np.ndarray, chunk: int = 1 << 15) -> np.ndarray:
             schedule = Schedule(tuple(segments[j0:j1]), order=2 * n)
         out[i:i + chunk] = schedule.evaluate(tc, 2 * n)
     return out
+
+
+def _moves(scenario) -> list:
+    """``reference.segments`` as moves ``(t_start, t_end, F_from, F_to)``, each from where the last ended."""
+    segments, F = [], scenario.reference.F0
+    for t0, t1, F1 in scenario.reference.segments:
+        segments.append((t0, t1, F, F1))
+        F = F1
+    return segments
+
+
+def reference_schedule(scenario):
+    """The :class:`controller.Schedule` of the whole reference (not cut at ``simulation.stop``); ``None`` if it holds."""
+    from controller import Schedule
+
+    if not scenario.reference.segments:
+        return None
+    with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused), overflowing for large N
+        return Schedule(tuple(_moves(scenario)), order=2 * scenario.n)
 
 
 def reference_bounds(scenario) -> np.ndarray:
