@@ -39,7 +39,9 @@ weight multiplied by its ``|u|`` and renormalised,
     \\omega_{k+1,m} = \\frac{\\omega_{k,m} |u_m(c_{k+1})|}{\\sum_l \\omega_{k,l} |u_l(c_{k+1})|},
     \\tag{T3}
 
-on ``M`` points of ``[0, T]``. It is solved once, at the end of the warm-up, in numpy.
+on ``M`` points of ``[0, T]``. It is solved once, at the end of the warm-up, with no threaded
+BLAS or LAPACK call (:func:`_product`, :func:`_solve`): no OpenBLAS thread to wait for on a
+loaded machine, and the same plan whatever ``OPENBLAS_NUM_THREADS``.
 """
 from __future__ import annotations
 
@@ -48,9 +50,42 @@ from numpy.polynomial import chebyshev
 
 from .adaptive import AdaptiveFlatness
 from .checks import COUNT, POSITIVE, require
-from .ordered import ordered_view
 
 __all__ = ["plan_transition"]
+
+
+def _product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A @ B`` by ``np.einsum`` (numpy's own loop, never BLAS: numpy >= 2 hands even a strided view's
+    matrix product to a threaded ``gemm``, whose threads a shared 2-core machine makes it wait for)."""
+    return np.einsum("ij,jk->ik" if B.ndim == 2 else "ij,j->i", A, B)
+
+
+#: OpenBLAS's ``gesv`` runs on one thread below this many matrix entries (``m n < 10000``, interface/lapack/gesv.c)
+SINGLE_THREAD_SOLVE = 10_000
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``A^-1 b`` of the KKT system of (T3) (``8N + 15`` unknowns) without waiting for BLAS threads.
+
+    LAPACK's ``gesv`` where OpenBLAS runs it on the calling thread (up to N = 10; 20-35 us a solve
+    at N = 3); above, Gaussian elimination with partial pivoting in element-wise numpy operations
+    (about 20 us a row). ``LinAlgError`` if ``A`` is singular.
+    """
+    if A.size < SINGLE_THREAD_SOLVE:
+        return np.linalg.solve(A, b)
+    M = np.column_stack([A, b]).astype(float)
+    n = len(M)
+    for k in range(n):
+        p = k + int(np.argmax(np.abs(M[k:, k])))
+        if M[p, k] == 0.0:
+            raise np.linalg.LinAlgError("transition: the KKT system of (T3) is singular")
+        if p != k:
+            M[[k, p]] = M[[p, k]]
+        M[k + 1:, k:] -= (M[k + 1:, k] / M[k, k])[:, None] * M[k, k:]
+    x = np.zeros(n)
+    for k in range(n - 1, -1, -1):
+        x[k] = (M[k, n] - (M[k, k + 1:n] * x[k + 1:]).sum()) / M[k, k]
+    return x
 
 
 def _chebyshev_derivative_matrix(degree: int) -> np.ndarray:
@@ -67,10 +102,10 @@ def _bases(x: np.ndarray, degree: int, order: int, T: float) -> list:
     """``[B_0 .. B_order]``: ``B_i c`` are the ``i``-th ``s``-derivatives of ``epsilon`` at ``s = (x + 1) T / 2``."""
     V = chebyshev.chebvander(x, degree)
     D = _chebyshev_derivative_matrix(degree) * (2.0 / T)
-    out, Di, Vo, Do = [V], np.eye(degree + 1), ordered_view(V), ordered_view(D)  # numpy's loop, not BLAS's threads
+    out, Di = [V], np.eye(degree + 1)
     for _ in range(order):
-        Di = Do @ Di
-        out.append(Vo @ Di)
+        Di = _product(D, Di)
+        out.append(_product(V, Di))
     return out
 
 
@@ -138,23 +173,21 @@ def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error
     rhs = np.zeros(m_c + len(d_eq))
     rhs[m_c:] = d_eq
     weights = np.full(points, 1.0 / points)
-    du_view = ordered_view(du)
+    # the band's part of the normal matrix does not change with the weights
+    banded = _product(penalty.T, penalty)
     for _ in range(max(1, iterations)):
         # eq. (T3): weighted least squares under the end conditions
-        root = np.sqrt(weights)[:, None]
-        A = np.vstack([du * root, penalty])
-        target = np.concatenate([-u_ref * root[:, 0], np.zeros(int(band.sum()))])
-        At = ordered_view(A.T)  # numpy's own loop, not BLAS: no threads to wait for on a shared machine
-        kkt[:m_c, :m_c] = At @ A
-        rhs[:m_c] = At @ target
-        c = np.linalg.solve(kkt, rhs)[:m_c]
-        weights = weights * np.abs(u_ref + du_view @ c)
+        weighted = du * np.sqrt(weights)[:, None]
+        kkt[:m_c, :m_c] = _product(weighted.T, weighted) + banded
+        rhs[:m_c] = -_product(du.T, weights * u_ref)
+        c = _solve(kkt, rhs)[:m_c]
+        weights = weights * np.abs(u_ref + _product(du, c))
         weights /= weights.sum()
     # on the samples: the Chebyshev series of each derivative, D^i c, in one product
     D = _chebyshev_derivative_matrix(degree) * (2.0 / T)
     series = [c]
     for _ in range(order):
-        series.append(D @ series[-1])
-    out = ordered_view(chebyshev.chebvander(np.linspace(-1.0, 1.0, K + 1), degree)) @ np.column_stack(series)
+        series.append(_product(D, series[-1]))
+    out = _product(chebyshev.chebvander(np.linspace(-1.0, 1.0, K + 1), degree), np.column_stack(series))
     out[-1] = 0.0
     return out

@@ -94,6 +94,33 @@ def test_the_plan_does_not_depend_on_the_stop_time():
         assert np.array_equal(short.u_cmd, long.u_cmd[:k]) and np.array_equal(short.x, long.x[:k])
 
 
+PLAN_HASH = """
+import hashlib, sys
+from cosim.loop.runner import run_scenario
+from cosim.scenario.load import load_scenario
+r = run_scenario(load_scenario(sys.argv[1], {"simulation.backend": "inprocess", "simulation.stop": 3.0}))
+print(hashlib.sha256(r.u_cmd.tobytes() + r.F_ref.tobytes()).hexdigest())
+"""
+
+
+def test_the_plan_is_the_same_whatever_openblas_threads():
+    """The plan's products and solves make no threaded BLAS call, which a loaded 2-core machine made
+    it wait for (3.6-8.5x the paper law's step): its rows and the loop's input are the same bits with
+    one OpenBLAS thread as with two (on main the plan's epsilon moved by 2e-8 between them)."""
+    import os
+    import subprocess
+    import sys
+
+    hashes = set()
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads}
+        out = subprocess.run([sys.executable, "-c", PLAN_HASH, str(SCENARIO)], env=env, capture_output=True,
+                             text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        hashes.add(out.stdout.strip())
+    assert len(hashes) == 1, hashes
+
+
 def test_the_bounds_hold_exactly_in_results_csv(tmp_path):
     import cosim
 
@@ -157,3 +184,16 @@ def test_cosim_run_warns_in_one_line_when_no_plan_fits_the_bound(tmp_path, capsy
         lines = [line for line in err.splitlines() if "no plan fits the actuator's bound" in line]
         assert len(lines) == warned, err
         assert json.loads((out / "metrics.json").read_text())["controller"]["plan_within_bounds"] is (not warned)
+
+
+def test_the_plans_solver_above_lapacks_single_thread_size_is_gaussian_elimination():
+    # 120 unknowns (N = 13): the element-wise elimination, which agrees with LAPACK to rounding
+    from controller.transition import SINGLE_THREAD_SOLVE, _solve
+
+    rng = np.random.default_rng(1)
+    A, b = rng.standard_normal((120, 120)), rng.standard_normal(120)
+    assert A.size >= SINGLE_THREAD_SOLVE
+    x = _solve(A, b)
+    assert np.allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve(np.zeros((120, 120)), b)
