@@ -85,12 +85,19 @@ class PlannedReference:
             return base, None, 0.0, None
         error = np.append(F, top) - base[n]
         settle = max(0, int(round(self.settle_steps * factor)) - n) if settle is None else settle
+        u_max, du_max = self.bounds
+        scale = 0.0
+        if math.isfinite(du_max):
+            # the rate joins the max-norm, max(|u| / u_max, |u'| / du_max), from the held input on (eq. (R6)); without
+            # u_max, |u| is free: twice the reference's own peak input keeps the rate well within its bound
+            bound = u_max if math.isfinite(u_max) else 2.0 * float(np.max(np.abs(
+                self._planned_input(base[n:end + 1], w, b, accel))))
+            scale = bound / du_max
         eps = plan_transition(self.maps, w, float(z[2 * self.n + 1]), accel, error, base[n:end + 1], h,
-                              settle, iterations=iterations)
+                              settle, iterations=iterations, rate_scale=scale)
         planned = base.copy()
         planned[n:end + 1] += eps
         u = self._planned_input(planned[n:], w, b, accel)
-        u_max, du_max = self.bounds
         peak = float(np.max(np.abs(u)))
         ratio = peak / u_max if math.isfinite(u_max) else 0.0
         if math.isfinite(du_max) and len(u) > 1:

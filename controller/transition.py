@@ -45,11 +45,13 @@ loaded machine, and the same plan whatever ``OPENBLAS_NUM_THREADS``.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.polynomial import chebyshev
 
 from .adaptive import AdaptiveFlatness
-from .checks import COUNT, POSITIVE, require
+from .checks import COUNT, NON_NEGATIVE, POSITIVE, require
 
 __all__ = ["plan_transition"]
 
@@ -88,13 +90,15 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
+@functools.lru_cache(maxsize=8)
 def _chebyshev_derivative_matrix(degree: int) -> np.ndarray:
-    """``D`` with ``chebder(c) = D @ c`` on ``[-1, 1]`` (padded to ``degree + 1`` coefficients)."""
+    """``D`` with ``chebder(c) = D @ c`` on ``[-1, 1]`` (padded to ``degree + 1`` coefficients); read-only, built once."""
     out = np.zeros((degree + 1, degree + 1))
     for j in range(1, degree + 1):
         unit = np.zeros(degree + 1)
         unit[j] = 1.0
         out[:degree, j] = chebyshev.chebder(unit)
+    out.flags.writeable = False
     return out
 
 
@@ -111,7 +115,7 @@ def _bases(x: np.ndarray, degree: int, order: int, T: float) -> list:
 
 def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error, reference: np.ndarray,
                     h: float, settle_steps: int, iterations: int = 40, points: int = 800,
-                    band_weight: float = 1e8) -> np.ndarray:
+                    band_weight: float = 1e8, rate_scale: float = 0.0) -> np.ndarray:
     """``epsilon, epsilon', ..., epsilon^(2N)`` on the samples of the transition, eqs. (T1)-(T3).
 
     Parameters
@@ -133,6 +137,9 @@ def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error
         ``(t_b - t_s) / h``: from this sample on, ``epsilon`` is penalised by ``rho``.
     iterations, points, band_weight : int, int, float
         Lawson's iterations, ``M`` and ``rho`` [N^2/m^2] of (T3).
+    rate_scale : float
+        ``tau`` [s]: when positive, the input's rate joins the max-norm, ``max_s max(|u|, tau |u'|)``
+        (a rate-limited actuator: ``tau = u_max / du_max`` weighs both bounds alike); 0: ``|u|`` alone.
 
     Returns
     -------
@@ -140,7 +147,7 @@ def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error
         Add it to ``reference``: the planned ``F* + epsilon``; its last row is zero.
     """
     require([("h", h, POSITIVE), ("settle_steps", settle_steps, COUNT), ("iterations", iterations, COUNT),
-             ("band_weight", band_weight, POSITIVE)], prefix="transition ")
+             ("band_weight", band_weight, POSITIVE), ("rate_scale", rate_scale, NON_NEGATIVE)], prefix="transition ")
     n = maps.n
     order = 2 * n
     reference = np.asarray(reference, dtype=float)
@@ -154,12 +161,18 @@ def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error
     # the collocation points and the reference's rows nearest to them
     s = np.linspace(0.0, T, points)
     rows = reference[np.minimum(np.rint(s / h).astype(int), K)]
-    B = _bases(2.0 * s / T - 1.0, degree, order, T)
+    B = _bases(2.0 * s / T - 1.0, degree, order + (rate_scale > 0), T)
     b = maps.input_gain(w, theta)
     # eq. (T1): u = u* + du @ c; the linear part of eq. (21) is delta at zero acceleration
     no_accel = [0.0] * n
     du = (B[order] - maps.delta(w, B[0:order:2], no_accel)) / b
     u_ref = (rows[:, order] - maps.delta(w, [rows[:, 2 * j] for j in range(n)], accel)) / b
+    if rate_scale > 0:
+        # tau u' = tau (u*' + du' @ c): the rows of the rate, u*' by central differences on the samples
+        u_all = (reference[:, order] - maps.delta(w, [reference[:, 2 * j] for j in range(n)], accel)) / b
+        rate_ref = np.gradient(u_all, h)[np.minimum(np.rint(s / h).astype(int), K)]
+        du = np.vstack([du, rate_scale * (B[order + 1] - maps.delta(w, B[1:order:2], no_accel)) / b])
+        u_ref = np.concatenate([u_ref, rate_scale * rate_ref])
     band = s >= settle_steps * h
     ds = s[1] - s[0]
     ends = _bases(np.array([-1.0, 1.0]), degree, order, T)
@@ -172,7 +185,7 @@ def plan_transition(maps: AdaptiveFlatness, w: float, theta: float, accel, error
     kkt[m_c:, :m_c] = C_eq
     rhs = np.zeros(m_c + len(d_eq))
     rhs[m_c:] = d_eq
-    weights = np.full(points, 1.0 / points)
+    weights = np.full(len(u_ref), 1.0 / len(u_ref))
     # the band's part of the normal matrix does not change with the weights
     banded = _product(penalty.T, penalty)
     for _ in range(max(1, iterations)):

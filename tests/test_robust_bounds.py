@@ -136,16 +136,36 @@ def test_the_bounds_hold_exactly_in_results_csv(tmp_path):
     assert "planned reference" not in rows[0]  # the columns are the usual ones
 
 
+def test_a_rate_bound_is_planned_for_from_the_end_of_the_warm_up():
+    """du_max = 20 N/s at the heavy, soft corner. The plan starts at the held input's rate (zero) and
+    weighs its rate against du_max; the paper schedule's moves need 70 N/s where they start and end
+    (u' jumps there by F*^(7) / b), so they are stretched, at least (70 / 19.4)^(1/7) = 1.2x. On main
+    the plan's first samples moved 0.25 N each (250 N/s), and the loop was lost (44 m)."""
+    m, r = run(**{"actuator.du_max": 20.0})
+    info = m["controller"]
+    assert info["plan_within_bounds"] is True and 1.19 < info["stretch"] < 1.35, info  # measured 1.206
+    assert m["max_abs_error_after_transient"] <= MAX_E and m["final_abs_error"] <= FINAL_E
+    assert np.max(np.abs(np.diff(r.u))) <= 20.0 * 1e-3 * (1 + 1e-12)
+    # the stretched return move ends after 8.5 s, inside the TV window: after it ends, TV(u) is that of a hold
+    moving = np.flatnonzero(np.abs(np.diff(r.F_ref)) > 0.0)
+    end = moving[-1] + 1
+    assert r.t[end] > 8.5
+    assert np.sum(np.abs(np.diff(r.u[end:]))) <= TV
+
+
 def test_no_windup_after_a_saturated_interval():
-    # the heavy, soft corner at 6.5 N with a rate limit of 50 N/s: the actuator saturates at the
-    # start of the plan; afterwards the error decreases, with no second peak
+    # the heavy, soft corner at 6.5 N with a rate limit of 50 N/s: the plan fits (stretched 1.06x), and a
+    # 0.03 N step on mass 2 at 4.5 s, which it does not know, saturates the actuator on the hold at 2 m
+    # (6.25 N); afterwards the error decreases, with no second peak. (Before the plan weighed its rate,
+    # the rate limit clipped it from t_s: the saturated interval was the plan's own start.)
     m, r = run(**{"actuator.u_max": 6.5, "actuator.du_max": 50.0, "noise.std": 0.0,
-                  "disturbance.0.amplitude": 0.0})
-    limited = np.flatnonzero((np.abs(r.u) >= 6.5) | (np.abs(np.diff(r.u, append=r.u[-1])) >= 50e-3 * (1 - 1e-9)))
-    assert len(limited) > 0
-    end = limited[-1]
+                  "disturbance.0.amplitude": 0.03, "disturbance.0.start": 4.5})
+    limited = np.flatnonzero(((np.abs(r.u) >= 6.5) | (np.abs(np.diff(r.u, append=r.u[-1])) >= 50e-3 * (1 - 1e-9)))
+                             & (r.t > 0.1))
+    assert len(limited) > 0 and r.t[limited[0]] > 4.5
+    start, end = limited[0], limited[-1]
     e = np.abs(r.error)
-    first = e[: end + 1].max()
+    first = e[start: end + 1].max()
     assert e[end + 1:].max() <= 1.1 * max(first, 1e-3)
     assert m["final_abs_error"] <= FINAL_E
 
