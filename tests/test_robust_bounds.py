@@ -76,6 +76,51 @@ def test_a_bound_below_the_schedules_need_stretches_it_and_the_loop_tracks_the_n
     # 6 N cannot be met by any schedule: test_cosim_run_warns_in_one_line_when_no_plan_fits_the_bound
 
 
+def test_the_plan_does_not_depend_on_the_stop_time():
+    """The plan covers the whole schedule: a run stopped at 0.5 s (before the 3 s transition ends, and
+    before the first move) plans what a 10 s run plans, and its rows are the 10 s run's first rows.
+    On a reference cut at the stop time, 0.5 s planned a 29,684 N peak (stretch 3, no fit)."""
+    runs = {stop: run(**{"actuator.u_max": 6.5, "simulation.stop": stop}) for stop in (0.5, 3.0, 10.0)}
+    plans = {stop: (m["controller"]["stretch"], m["controller"]["planned_peak_u"], m["controller"]["plan_within_bounds"])
+             for stop, (m, _) in runs.items()}
+    assert plans[0.5] == plans[3.0] == plans[10.0], plans
+    assert 1.0 < plans[10.0][0] < 1.2 and plans[10.0][1] <= 0.97 * 6.5
+    short = runs[0.5][1]
+    k = len(short.t)
+    assert k == 501
+    for stop in (3.0, 10.0):
+        long = runs[stop][1]
+        assert np.array_equal(short.F_ref, long.F_ref[:k]) and np.array_equal(short.F_paper, long.F_paper[:k])
+        assert np.array_equal(short.u_cmd, long.u_cmd[:k]) and np.array_equal(short.x, long.x[:k])
+
+
+PLAN_HASH = """
+import hashlib, sys
+from cosim.loop.runner import run_scenario
+from cosim.scenario.load import load_scenario
+r = run_scenario(load_scenario(sys.argv[1], {"simulation.backend": "inprocess", "simulation.stop": 3.0}))
+print(hashlib.sha256(r.u_cmd.tobytes() + r.F_ref.tobytes()).hexdigest())
+"""
+
+
+def test_the_plan_is_the_same_whatever_openblas_threads():
+    """The plan's products and solves make no threaded BLAS call, which a loaded 2-core machine made
+    it wait for (3.6-8.5x the paper law's step): its rows and the loop's input are the same bits with
+    one OpenBLAS thread as with two (on main the plan's epsilon moved by 2e-8 between them)."""
+    import os
+    import subprocess
+    import sys
+
+    hashes = set()
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads}
+        out = subprocess.run([sys.executable, "-c", PLAN_HASH, str(SCENARIO)], env=env, capture_output=True,
+                             text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        hashes.add(out.stdout.strip())
+    assert len(hashes) == 1, hashes
+
+
 def test_the_bounds_hold_exactly_in_results_csv(tmp_path):
     import cosim
 
@@ -91,16 +136,36 @@ def test_the_bounds_hold_exactly_in_results_csv(tmp_path):
     assert "planned reference" not in rows[0]  # the columns are the usual ones
 
 
+def test_a_rate_bound_is_planned_for_from_the_end_of_the_warm_up():
+    """du_max = 20 N/s at the heavy, soft corner. The plan starts at the held input's rate (zero) and
+    weighs its rate against du_max; the paper schedule's moves need 70 N/s where they start and end
+    (u' jumps there by F*^(7) / b), so they are stretched, at least (70 / 19.4)^(1/7) = 1.2x. On main
+    the plan's first samples moved 0.25 N each (250 N/s), and the loop was lost (44 m)."""
+    m, r = run(**{"actuator.du_max": 20.0})
+    info = m["controller"]
+    assert info["plan_within_bounds"] is True and 1.19 < info["stretch"] < 1.35, info  # measured 1.206
+    assert m["max_abs_error_after_transient"] <= MAX_E and m["final_abs_error"] <= FINAL_E
+    assert np.max(np.abs(np.diff(r.u))) <= 20.0 * 1e-3 * (1 + 1e-12)
+    # the stretched return move ends after 8.5 s, inside the TV window: after it ends, TV(u) is that of a hold
+    moving = np.flatnonzero(np.abs(np.diff(r.F_ref)) > 0.0)
+    end = moving[-1] + 1
+    assert r.t[end] > 8.5
+    assert np.sum(np.abs(np.diff(r.u[end:]))) <= TV
+
+
 def test_no_windup_after_a_saturated_interval():
-    # the heavy, soft corner at 6.5 N with a rate limit of 50 N/s: the actuator saturates at the
-    # start of the plan; afterwards the error decreases, with no second peak
+    # the heavy, soft corner at 6.5 N with a rate limit of 50 N/s: the plan fits (stretched 1.06x), and a
+    # 0.03 N step on mass 2 at 4.5 s, which it does not know, saturates the actuator on the hold at 2 m
+    # (6.25 N); afterwards the error decreases, with no second peak. (Before the plan weighed its rate,
+    # the rate limit clipped it from t_s: the saturated interval was the plan's own start.)
     m, r = run(**{"actuator.u_max": 6.5, "actuator.du_max": 50.0, "noise.std": 0.0,
-                  "disturbance.0.amplitude": 0.0})
-    limited = np.flatnonzero((np.abs(r.u) >= 6.5) | (np.abs(np.diff(r.u, append=r.u[-1])) >= 50e-3 * (1 - 1e-9)))
-    assert len(limited) > 0
-    end = limited[-1]
+                  "disturbance.0.amplitude": 0.03, "disturbance.0.start": 4.5})
+    limited = np.flatnonzero(((np.abs(r.u) >= 6.5) | (np.abs(np.diff(r.u, append=r.u[-1])) >= 50e-3 * (1 - 1e-9)))
+                             & (r.t > 0.1))
+    assert len(limited) > 0 and r.t[limited[0]] > 4.5
+    start, end = limited[0], limited[-1]
     e = np.abs(r.error)
-    first = e[: end + 1].max()
+    first = e[start: end + 1].max()
     assert e[end + 1:].max() <= 1.1 * max(first, 1e-3)
     assert m["final_abs_error"] <= FINAL_E
 
@@ -139,3 +204,16 @@ def test_cosim_run_warns_in_one_line_when_no_plan_fits_the_bound(tmp_path, capsy
         lines = [line for line in err.splitlines() if "no plan fits the actuator's bound" in line]
         assert len(lines) == warned, err
         assert json.loads((out / "metrics.json").read_text())["controller"]["plan_within_bounds"] is (not warned)
+
+
+def test_the_plans_solver_above_lapacks_single_thread_size_is_gaussian_elimination():
+    # 120 unknowns (N = 13): the element-wise elimination, which agrees with LAPACK to rounding
+    from controller.transition import SINGLE_THREAD_SOLVE, _solve
+
+    rng = np.random.default_rng(1)
+    A, b = rng.standard_normal((120, 120)), rng.standard_normal(120)
+    assert A.size >= SINGLE_THREAD_SOLVE
+    x = _solve(A, b)
+    assert np.allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve(np.zeros((120, 120)), b)
