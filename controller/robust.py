@@ -31,7 +31,7 @@ from .joint import JointEstimator
 from .flatness import FlatnessModel
 from .interface import Pipeline
 from .ordered import ordered_view
-from .robust_plan import SATURATED, REPLAN, PlannedReference, planning_grid
+from .robust_plan import SATURATED, BACK_OFF_EVERY, OVER, PlannedReference, planning_grid
 from .pipeline import at_estimate
 from .smc import SlidingSurface
 
@@ -105,6 +105,7 @@ class RobustPipeline(PlannedReference, Pipeline):
                  input_delay: int = 0, bounds: tuple = (math.inf, math.inf), t0: float = 0.0, moves=None):
         super().__init__(input_delay)
         self.estimator, self.maps, self.law = estimator, maps, law
+        self.law0 = law
         self.n = maps.n
         self.moves, self.reference = planning_grid(reference, moves, t0, estimator.h, warmup_steps, transition_steps)
         self.planned = self.reference
@@ -122,7 +123,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         self._use_surface(surface)
         self.plan = None  # (first sample, epsilon on the samples of the transition), once planned
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
-        self.replans, self._saturated, self._replanned = 0, 0, -SATURATED
+        self.back_offs, self.surface_scale, self._saturated, self._backed_off = 0, 1.0, 0, -SATURATED
         self.u_prev = self._u_ref_prev = 0.0
         self._fold = None
 
@@ -134,13 +135,14 @@ class RobustPipeline(PlannedReference, Pipeline):
         self._sigma_on_ref, self._ueq_on_ref = sigma.on_ref, u_eq.on_ref
 
     def reset(self, y0, u0: float = 0.0) -> None:
-        """Back to the prior of the estimator and the configured surface and reference; planned again."""
+        """Back to the prior of the estimator and the configured surface, law and reference; planned again."""
         self.u_prev = self._u_ref_prev = float(u0)  # u_r of eq. (R4) at the last sample
         self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
         self.plan, self._fold = None, None
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
-        self.replans, self._saturated, self._replanned = 0, 0, -SATURATED
+        self.back_offs, self.surface_scale, self._saturated, self._backed_off = 0, 1.0, 0, -SATURATED
+        self.law = self.law0
         if self.surface is not self.surface0 or self.planned is not self.reference:
             self.planned = self.reference
             self._use_surface(self.surface0)
@@ -233,10 +235,10 @@ class RobustPipeline(PlannedReference, Pipeline):
         self.u_prev = u
         u_max = self.bounds[0]
         if u_max < math.inf:
-            self._saturated = self._saturated + 1 if abs(u) > u_max else 0
-            if self._saturated == SATURATED and (n - self._replanned) * self.estimator.h >= REPLAN:
-                self._replan(n, min(max(u, -u_max), u_max))
-                self._replanned = n
+            self._saturated = self._saturated + 1 if abs(u) > OVER * u_max else 0
+            if self._saturated == SATURATED and (n - self._backed_off) * self.estimator.h >= BACK_OFF_EVERY:
+                self._back_off()  # eq. (R7)
+                self._backed_off = n
         return u, sigma
 
     def applied(self, u_act: float) -> None:
@@ -299,7 +301,8 @@ class RobustPipeline(PlannedReference, Pipeline):
             "stretch": self.stretch,
             "planned_peak_u": self.planned_peak,
             "plan_within_bounds": self.feasible,
-            "replans": self.replans,
+            "back_offs": self.back_offs,
+            "surface_scale": self.surface_scale,
         }
 
 

@@ -1,5 +1,5 @@
-"""The robust variant's reference: planned at the end of the warm-up within the actuator's bound, and again
-after a saturation (eqs. (R6), (R7); docs/robust.md, section 2).
+"""The robust variant's reference, planned at the end of the warm-up within the actuator's bound, and its
+loop's back-off after a saturation (eqs. (R6), (R7); docs/robust.md, section 2).
 
 :class:`PlannedReference` is the part of :class:`controller.robust.RobustPipeline` that plans:
 the transition ``epsilon`` of :func:`controller.transition.plan_transition` on the reference, whose
@@ -7,6 +7,7 @@ moves are stretched by the smallest factor for which the planned input stays wit
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -15,14 +16,19 @@ from .reference import moves_grid, moves_of, stretch_moves
 from .smc import SlidingSurface
 from .transition import plan_transition
 
-__all__ = ["PlannedReference", "planning_grid", "BOUND_MARGIN", "MAX_ROOT_SCALE", "MAX_STRETCH", "STRETCH_STEP", "SATURATED", "REPLAN"]
+__all__ = ["PlannedReference", "planning_grid", "BOUND_MARGIN", "MAX_ROOT_SCALE", "MAX_STRETCH", "STRETCH_STEP",
+           "SATURATED", "BACK_OFF_EVERY", "BACK_OFF", "OVER"]
 
 #: share of the actuator's bound the plan leaves to the feedback (eq. (R6))
 BOUND_MARGIN = 0.03
 #: the largest factor eq. (R3) puts on the surface's roots (a light, stiff cable: noise in u)
 MAX_ROOT_SCALE = 1.3
-#: samples of a command beyond u_max after which the transition is planned again (eq. (R7)), and its length [s]
-SATURATED, REPLAN = 20, 1.5
+#: samples of a command beyond u_max after which the loop backs off (eq. (R7)), and the least time between two [s]
+SATURATED, BACK_OFF_EVERY = 20, 1.5
+#: a command counts as saturated beyond this multiple of u_max (one just beyond it is clipped, and recovers)
+OVER = 1.1
+#: the factor eq. (R7) puts on the loop's poles (the surface's roots and W_r) at each saturated episode
+BACK_OFF = 0.6
 #: the largest stretch the plan tries, and the step of its coarse scan
 MAX_STRETCH, STRETCH_STEP = 3.0, 0.1
 
@@ -34,8 +40,8 @@ def planning_grid(reference: np.ndarray, moves, t0: float, h: float, warmup_step
     The plan (eq. (R6)) compares the planned input over every move of the schedule, and a
     transition or a stretched move may end after the run's last sample; a grid cut at the stop
     time would make the plan depend on it (a 3 s transition squeezed into 0.4 s). So the grid
-    covers the whole schedule stretched by ``MAX_STRETCH``, the longest transition, and a re-plan
-    (``REPLAN``) from the last given row; it has at least the rows of ``reference``.
+    covers the whole schedule stretched by ``MAX_STRETCH`` and the longest transition, from the
+    last given row; it has at least the rows of ``reference``.
 
     ``moves`` ``(t_start, t_end, F_from, F_to)`` are the schedule's (exact); ``None``: those of
     :func:`controller.reference.moves_of` on ``reference``, which then must end on a hold (it is held on).
@@ -45,7 +51,7 @@ def planning_grid(reference: np.ndarray, moves, t0: float, h: float, warmup_step
     moves = moves_of(reference, t0, h) if given else [tuple(float(v) for v in m) for m in moves]
     t_s = t0 + warmup_steps * h
     ends = [t_s + MAX_STRETCH * transition_steps * h] + [m[1] for m in stretch_moves(moves, MAX_STRETCH, t_s)]
-    rows = max(len(reference), math.ceil((max(ends) - t0) / h - 1e-9) + 1) + int(round(REPLAN / h)) + 1
+    rows = max(len(reference), math.ceil((max(ends) - t0) / h - 1e-9) + 1) + 1
     if given:
         grid = np.empty((rows, order + 1))
         grid[:len(reference)] = reference
@@ -132,22 +138,26 @@ class PlannedReference:
         self.planned, self.plan = planned, plan
         self._use_surface(SlidingSurface(tuple(k * lam ** (i + 1) for i, k in enumerate(self.surface0.kappa))))
 
-    def _replan(self, n: int, u_held: float) -> None:
-        """Eq. (R7): after ``SATURATED`` samples of a command beyond ``u_max``, a new transition from the estimate.
+    def _back_off(self) -> None:
+        """Eq. (R7): after ``SATURATED`` samples of a command beyond ``OVER u_max``, a slower loop.
 
-        The loop cannot follow the reference within the bound (a force it did not plan for), so
-        the error would grow while the input is clipped and be removed afterwards by a surface
-        that asks for more than the bound again: windup. Planning ``epsilon`` afresh from the
-        estimated flat state at ``n``, with the input held, back onto the planned reference over
-        ``REPLAN`` seconds, gives a reference the actuator can follow from where the cable is.
+        The cable is a chain of undamped oscillators driven through relative degree 2N, and a
+        fast linear feedback of such a chain, clipped, is not stable: the error grows while the
+        input is held at the bound and the surface then asks for more than the bound the other way
+        (a growing, bang-bang limit cycle; issue 25 measured 173 m). A slower feedback asks for less
+        for the same error, and low-gain feedback keeps a bounded input's loop stable (the
+        low-gain design for null-controllable plants). So each saturated episode multiplies
+        the surface's roots and the switching gain ``W_r`` (the rate of ``sigma``'s own dynamics,
+        eq. (R2)) by :data:`BACK_OFF`, at most once per ``BACK_OFF_EVERY`` seconds: the loop's six poles
+        move towards the origin together. The reference stays the one planned. (A command just
+        beyond the bound is clipped and recovers at full speed; re-planning the transition from the
+        clipped state instead, as this stage did before, planned inputs at the bound itself, and
+        the light cables' loop then left the plan by metres.)
         """
         self._sync()
-        h = self.estimator.h
-        length = int(round(REPLAN / h))
-        planned, plan, _, _ = self._plan_for(n, self.estimator.z, 1.0, 25, base=self.planned, u_held=u_held,
-                                             length=length, settle=length)
-        if plan is None:
-            return
-        self.planned, self.replans = planned, self.replans + 1
-        self._use_surface(self.surface)
-        self._reference_parts()
+        self.surface_scale *= BACK_OFF
+        self._use_surface(SlidingSurface(tuple(k * BACK_OFF ** (i + 1) for i, k in enumerate(self.surface.kappa))))
+        self.law = dataclasses.replace(self.law, W_r=self.law.W_r * BACK_OFF)
+        self.back_offs += 1
+        if self._fold is not None:
+            self._build_fold()

@@ -153,20 +153,38 @@ def test_a_rate_bound_is_planned_for_from_the_end_of_the_warm_up():
     assert np.sum(np.abs(np.diff(r.u[end:]))) <= TV
 
 
-def test_no_windup_after_a_saturated_interval():
-    # the heavy, soft corner at 6.5 N with a rate limit of 50 N/s: the plan fits (stretched 1.06x), and a
-    # 0.03 N step on mass 2 at 4.5 s, which it does not know, saturates the actuator on the hold at 2 m
-    # (6.25 N); afterwards the error decreases, with no second peak. (Before the plan weighed its rate,
-    # the rate limit clipped it from t_s: the saturated interval was the plan's own start.)
-    m, r = run(**{"actuator.u_max": 6.5, "actuator.du_max": 50.0, "noise.std": 0.0,
-                  "disturbance.0.amplitude": 0.03, "disturbance.0.start": 4.5})
-    limited = np.flatnonzero(((np.abs(r.u) >= 6.5) | (np.abs(np.diff(r.u, append=r.u[-1])) >= 50e-3 * (1 - 1e-9)))
-                             & (r.t > 0.1))
-    assert len(limited) > 0 and r.t[limited[0]] > 4.5
-    start, end = limited[0], limited[-1]
-    e = np.abs(r.error)
-    first = e[start: end + 1].max()
-    assert e[end + 1:].max() <= 1.1 * max(first, 1e-3)
+def lobe_peaks(error: np.ndarray) -> list:
+    """The peaks of ``|e|`` between the sign changes of ``e``, in turn."""
+    cuts = np.flatnonzero(np.diff(np.signbit(error))) + 1
+    return [float(np.max(np.abs(lobe))) for lobe in np.split(error, cuts) if len(lobe)]
+
+
+@pytest.mark.parametrize("case", ["mild", "far"])
+def test_no_windup_after_a_saturated_interval(case, tmp_path):
+    """From the start of a saturated interval, the error's successive peaks decrease (none above 1.1x the one
+    before it) until they are within 10 um, and the run ends within 1 mm. Noise-free, so the peaks are the loop's.
+
+    mild: the heavy, soft corner at 6.5 N with a rate limit of 50 N/s; the plan fits (stretched 1.06x) and a
+    0.03 N step on mass 2 at 4.5 s, which it does not know, pushes the command just beyond the bound on the
+    2 m hold (6.25 N); clipped, the excursion peaks (6.4 mm) just after the interval, from the cable's
+    inertia, and decays.
+    far: the light, soft cable with u_max = 1.15x its true feedforward peak (3.13 N; its 2 m hold takes
+    2.72 N) and a ramp on mass 3, the output's, to 0.02 N over 1 s: the command goes far beyond the bound;
+    before the back-off of eq. (R7) the loop left the plan by 1.4 m and then metres.
+    """
+    if case == "mild":
+        over, bound = {"actuator.u_max": 6.5, "actuator.du_max": 50.0, "disturbance.0.amplitude": 0.03,
+                       "disturbance.0.start": 4.5}, 6.5
+    else:
+        bound = 1.15 * feedforward_peak(0.07, 0.7)
+        over = {"plant.m_c": 0.07, "plant.k": 0.7, "disturbance.0.mass": 3, "actuator.u_max": bound,
+                "disturbance.0.kind": "csv", "disturbance.0.file": ramp(tmp_path, 0.02, 3.0, 1.0),
+                "disturbance.0.start": 0.0}
+    m, r = run(**{"noise.std": 0.0, **over})
+    limited = np.flatnonzero((np.abs(r.u) >= bound * (1 - 1e-12)) & (r.t > 0.1))
+    assert len(limited) > 0 and r.t[limited[0]] > 4.0  # saturated by the force, not by the plan
+    peaks = [p for p in lobe_peaks(r.error[limited[0]:]) if p > 1e-5]
+    assert all(later <= 1.1 * before for before, later in zip(peaks, peaks[1:])), peaks
     assert m["final_abs_error"] <= FINAL_E
 
 
