@@ -235,3 +235,21 @@ def test_the_plans_solver_above_lapacks_single_thread_size_is_gaussian_eliminati
     assert np.allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
     with pytest.raises(np.linalg.LinAlgError):
         _solve(np.zeros((120, 120)), b)
+
+
+def test_cosim_run_says_when_the_loop_backed_off(tmp_path, capsys):
+    """A 0.02 N step on mass 3 of the light, soft cable at u_max = 1.15x its feedforward: the summary and
+    metrics.json say the loop backed off (eq. (R7)), and the run still ends on the reference."""
+    import json
+
+    from cosim.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", str(SCENARIO), "--backend", "inprocess", "--no-figures", "--no-companion", "--out", str(out),
+                 "--set", "plant.m_c=0.07", "--set", f"actuator.u_max={1.15 * feedforward_peak(0.07, 0.7)}",
+                 "--set", "disturbance.0.mass=3", "--set", "disturbance.0.amplitude=0.02",
+                 "--set", "disturbance.0.start=4.5"]) in (0, None)
+    lines = [line for line in capsys.readouterr().out.splitlines() if "backed off" in line]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller"]["back_offs"] >= 1 and len(lines) == 1 and "x0.6" in lines[0]
+    assert m["final_abs_error"] <= FINAL_E

@@ -113,6 +113,9 @@ def _summary(m: dict) -> None:
         if ctrl.get("plan_within_bounds") is False:
             print(f"  warning: no plan fits the actuator's bound, even stretched {ctrl.get('stretch', 1.0):.3f}x "
                   "(the largest tried): the reference cannot be tracked within u_max", file=sys.stderr)
+        if ctrl.get("back_offs"):
+            print(f"  saturated          the loop backed off {ctrl['back_offs']} time(s) (eq. (R7)): its poles "
+                  f"x{ctrl.get('surface_scale', 1.0):.3g}")
     if m.get("max_abs_error_after_transient") is not None:
         print(f"  max |e| after 2 s  {m['max_abs_error_after_transient']:.3e} m")
     print(f"  |e| at t = {m['stop_time']:g} s  {m['final_abs_error']:.3e} m")
