@@ -14,7 +14,9 @@ plain Python floats, in an order written out below:
   :func:`plant_fmu.cable_core.solve`, the plant's own (row operations in plain floats);
 - :func:`ordered_view`: a matrix as the strided view that ``np.matmul`` multiplies with numpy's
   own loop, in that same order (:func:`plant_fmu.cable_model.ordered_view`, the plant's step):
-  the per-step ``M w`` in one numpy call.
+  the per-step ``M w`` in one numpy call. A matrix times a *vector* only: numpy 2.4 hands the
+  view times a matrix to OpenBLAS's (threaded) ``gemm`` all the same (bit for bit the product of
+  the contiguous matrix; found in commit dfbe276), so matrix products go through :func:`matmul`.
 
 The results agree with numpy's to rounding (``tests/test_ordered.py``); what they add is that
 they are the same on every processor. ``benchmarks/cpu_independence.md`` says how to check a
