@@ -207,17 +207,27 @@ class AdaptiveFlatness:
         # (it sums to delta0: gravity is the same acceleration g on every mass)
         self.delta0_per_mass = tuple(
             float(x) for x in unit.T[n - 1] - sum(unit.a[j] * unit.T[j - 1] for j in range(1, n)))
+        # and per unit of its 2m-th derivative (eq. (delta-forced)): delta_m = ell_(N-1-m) - sum_(j>m) alpha_j ell_(j-1-m)
+        self.delta_per_mass = tuple(
+            tuple(float(x) for x in unit.T[n - 1 - m] - sum(unit.a[j] * unit.T[j - 1 - m] for j in range(m + 1, n)))
+            for m in range(n))
 
-    def derivatives(self, w: float, y, v, accel=None, rate=None) -> list:
+    def derivatives(self, w: float, y, v, accel=None, rate=None, higher=()) -> list:
         """``F, F', ..., F^(2N-1)`` from positions, velocities (lists of floats) and ``w``.
 
         ``accel``: the acceleration of each mass besides its springs and the input (gravity
         plus a disturbance, :mod:`controller.robust`); ``None``: ``g`` on every mass. Then
         ``F^(2j) = w^j ell_j . y + w^(j-1) ell_(j-1) . accel``. ``rate``: that acceleration's
         rate of change (its second derivative taken as zero); then
-        ``F^(2j+1) = w^j ell_j . v + w^(j-1) ell_(j-1) . rate``.
+        ``F^(2j+1) = w^j ell_j . v + w^(j-1) ell_(j-1) . rate``. ``higher``: its further
+        derivatives ``(A^(2), A^(3), ...)`` (lists; those not given are zero), eq. (maps-forced):
+        ``F^(2j) = w^j ell_j . y + sum_(i<j) w^i ell_i . A^(2(j-1-i))`` and
+        ``F^(2j+1) = w^j ell_j . v + sum_(i<j) w^i ell_i . A^(2(j-1-i)+1)``, with ``A = accel``.
         """
         if accel is not None:
+            if len(higher):
+                rate = rate if rate is not None else [0.0] * self.n
+                return self._derivatives_forced(w, y, v, [accel, rate, *higher])
             return self._derivatives_accel(w, y, v, accel, rate)
         out = []
         w_power = 1.0
@@ -251,16 +261,44 @@ class AdaptiveFlatness:
             w_power *= w
         return out
 
-    def delta(self, w: float, F_even, accel=None) -> float:
+    def _derivatives_forced(self, w: float, y, v, forcing) -> list:
+        """:meth:`derivatives` with ``forcing = [A, A^(1), A^(2), ...]``, eq. (maps-forced)."""
+        out = []
+        on_forcing = []  # on_forcing[i][k] = w^i ell_i . A^(k), for the ell_i before the current one
+        w_power = 1.0
+        for j, terms in enumerate(self._ell_terms):
+            even = odd = 0.0  # ell_j . y and ell_j . v
+            for i, a in terms:
+                even += a * y[i]
+                odd += a * v[i]
+            even, odd = w_power * even, w_power * odd
+            for i in range(j):
+                k = 2 * (j - 1 - i)
+                if k < len(forcing):
+                    even += on_forcing[i][k]
+                if k + 1 < len(forcing):
+                    odd += on_forcing[i][k + 1]
+            out.append(even)
+            out.append(odd)
+            on_forcing.append([w_power * sum(a * A[i] for i, a in terms) for A in forcing])
+            w_power *= w
+        return out
+
+    def delta(self, w: float, F_even, accel=None, higher=()) -> float:
         """``sum_j a_j F^(2j) + d`` of eq. (21) at ``w``: ``a_j = alpha_j w^(N-j)``, ``d = g delta_0 w^(N-1)``.
 
-        With ``accel`` (see :meth:`derivatives`), ``d = w^(N-1) sum_i delta0_per_mass_i accel_i``.
+        With ``accel`` (see :meth:`derivatives`), ``d = w^(N-1) sum_i delta0_per_mass_i accel_i``;
+        with ``higher = (A^(2), A^(3), ...)`` too, ``d = sum_m w^(N-1-m) delta_m . A^(2m)``,
+        eq. (delta-forced) (``delta_0`` is ``delta0_per_mass``).
         """
         n = self.n
         if accel is None:
             out = self.g * self.delta0 * w ** (n - 1)
         else:
             out = w ** (n - 1) * sum(c * a for c, a in zip(self.delta0_per_mass, accel))
+            for m in range(1, n):  # A^(2m) is higher[2m - 2]
+                if 2 * m - 2 < len(higher):
+                    out += w ** (n - 1 - m) * sum(c * a for c, a in zip(self.delta_per_mass[m], higher[2 * m - 2]))
         w_power = 1.0
         for j in range(n - 1, -1, -1):
             w_power *= w

@@ -159,6 +159,28 @@ def test_adaptive_maps_equal_the_flatness_model(n):
         assert af.input_gain(w, 1.0 / m_c) == pytest.approx(flat.b, rel=1e-12)
 
 
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_the_maps_with_a_varying_force_are_the_derivatives_of_the_output(n):
+    """eq. (maps-forced) and (delta-forced): F^(k) and F^(2N) = b u + delta from y'' = w L y + A(t) + theta u e_1,
+    differentiated term by term (y^(k+2) = w L y^(k) + A^(k)), with A'' .. A^(2N-2) given."""
+    rng = np.random.default_rng(n)
+    af = AdaptiveFlatness(n, 9.81)
+    L = np.array(FlatnessModel(CableParams(n=n, m_c=1.0, k=1.0, g=1.0, c=0.0)).stiffness)
+    w, theta, u = 7.3, 11.0, 0.4
+    y, v = rng.standard_normal(n), rng.standard_normal(n)
+    A = [9.81 + rng.standard_normal(n)] + [rng.standard_normal(n) for _ in range(2 * n - 2)]
+    Y = [y, v]
+    for k in range(2 * n - 1):
+        Y.append(w * L @ Y[k] + A[k] + (theta * u * np.eye(n)[0] if k == 0 else 0.0))
+    higher = [a.tolist() for a in A[2:]]
+    F = af.derivatives(w, y.tolist(), v.tolist(), A[0].tolist(), A[1].tolist(), higher)
+    np.testing.assert_allclose(F, [Yk[-1] for Yk in Y[:2 * n]], rtol=1e-12, atol=1e-9)
+    top = af.input_gain(w, theta) * u + af.delta(w, F[0::2], A[0].tolist(), higher)
+    assert top == pytest.approx(Y[2 * n][-1], rel=1e-11)
+    # without the higher derivatives: the ramp-only maps, which take them as zero
+    assert af.derivatives(w, y.tolist(), v.tolist(), A[0].tolist(), A[1].tolist())[:4] == pytest.approx(F[:4])
+
+
 # -- configuration and the reaching term ------------------------------------------------------
 
 def test_adaptive_config_is_checked():
