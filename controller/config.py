@@ -104,10 +104,22 @@ class ControllerConfig:
         ``robust``: seconds after ``t0`` from which the transition must be back on ``F*``.
     robust_gain_exponent : float
         ``robust``: ``q``; from the end of the warm-up the roots of (25) are those of ``kappa``
-        times ``(b_hat / b_0)^q``, ``b`` the input gain of eq. (21) at the estimate and at the model.
+        times ``(b_hat / b_0)^q``, ``b`` the input gain of eq. (21) at the estimate and at the model,
+        where ``b_hat >= b_0`` (a cable lighter or stiffer than the model).
+    robust_gain_exponent_low : float or None
+        ``robust``: that ``q`` where ``b_hat < b_0`` (a heavier or softer cable); ``None``: ``robust_gain_exponent``.
+    robust_root_scale_max : float
+        ``robust``: the largest factor ``(b_hat / b_0)^q`` may put on the roots of (25).
     robust_input_filter : float
         ``robust``: corner ``omega_u`` [rad/s] of the first-order smoothing of the law's input
         after the warm-up (``inf``: none).
+    robust_force_band : float
+        ``robust``: ``f_0`` [Hz] of the force model's band (docs/robust.md, section 1): each force is
+        a ramp plus a sine of ``Omega_0 = 2 pi f_0``, ``a'''' = -Omega_0^2 a''``, both slowly varying;
+        ``0``: a ramp only (``a'' = 0``).
+    robust_band_bandwidth : float
+        ``robust``, with ``robust_force_band``: ``omega_s`` [rad/s], from which the band part's process
+        noise follows (``q_s = s^2 h omega_s^12``): how fast a sine's amplitude and phase are learnt.
     input_delay : int or None
         Samples from the controller's output to the plant's input that its estimators account
         for: they take the input held over ``[t_(n-1), t_n)`` to be the one output ``input_delay``
@@ -144,7 +156,11 @@ class ControllerConfig:
     transition: float = _setting(3.0, POSITIVE)
     settle: float = _setting(2.0, NON_NEGATIVE)
     robust_gain_exponent: float = _setting(0.25, NON_NEGATIVE)
+    robust_gain_exponent_low: float | None = _setting(None, NON_NEGATIVE)
+    robust_root_scale_max: float = _setting(1.3, POSITIVE)
     robust_input_filter: float = _setting(70.0, above(0.0, inf_ok=True))
+    robust_force_band: float = _setting(0.0, NON_NEGATIVE)
+    robust_band_bandwidth: float = _setting(5.5, POSITIVE)
     input_delay: int | None = _setting(None, integer(0, unit="steps"))
 
     def problems(self) -> list[str]:

@@ -32,6 +32,15 @@ so ``q_r`` is set from the asked bandwidth ``omega_b`` and ``s``: the gains on t
 and the disturbances do not depend on ``s``, but how fast the data outweigh the prior on
 ``(w, theta)`` does (the information grows as ``1/s^2``).
 
+The band model (``band = (Omega_0, omega_s)``, docs/robust.md, section 1) makes each force a ramp
+plus a sine of ``Omega_0``: ``a' = r``, ``r' = a'' + nu_r``, ``a'''' = -Omega_0^2 a'' + nu_s``, with
+``z = [y, v, w, theta, a, r, a'', a''']`` and ``q_s = s^2 h omega_s^12``:
+
+.. math::
+
+    \\ddddot a = -\\Omega_0^2 \\ddot a + \\nu_s, \\qquad q_s = s^2 h\\, \\omega_s^{12} .
+    :label: band
+
 Once ``w`` and ``theta`` are held (:meth:`JointEstimator.hold_parameters`), (joint-model) is
 linear and time-invariant in ``x = [y, v, a, r]``: its Kalman gain converges to the steady
 gain of the discrete Riccati equation, which :meth:`JointEstimator.steady_observer` computes
@@ -114,13 +123,20 @@ class JointEstimator:
     clip : float
         ``w`` and ``theta`` stay within ``[model / clip, model * clip]`` (> 1): data that no
         cable explains (a sensor stuck, a plant far outside the box) cannot make them negative.
+    band : (float, float) or None
+        ``(Omega_0, omega_s)`` [rad/s] of the band model, eq. (band): ``a''`` and ``a'''`` are states
+        too (``4N + 2`` states become ``6N + 2``; their prior std is ``r_std``). ``None``: ramps only.
     """
 
     def __init__(self, model, h: float, noise_std: float, bandwidth: float, param_std: float = 0.5,
-                 a_std: float = 0.01, v_std: float = 0.01, clip: float = 4.0, r_std: float = 0.01):
+                 a_std: float = 0.01, v_std: float = 0.01, clip: float = 4.0, r_std: float = 0.01,
+                 band: tuple | None = None):
         require([("h", h, POSITIVE), ("bandwidth", bandwidth, POSITIVE), ("param_std", param_std, POSITIVE),
                  ("a_std", a_std, POSITIVE), ("v_std", v_std, POSITIVE), ("clip", clip, above(1.0)),
                  ("r_std", r_std, POSITIVE)], prefix="joint estimator ")
+        if band is not None:
+            require([("band frequency", band[0], POSITIVE), ("band bandwidth", band[1], POSITIVE)],
+                    prefix="joint estimator ")
         self.n = n = model.n
         self.h = h = float(h)
         self.g = float(model.g)
@@ -133,19 +149,32 @@ class JointEstimator:
         # q_r of eq. (bandwidth): the intensity of the random walk of the forces' rates
         self.q_r = r * h * self.bandwidth ** 8
         self.L = np.array(unit_maps(n).stiffness)
-        m = self.m = 4 * n + 2
-        self._a, self._r = slice(2 * n + 2, 3 * n + 2), slice(3 * n + 2, 4 * n + 2)
+        # K derivatives of each force are states: a, r (K = 2), and with the band model a'', a''' (K = 4)
+        self.band = None if band is None else (float(band[0]), float(band[1]))
+        self.force_order = K = 2 if band is None else 4
+        m = self.m = (K + 2) * n + 2
+        self._force = [slice((2 + i) * n + 2, (3 + i) * n + 2) for i in range(K)]
+        self._a, self._r = self._force[0], self._force[1]
         self.Qh = np.zeros((m, m))
         self.Qh[self._r, self._r] = self.q_r * h * np.eye(n)
         self._P0 = np.diag(np.concatenate([
             np.full(n, r), np.full(n, float(v_std) ** 2),
             [(param_std * self.w0) ** 2, (param_std * self.theta0) ** 2], np.full(n, float(a_std) ** 2),
-            np.full(n, float(r_std) ** 2)]))
-        # the Jacobian's constant blocks: d y'/d v = I, d v'/d a = I, d a'/d r = I
+            np.full((K - 1) * n, float(r_std) ** 2)]))
+        # the Jacobian's constant blocks: d y'/d v = I, d v'/d a = I, d a'/d r = I (and d r'/d a'' = I, d a'''/d a''' = I)
         self._J = np.zeros((m, m))
         self._J[:n, n:2 * n] = np.eye(n)
         self._J[n:2 * n, self._a] = np.eye(n)
-        self._J[self._a, self._r] = np.eye(n)
+        for lower, upper in zip(self._force, self._force[1:]):
+            self._J[lower, upper] = np.eye(n)
+        # eq. (band): a'''' = -Omega_0^2 a'' + nu_s, nu_s of intensity q_s = s^2 h omega_s^12
+        self._band = 0.0
+        if band is not None:
+            omega0, omega_s = self.band
+            self._band = -omega0 ** 2
+            self._J[self._force[3], self._force[2]] = self._band * np.eye(n)
+            self.q_s = r * h * omega_s ** 12
+            self.Qh[self._force[3], self._force[3]] = self.q_s * h * np.eye(n)
         self._eye = np.eye(m)
         self._f = np.zeros(m)
         self.held = False
@@ -157,7 +186,7 @@ class JointEstimator:
         y0 = np.asarray(y0, dtype=float)
         if y0.shape != (n,):
             raise ValueError(f"y0: expected shape ({n},), got {y0.shape}")
-        self.z = np.concatenate([y0, np.zeros(n), [self.w0, self.theta0], np.zeros(2 * n)])
+        self.z = np.concatenate([y0, np.zeros(n), [self.w0, self.theta0], np.zeros(self.force_order * n)])
         self.P = self._P0.copy()
         self._started = False
         self.held = False
@@ -173,6 +202,10 @@ class JointEstimator:
         f[n:2 * n] = w * Ly + self.g + z[self._a]
         f[n] += theta * u
         f[self._a] = z[self._r]
+        if self.band is not None:
+            f[self._r] = z[self._force[2]]
+            f[self._force[2]] = z[self._force[3]]
+            f[self._force[3]] = self._band * z[self._force[2]]
         J = self._J
         J[n:2 * n, :n] = w * self.L
         J[n:2 * n, 2 * n] = Ly
@@ -229,9 +262,9 @@ class JointEstimator:
 
     @property
     def reduced(self) -> list:
-        """The indices in ``z`` of ``x = [y, v, a, r]``, the state once ``w`` and ``theta`` are held."""
+        """The indices in ``z`` of ``x = [y, v, a, r, ...]``, the state once ``w`` and ``theta`` are held."""
         n = self.n
-        return list(range(2 * n)) + list(range(2 * n + 2, 4 * n + 2))
+        return list(range(2 * n)) + list(range(2 * n + 2, self.m))
 
     def steady_observer(self, tol: float = 1e-12, max_iter: int = 60) -> np.ndarray:
         """``M`` with ``x_n = M [x_(n-1), y_n, u_(n-1), 1]``: the steady filter at the held ``(w, theta)``.
@@ -255,8 +288,10 @@ class JointEstimator:
         E = np.zeros((m + 2, m + 2))
         E[:n, n:2 * n] = np.eye(n)
         E[n:2 * n, :n] = w * self.L
-        E[n:2 * n, 2 * n:3 * n] = np.eye(n)
-        E[2 * n:3 * n, 3 * n:4 * n] = np.eye(n)
+        for i in range(1, self.force_order + 1):  # v' on a, then each force derivative on the next
+            E[i * n:(i + 1) * n, (i + 1) * n:(i + 2) * n] = np.eye(n)
+        if self.band is not None:
+            E[5 * n:6 * n, 4 * n:5 * n] = self._band * np.eye(n)
         E[n, m] = theta
         E[n:2 * n, m + 1] = self.g
         F = _expm(E * h)
@@ -292,6 +327,18 @@ class JointEstimator:
     def forces(self) -> np.ndarray:
         """The estimated disturbance force on each mass [N], ``a_i / theta``."""
         return self.z[self._a] / self.theta
+
+    def forcing(self, force, count: int) -> list:
+        """``[a, a', ..., a^(count-1)]`` (arrays of ``N``) from ``force = [a, a', ..., a^(K-1)]`` (one array).
+
+        Beyond the states, the derivatives follow the model: zero for ``K = 2``, and with the band
+        model ``a^(k) = -Omega_0^2 a^(k-2)`` for ``k >= 4``.
+        """
+        n = self.n
+        out = [force[i * n:(i + 1) * n] for i in range(self.force_order)]
+        for k in range(self.force_order, count):
+            out.append(self._band * out[k - 2])
+        return out[:count]
 
     @property
     def force_rates(self) -> np.ndarray:

@@ -31,7 +31,7 @@ from .joint import JointEstimator
 from .flatness import FlatnessModel
 from .interface import Pipeline
 from .ordered import ordered_view
-from .robust_plan import SATURATED, BACK_OFF_EVERY, OVER, PlannedReference, planning_grid
+from .robust_plan import MAX_ROOT_SCALE, SATURATED, BACK_OFF_EVERY, OVER, PlannedReference, planning_grid
 from .pipeline import at_estimate
 from .smc import SlidingSurface
 
@@ -86,8 +86,10 @@ class RobustPipeline(PlannedReference, Pipeline):
         The input of the warm-up.
     warmup_steps, learn_steps, settle_steps, transition_steps : int
         ``warmup / h``, ``learn / h``, ``settle / h`` and ``transition / h``.
-    gain_exponent, input_filter : float
-        ``q`` of eq. (R3) and the corner ``omega_u`` of eq. (R4).
+    gain_exponent : float or (float, float)
+        ``q`` of eq. (R3), or the pair of ``q`` where ``b_hat >= b_0`` and where ``b_hat < b_0``.
+    input_filter : float
+        The corner ``omega_u`` of eq. (R4).
     input_delay : int
         Steps from the output to the plant's input (:class:`controller.interface.Pipeline`).
     bounds : (float, float)
@@ -97,12 +99,15 @@ class RobustPipeline(PlannedReference, Pipeline):
     moves : sequence of (t_start, t_end, F_from, F_to), optional
         The reference's rest-to-rest moves (a :class:`controller.Schedule`'s segments), so that the
         plan does not depend on how many rows ``reference`` has; by default found from its rows.
+    root_scale_max : float
+        The cap ``lambda_max`` of eq. (R3).
     """
 
     def __init__(self, estimator: JointEstimator, maps: AdaptiveFlatness, surface: SlidingSurface, law,
                  reference: np.ndarray, u_hold: float, warmup_steps: int, learn_steps: int, settle_steps: int,
-                 transition_steps: int, gain_exponent: float = 0.0, input_filter: float = math.inf,
-                 input_delay: int = 0, bounds: tuple = (math.inf, math.inf), t0: float = 0.0, moves=None):
+                 transition_steps: int, gain_exponent=0.0, input_filter: float = math.inf,
+                 input_delay: int = 0, bounds: tuple = (math.inf, math.inf), t0: float = 0.0, moves=None,
+                 root_scale_max: float = MAX_ROOT_SCALE):
         super().__init__(input_delay)
         self.estimator, self.maps, self.law = estimator, maps, law
         self.law0 = law
@@ -113,7 +118,12 @@ class RobustPipeline(PlannedReference, Pipeline):
         self.warmup_steps, self.learn_steps = warmup_steps, learn_steps
         self.settle_steps, self.transition_steps = settle_steps, transition_steps
         self.surface0 = surface
-        self.gain_exponent = float(gain_exponent)
+        # the maps take the force's derivatives beyond its rate (a force model beyond K = 2, or a band)
+        self._forced = estimator.band is not None
+        # q of eq. (R3) where b_hat >= b_0 and where b_hat < b_0 (one number: both), and the cap on lambda
+        pair = gain_exponent if isinstance(gain_exponent, tuple) else (gain_exponent, gain_exponent)
+        self.gain_exponent = (float(pair[0]), float(pair[1]))
+        self.root_scale_max = float(root_scale_max)
         # alpha of eq. (R4) for the corner omega_u (1: no smoothing)
         self.smoothing = 1.0 - math.exp(-input_filter * estimator.h)
         self.w0 = estimator.w0
@@ -156,37 +166,48 @@ class RobustPipeline(PlannedReference, Pipeline):
     def _sync(self) -> None:
         """After the hold, the estimate lives in the fold's vector: copy it into the estimator's ``z``."""
         if self._fold is not None:
-            self.estimator.z[self.estimator.reduced] = self._w[:4 * self.n]
+            self.estimator.z[self.estimator.reduced] = self._w[:self._m]
 
     def _flat_state(self, z) -> tuple[list, list, float, float]:
         """``F_hat .. F_hat^(2N-1)``, each mass's acceleration ``g + a``, ``w`` and ``b`` at the estimate ``z``."""
         n = self.n
         w, theta = float(z[2 * n]), float(z[2 * n + 1])
-        accel = (self.maps.g + z[2 * n + 2:3 * n + 2]).tolist()
-        F = self.maps.derivatives(w, z[:n].tolist(), z[n:2 * n].tolist(), accel,
-                                  z[3 * n + 2:].tolist())
+        F, accel = self._maps_at(w, z[:n], z[n:2 * n], z[2 * n + 2:])
         return F, accel, w, self.maps.input_gain(w, theta)
 
-    def _feedforward(self, n: int, w: float, b: float, accel) -> float:
+    def _maps_at(self, w: float, y, v, force) -> tuple[list, list]:
+        """``F .. F^(2N-1)`` and each mass's ``g + a`` from ``force = [a, a', ..., a^(K-1)]`` (one array)."""
+        A = self.estimator.forcing(force, 2 * self.n - 1)
+        accel = (self.maps.g + A[0]).tolist()
+        higher = [a.tolist() for a in A[2:]] if self._forced else ()
+        return self.maps.derivatives(w, y.tolist(), v.tolist(), accel, A[1].tolist(), higher), accel
+
+    def _higher(self, force) -> list:
+        """The force's derivatives from the second on, of each mass, from ``force = [a, ..., a^(K-1)]`` (lists;
+        empty for the model ``K = 2`` without a band, whose maps take them as zero)."""
+        if not self._forced:
+            return []
+        return [a.tolist() for a in self.estimator.forcing(force, 2 * self.n - 1)[2:]]
+
+    def _feedforward(self, n: int, w: float, b: float, accel, higher=()) -> float:
         """The flat feedforward of ``F_r`` at the estimate, eq. (21): ``(F_r^(2N) - delta(F_r)) / b``."""
         row = self.planned[n]
-        return (float(row[2 * self.n]) - self.maps.delta(w, row[0:2 * self.n:2].tolist(), accel)) / b
+        return (float(row[2 * self.n]) - self.maps.delta(w, row[0:2 * self.n:2].tolist(), accel, higher)) / b
 
     def _build_fold(self) -> None:
         """Eq. (R5): the steady filter (J5) with the maps, sigma, u_eq and the feedforward, at the held estimate."""
         est, n, maps = self.estimator, self.n, self.maps
         M = est.steady_observer()
-        m = 4 * n
+        m = self._m = len(est.reduced)
         w, theta = est.w, est.theta
         b = maps.input_gain(w, theta)
 
         def outputs(x):
-            y, v, a, r = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
-            accel = (maps.g + a).tolist()
-            F = maps.derivatives(w, y.tolist(), v.tolist(), accel, r.tolist())
+            F, accel = self._maps_at(w, x[:n], x[n:2 * n], x[2 * n:])
+            higher = self._higher(x[2 * n:])
             sigma = sum(c * f for c, f in zip(self._sigma_on_F, F))
-            ueq = sum(c * f for c, f in zip(self._ueq_on_F, F)) - maps.delta(w, F[0::2], accel)
-            ff = -maps.delta(w, [0.0] * n, accel)
+            ueq = sum(c * f for c, f in zip(self._ueq_on_F, F)) - maps.delta(w, F[0::2], accel, higher)
+            ff = -maps.delta(w, [0.0] * n, accel, higher)
             return np.array([sigma, ueq, ff])
 
         base = outputs(np.zeros(m))
@@ -221,16 +242,14 @@ class RobustPipeline(PlannedReference, Pipeline):
         if self._pending is not None:
             w[self._u_slot] = self._held()
         w = self._w = self._S @ w
-        m = 4 * self.n
+        m = self._m
         sigma = w.item(m) + self._sigma_list[n]
         inv_b = self._inv_b
         u_eq = (w.item(m + 1) + self._ueq_list[n]) * inv_b
         u = self.law(sigma * self._inv_scale, u_eq, self._b_scaled)
         # eq. (R4)
         u_ref = (w.item(m + 2) + self._ff_ref[n]) * inv_b
-        held = self.u_prev - self._u_ref_prev
-        u = u_ref + held + self.smoothing * (u - u_ref - held)
-        self._u_ref_prev = u_ref
+        u = self._smooth(u, u_ref)
         w[self._u_slot] = u
         self.u_prev = u
         u_max = self.bounds[0]
@@ -240,6 +259,18 @@ class RobustPipeline(PlannedReference, Pipeline):
                 self._back_off()  # eq. (R7)
                 self._backed_off = n
         return u, sigma
+
+    def _root_scale(self, b: float) -> float:
+        """Eq. (R3): the factor ``lambda = min((b / b_0)^q, lambda_max)`` on the surface's roots at the estimated
+        input gain ``b``; ``q`` is the first exponent where ``b >= b_0`` (a light or stiff cable), else the second."""
+        q = self.gain_exponent[0] if b >= self.b0 else self.gain_exponent[1]
+        return min((b / self.b0) ** q, self.root_scale_max)
+
+    def _smooth(self, u_law: float, u_ref: float) -> float:
+        """Eq. (R4): the part of ``u_law`` beyond the planned feedforward ``u_ref``, smoothed from the one last held."""
+        held = self.u_prev - self._u_ref_prev
+        self._u_ref_prev = u_ref
+        return u_ref + held + self.smoothing * (u_law - u_ref - held)
 
     def applied(self, u_act: float) -> None:
         """The input held after the last step was ``u_act`` (an actuator limited the command)."""
@@ -257,8 +288,9 @@ class RobustPipeline(PlannedReference, Pipeline):
         if n == self.warmup_steps and self.plan is None:
             self._plan(n, z)
         F, accel, w, b = self._flat_state(z)
+        higher = self._higher(z[2 * self.n + 2:])
         sigma = self._sigma_ref[n]
-        u_eq = self._ueq_ref[n] - self.maps.delta(w, F[0::2], accel)
+        u_eq = self._ueq_ref[n] - self.maps.delta(w, F[0::2], accel, higher)
         for a, x in zip(self._sigma_on_F, F):
             sigma += a * x
         for a, x in zip(self._ueq_on_F, F):
@@ -270,10 +302,8 @@ class RobustPipeline(PlannedReference, Pipeline):
             scale = (w / self.w0) ** self.n
             u = self.law(sigma / scale, u_eq / b, b / scale)
             # eq. (R4): the part of u beyond the planned feedforward, smoothed from the one last held
-            u_ref = self._feedforward(n, w, b, accel)
-            held = self.u_prev - self._u_ref_prev
-            u = u_ref + held + self.smoothing * (u - u_ref - held)
-            self._u_ref_prev = u_ref
+            u_ref = self._feedforward(n, w, b, accel, higher)
+            u = self._smooth(u, u_ref)
         self.u_prev = u
         if n == self.learn_steps:
             est.hold_parameters()
@@ -289,6 +319,8 @@ class RobustPipeline(PlannedReference, Pipeline):
             "robust": True,
             "robust_noise": est.noise_std,
             "robust_bandwidth": est.bandwidth,
+            "robust_force_band": 0.0 if est.band is None else est.band[0] / (2 * math.pi),
+            "robust_band_bandwidth": None if est.band is None else est.band[1],
             "warmup": self.warmup_steps * est.h,
             "learn": self.learn_steps * est.h,
             "transition": self.transition_steps * est.h,
@@ -313,7 +345,8 @@ def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, refer
     ``schedule``: the :class:`controller.Schedule` of ``reference`` (its moves are planned on), or ``None``.
     """
     noise = config.robust_noise if config.robust_noise is not None else 0.0
-    estimator = JointEstimator(model, h, noise, config.robust_bandwidth)
+    band = (2 * math.pi * config.robust_force_band, config.robust_band_bandwidth) if config.robust_force_band else None
+    estimator = JointEstimator(model, h, noise, config.robust_bandwidth, band=band)
     # eq. (14): the model's equilibrium input for F*(t0), held over the warm-up
     u_hold = FlatnessModel(model).equilibrium(float(reference[0, 0]))[1]
 
@@ -322,6 +355,7 @@ def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, refer
 
     return RobustPipeline(estimator, AdaptiveFlatness(model.n, model.g), surface, law, reference, u_hold,
                           steps(config.warmup), steps(config.learn), steps(config.settle), steps(config.transition),
-                          config.robust_gain_exponent, config.robust_input_filter, config.input_delay or 0,
+                          (config.robust_gain_exponent, config.robust_gain_exponent if config.robust_gain_exponent_low is None
+                           else config.robust_gain_exponent_low), config.robust_input_filter, config.input_delay or 0,
                           bounds, t0, None if schedule is None else
-                          [(s.t_start, s.t_end, s.F_from, s.F_to) for s in schedule.segments])
+                          [(s.t_start, s.t_end, s.F_from, s.F_to) for s in schedule.segments], config.robust_root_scale_max)

@@ -114,7 +114,7 @@ class PlannedReference:
         """Eqs. (T1)-(T3) from the estimate at sample ``n``, the input ``u_hold`` held; stretched by eq. (R6)."""
         _, _, _, b = self._flat_state(z)
         # eq. (R3): the surface's roots scaled by lambda = (b_hat / b_0)^q
-        lam = min((b / self.b0) ** self.gain_exponent, MAX_ROOT_SCALE)
+        lam = self._root_scale(b)
         limit = 1.0 - BOUND_MARGIN
         planned, plan, ratio, peak = self._plan_for(n, z, 1.0, 25)
         if ratio > limit:

@@ -49,6 +49,7 @@ UNITS = {
     "s": {"s": 1},
     "1/s": {"s": -1},
     "rad/s": {"rad": 1, "s": -1},
+    "Hz": {"s": -1},
 }
 # an output's initial value (after fmi2ExitInitializationMode) depends on these parameters
 INITIAL_DEPENDENCIES = {"u": ["u0"], "F_ref": ["F0", "t0"]}

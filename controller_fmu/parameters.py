@@ -65,8 +65,12 @@ SETTING_TEXT = {
     "learn": ("s", "robust: time after t0 from which k/m_c and 1/m_c are held (>= warmup)"),
     "transition": ("s", "robust: length of the planned transition onto the reference"),
     "settle": ("s", "robust: time after t0 from which the transition is back on F*"),
-    "robust_gain_exponent": ("1", "robust: q, the surface's roots scale with (b_hat / b_0)^q"),
+    "robust_gain_exponent": ("1", "robust: q, the surface's roots scale with (b_hat / b_0)^q where b_hat >= b_0"),
+    "robust_gain_exponent_low": ("1", "robust: q where b_hat < b_0 (a heavier or softer cable; 0: robust_gain_exponent)"),
+    "robust_root_scale_max": ("1", "robust: the largest factor (b_hat / b_0)^q on the surface's roots"),
     "robust_input_filter": ("rad/s", "robust: corner omega_u of the smoothing of the law's input (inf: none)"),
+    "robust_force_band": ("Hz", "robust: f_0 of the force model's band, a ramp plus a sine of f_0 (0: a ramp only)"),
+    "robust_band_bandwidth": ("rad/s", "robust: bandwidth omega_s of the band part of the force estimate"),
     "input_delay": ("", "steps from the output u to the plant's input that the estimators account for "
                         "(1 in a Jacobi master such as libcosim or Ecos)"),
 }

@@ -253,3 +253,31 @@ def test_cosim_run_says_when_the_loop_backed_off(tmp_path, capsys):
     m = json.loads((out / "metrics.json").read_text())
     assert m["controller"]["back_offs"] >= 1 and len(lines) == 1 and "x0.6" in lines[0]
     assert m["final_abs_error"] <= FINAL_E
+
+
+# the band model of docs/robust.md, section 1 (each force a ramp plus a sine of 0.5 Hz), with the setting it
+# needs to stay within TV(u) <= 1 N: the surface's roots at most 1.2x faster, the smoothing (R4) at 45 rad/s
+BAND = {"controller.robust_force_band": 0.5, "controller.robust_band_bandwidth": 5.5,
+        "controller.robust_root_scale_max": 1.2, "controller.robust_input_filter": 45.0}
+
+
+def test_a_half_hertz_sine_on_the_output_mass_meets_the_table_with_the_band_model():
+    """The light cable (a 0.01 N force is 0.14 m/s^2 there): without the band model |e(10 s)| is 6.3 mm."""
+    sine = {**SINE, "disturbance.0.frequency": 0.5, "disturbance.0.mass": 3}
+    m, _ = run(**{"plant.m_c": 0.07, "plant.k": 1.0, **sine, **BAND})
+    ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(0.07, 1.0))
+    assert ok, figures
+    assert m["controller"]["robust_force_band"] == 0.5
+
+
+@pytest.mark.parametrize("band_bandwidth, after", [(9.0, 1.0), (5.5, 3.0)])
+def test_the_band_model_recovers_a_half_hertz_sine(band_bandwidth, after):
+    """Open loop, the filter alone: a 0.01 N sine of 0.5 Hz on the last mass from 1 s is known within 10 % of its
+    amplitude from ``after`` seconds after it starts (the ramp-only model stays 34 % off)."""
+    def force(t):
+        return 0.0 if t < 1.0 else 0.01 * np.sin(np.pi * (t - 1.0))
+
+    first = int(round((1.0 + after) / 1e-3))
+    errors = [abs(est.forces[2] - held) / 0.01
+              for n, est, held in drive_filter(10.0, 5000, 500, force, band=(np.pi, band_bandwidth)) if n >= first]
+    assert max(errors) <= 0.1, max(errors)

@@ -73,17 +73,17 @@ def test_the_nominal_noiseless_plant_tracks_as_well_as_the_paper_law():
     assert m["max_abs_error_after_transient"] <= NOMINAL_MAX_E
 
 
-def drive_filter(bandwidth: float, steps: int, hold: int, force):
+def drive_filter(bandwidth: float, steps: int, hold: int, force, band=None):
     """The joint filter alone on the light, stiff plant's open loop (noise 1e-5 m), ``force(t)`` on the last mass.
 
     Yields ``(n, estimator, the force held over the period before sample n)`` after each update;
-    ``w`` and ``theta`` are held from sample ``hold``.
+    ``w`` and ``theta`` are held from sample ``hold``. ``band``: the estimator's band model.
     """
     from plant_fmu.cable_model import ZohStepper
 
     plant, h = CableParams(m_c=0.07, k=1.3), 1e-3
     stepper = ZohStepper(plant)
-    est = JointEstimator(CableParams(), h, noise_std=1e-5, bandwidth=bandwidth)
+    est = JointEstimator(CableParams(), h, noise_std=1e-5, bandwidth=bandwidth, band=band)
     rng = np.random.default_rng(3)
     x = np.array([2.95, 4.95, 6.05, 0.0, 0.0, 0.0])
     est.reset(x[:3])
