@@ -255,10 +255,11 @@ def test_cosim_run_says_when_the_loop_backed_off(tmp_path, capsys):
     assert m["final_abs_error"] <= FINAL_E
 
 
-# the band model of docs/robust.md, section 1 (each force a ramp plus a sine of 0.5 Hz), with the setting it
-# needs to stay within TV(u) <= 1 N: the surface's roots at most 1.2x faster, the smoothing (R4) at 45 rad/s
+# the band setting of docs/robust.md, section 1 (each force a ramp plus a sine of 0.5 Hz): to stay within
+# TV(u) <= 1 N the surface's roots at most 1.2x faster and the smoothing (R4) at 45 rad/s
 BAND = {"controller.robust_force_band": 0.5, "controller.robust_band_bandwidth": 5.5,
-        "controller.robust_root_scale_max": 1.2, "controller.robust_input_filter": 45.0}
+        "controller.robust_root_scale_max": 1.2, "controller.robust_input_filter": 45.0,
+        "controller.robust_gain_exponent_low": 0.25}
 
 
 def test_a_half_hertz_sine_on_the_output_mass_meets_the_table_with_the_band_model():
