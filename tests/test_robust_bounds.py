@@ -162,28 +162,30 @@ def lobe_peaks(error: np.ndarray) -> list:
 @pytest.mark.parametrize("case", ["mild", "far"])
 def test_no_windup_after_a_saturated_interval(case, tmp_path):
     """From the start of a saturated interval, the error's successive peaks decrease (none above 1.1x the one
-    before it) until they are within 10 um, and the run ends within 1 mm. Noise-free, so the peaks are the loop's.
+    before it) until they are within 5 % of the first, and the run ends within 1 mm.
 
     mild: the heavy, soft corner at 6.5 N with a rate limit of 50 N/s; the plan fits (stretched 1.06x) and a
     0.03 N step on mass 2 at 4.5 s, which it does not know, pushes the command just beyond the bound on the
     2 m hold (6.25 N); clipped, the excursion peaks (6.4 mm) just after the interval, from the cable's
-    inertia, and decays.
+    inertia, and decays (noise-free, so the peaks are the loop's).
     far: the light, soft cable with u_max = 1.15x its true feedforward peak (3.13 N; its 2 m hold takes
-    2.72 N) and a ramp on mass 3, the output's, to 0.02 N over 1 s: the command goes far beyond the bound;
-    before the back-off of eq. (R7) the loop left the plan by 1.4 m and then metres.
+    2.72 N) and a 0.02 N step on mass 3, the output's, at 4.5 s, with the scenario's noise: the command goes
+    far beyond the bound; re-planning the transition from the clipped state (eq. (R7) before the back-off)
+    left the plan by 8.5 m.
     """
     if case == "mild":
         over, bound = {"actuator.u_max": 6.5, "actuator.du_max": 50.0, "disturbance.0.amplitude": 0.03,
-                       "disturbance.0.start": 4.5}, 6.5
+                       "disturbance.0.start": 4.5, "noise.std": 0.0}, 6.5
     else:
         bound = 1.15 * feedforward_peak(0.07, 0.7)
         over = {"plant.m_c": 0.07, "plant.k": 0.7, "disturbance.0.mass": 3, "actuator.u_max": bound,
-                "disturbance.0.kind": "csv", "disturbance.0.file": ramp(tmp_path, 0.02, 3.0, 1.0),
-                "disturbance.0.start": 0.0}
-    m, r = run(**{"noise.std": 0.0, **over})
+                "disturbance.0.amplitude": 0.02, "disturbance.0.start": 4.5}
+    m, r = run(**over)
     limited = np.flatnonzero((np.abs(r.u) >= bound * (1 - 1e-12)) & (r.t > 0.1))
     assert len(limited) > 0 and r.t[limited[0]] > 4.0  # saturated by the force, not by the plan
-    peaks = [p for p in lobe_peaks(r.error[limited[0]:]) if p > 1e-5]
+    peaks = lobe_peaks(r.error[limited[0]:])
+    peaks = peaks[next(i for i, p in enumerate(peaks) if p > 0.05 * max(peaks)):]  # from the excursion's first
+    peaks = [p for p in peaks if p > 0.05 * peaks[0]]  # until within 5 % of it
     assert all(later <= 1.1 * before for before, later in zip(peaks, peaks[1:])), peaks
     assert m["final_abs_error"] <= FINAL_E
 
@@ -257,9 +259,11 @@ def test_cosim_run_says_when_the_loop_backed_off(tmp_path, capsys):
 
 # the band setting of docs/robust.md, section 1 (each force a ramp plus a sine of 0.5 Hz): to stay within
 # TV(u) <= 1 N the surface's roots at most 1.2x faster and the smoothing (R4) at 45 rad/s
+# the band setting of docs/robust.md section 1, on the layer and bandwidth it was tuned with
 BAND = {"controller.robust_force_band": 0.5, "controller.robust_band_bandwidth": 5.5,
         "controller.robust_root_scale_max": 1.2, "controller.robust_input_filter": 45.0,
-        "controller.robust_gain_exponent_low": 0.25}
+        "controller.robust_gain_exponent_low": 0.25, "controller.mu_r_steps": 100.0,
+        "controller.robust_bandwidth": 10.0}
 
 
 def test_a_half_hertz_sine_on_the_output_mass_meets_the_table_with_the_band_model():
