@@ -70,27 +70,20 @@ class PlannedReference:
         n = self.n
         return (rows[:, 2 * n] - self.maps.delta(w, [rows[:, 2 * j] for j in range(n)], accel)) / b
 
-    def _plan_for(self, n: int, z, factor: float, iterations: int, base=None, u_held=None, length=None,
-                  settle=None):
-        """The reference stretched by ``factor`` from sample ``n``, ``epsilon`` on it, and the planned input's peak ratio.
-
-        ``base``, ``u_held``, ``length``, ``settle``: a re-plan's reference, held input, transition and
-        penalty start (steps from ``n``); by default the scenario's, ``u_hold`` and the configured ones.
-        """
+    def _plan_for(self, n: int, z, factor: float, iterations: int):
+        """The reference stretched by ``factor`` from sample ``n``, ``epsilon`` on it, and the planned input's peak ratio."""
         F, accel, w, b = self._flat_state(z)
         h = self.estimator.h
-        if base is None:
-            base = self.reference if factor == 1.0 else moves_grid(
-                stretch_moves(self.moves, factor, self.t0 + n * h), float(self.reference[0, 0]), self.t0, h,
-                len(self.reference) - 1, 2 * self.n)
+        base = self.reference if factor == 1.0 else moves_grid(
+            stretch_moves(self.moves, factor, self.t0 + n * h), float(self.reference[0, 0]), self.t0, h,
+            len(self.reference) - 1, 2 * self.n)
         # F^(2N) with the held input, eq. (21), makes the planned input continuous at t_s
-        top = b * (self.u_hold if u_held is None else u_held) + self.maps.delta(w, F[0::2], accel)
-        length = int(round(self.transition_steps * factor)) if length is None else length
-        end = min(n + length, len(base) - 1)
+        top = b * self.u_hold + self.maps.delta(w, F[0::2], accel)
+        end = min(n + int(round(self.transition_steps * factor)), len(base) - 1)
         if end <= n:
             return base, None, 0.0, None
         error = np.append(F, top) - base[n]
-        settle = max(0, int(round(self.settle_steps * factor)) - n) if settle is None else settle
+        settle = max(0, int(round(self.settle_steps * factor)) - n)
         u_max, du_max = self.bounds
         scale = 0.0
         if math.isfinite(du_max):
