@@ -219,16 +219,3 @@ def moves_grid(moves, F0: float, t0: float, h: float, steps: int, order: int) ->
         return out
     with np.errstate(over="ignore"):  # Schedule also differentiates past 2N (unused), overflowing for large N
         return Schedule(tuple(moves), order=order).grid(t0, h, steps, order)
-
-
-def stretched(reference: np.ndarray, t0: float, h: float, factor: float, after: float) -> np.ndarray:
-    """``reference`` with every move that starts at or after ``after`` lasting ``factor`` times longer.
-
-    The moves are those of :func:`moves_of`, stretched by :func:`stretch_moves`; the grid keeps its
-    rows, so a move pushed past its end is cut there.
-    """
-    moves = moves_of(reference, t0, h)
-    if not moves or factor == 1.0:
-        return reference.copy()
-    order = reference.shape[1] - 1
-    return moves_grid(stretch_moves(moves, factor, after), float(reference[0, 0]), t0, h, len(reference) - 1, order)

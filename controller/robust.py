@@ -142,7 +142,6 @@ class RobustPipeline(PlannedReference, Pipeline):
         self.surface = surface
         sigma, u_eq, self._sigma_ref, self._ueq_ref = at_estimate(surface, self.n, self.planned)
         self._sigma_on_F, self._ueq_on_F = sigma.on_F.tolist(), u_eq.on_F.tolist()
-        self._sigma_on_ref, self._ueq_on_ref = sigma.on_ref, u_eq.on_ref
 
     def reset(self, y0, u0: float = 0.0) -> None:
         """Back to the prior of the estimator and the configured surface, law and reference; planned again."""
@@ -168,26 +167,21 @@ class RobustPipeline(PlannedReference, Pipeline):
         if self._fold is not None:
             self.estimator.z[self.estimator.reduced] = self._w[:self._m]
 
-    def _flat_state(self, z) -> tuple[list, list, float, float]:
-        """``F_hat .. F_hat^(2N-1)``, each mass's acceleration ``g + a``, ``w`` and ``b`` at the estimate ``z``."""
+    def _flat_state(self, z) -> tuple[list, list, float, float, list]:
+        """``F_hat .. F_hat^(2N-1)``, each mass's acceleration ``g + a``, ``w``, ``b`` and the force's higher
+        derivatives (:meth:`_maps_at`) at the estimate ``z``."""
         n = self.n
         w, theta = float(z[2 * n]), float(z[2 * n + 1])
-        F, accel = self._maps_at(w, z[:n], z[n:2 * n], z[2 * n + 2:])
-        return F, accel, w, self.maps.input_gain(w, theta)
+        F, accel, higher = self._maps_at(w, z[:n], z[n:2 * n], z[2 * n + 2:])
+        return F, accel, w, self.maps.input_gain(w, theta), higher
 
-    def _maps_at(self, w: float, y, v, force) -> tuple[list, list]:
-        """``F .. F^(2N-1)`` and each mass's ``g + a`` from ``force = [a, a', ..., a^(K-1)]`` (one array)."""
+    def _maps_at(self, w: float, y, v, force) -> tuple[list, list, list]:
+        """``F .. F^(2N-1)``, each mass's ``g + a`` and the force's derivatives from the second on (lists; empty
+        for the model ``K = 2`` without a band, whose maps take them as zero), from ``force = [a, ..., a^(K-1)]``."""
         A = self.estimator.forcing(force, 2 * self.n - 1)
         accel = (self.maps.g + A[0]).tolist()
-        higher = [a.tolist() for a in A[2:]] if self._forced else ()
-        return self.maps.derivatives(w, y.tolist(), v.tolist(), accel, A[1].tolist(), higher), accel
-
-    def _higher(self, force) -> list:
-        """The force's derivatives from the second on, of each mass, from ``force = [a, ..., a^(K-1)]`` (lists;
-        empty for the model ``K = 2`` without a band, whose maps take them as zero)."""
-        if not self._forced:
-            return []
-        return [a.tolist() for a in self.estimator.forcing(force, 2 * self.n - 1)[2:]]
+        higher = [a.tolist() for a in A[2:]] if self._forced else []
+        return self.maps.derivatives(w, y.tolist(), v.tolist(), accel, A[1].tolist(), higher), accel, higher
 
     def _feedforward(self, n: int, w: float, b: float, accel, higher=()) -> float:
         """The flat feedforward of ``F_r`` at the estimate, eq. (21): ``(F_r^(2N) - delta(F_r)) / b``."""
@@ -203,8 +197,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         b = maps.input_gain(w, theta)
 
         def outputs(x):
-            F, accel = self._maps_at(w, x[:n], x[n:2 * n], x[2 * n:])
-            higher = self._higher(x[2 * n:])
+            F, accel, higher = self._maps_at(w, x[:n], x[n:2 * n], x[2 * n:])
             sigma = sum(c * f for c, f in zip(self._sigma_on_F, F))
             ueq = sum(c * f for c, f in zip(self._ueq_on_F, F)) - maps.delta(w, F[0::2], accel, higher)
             ff = -maps.delta(w, [0.0] * n, accel, higher)
@@ -287,8 +280,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         z = est.update(y, self._held())
         if n == self.warmup_steps and self.plan is None:
             self._plan(n, z)
-        F, accel, w, b = self._flat_state(z)
-        higher = self._higher(z[2 * self.n + 2:])
+        F, accel, w, b, higher = self._flat_state(z)
         sigma = self._sigma_ref[n]
         u_eq = self._ueq_ref[n] - self.maps.delta(w, F[0::2], accel, higher)
         for a, x in zip(self._sigma_on_F, F):

@@ -72,7 +72,7 @@ class PlannedReference:
 
     def _plan_for(self, n: int, z, factor: float, iterations: int):
         """The reference stretched by ``factor`` from sample ``n``, ``epsilon`` on it, and the planned input's peak ratio."""
-        F, accel, w, b = self._flat_state(z)
+        F, accel, w, b, _ = self._flat_state(z)
         h = self.estimator.h
         base = self.reference if factor == 1.0 else moves_grid(
             stretch_moves(self.moves, factor, self.t0 + n * h), float(self.reference[0, 0]), self.t0, h,
@@ -105,7 +105,7 @@ class PlannedReference:
 
     def _plan(self, n: int, z) -> None:
         """Eqs. (T1)-(T3) from the estimate at sample ``n``, the input ``u_hold`` held; stretched by eq. (R6)."""
-        _, _, _, b = self._flat_state(z)
+        b = self._flat_state(z)[3]
         # eq. (R3): the surface's roots scaled by lambda = (b_hat / b_0)^q
         lam = self._root_scale(b)
         limit = 1.0 - BOUND_MARGIN
