@@ -37,7 +37,7 @@ from plant_fmu.cable_model import CableParams, ZohStepper
 #: issue 25's box, the peak target (a ratio to the true feedforward's peak) and its step case
 PLANTS = list(itertools.product((0.07, 0.1, 0.13), (0.7, 1.0, 1.3)))
 PEAK_RATIO = 1.3
-STEPS = [(a, t) for a in (0.02, -0.02) for t in (2.0, 4.5, 7.0)]
+STEP_AMPLITUDES, STEP_STARTS = (0.02, -0.02), (2.0, 4.5, 7.0)
 SINES = (0.05, 0.2, 0.5)
 
 
@@ -90,18 +90,23 @@ def lower_bound(plant: CableParams, force, mass: int, start: float, limit: float
     return 1e-3 * float(res.x[-1]), u_star + res.x[nx:nx + nu]
 
 
+def peak_limit(plant: CableParams, ratio: float = PEAK_RATIO) -> float:
+    """``ratio x`` the peak of the true feedforward ``u*`` on the paper's reference (h = 1e-3 s): the bound on ``|u|``."""
+    return ratio * float(np.max(np.abs(feedforward(plant, 1e-3))))
+
+
 def step_bounds(m_c: float, k: float, h: float, ratio: float = PEAK_RATIO) -> list:
-    """Per start of :data:`STEPS`, the worse sign's bound on the output's mass, ``|u| <= ratio x`` u*'s peak."""
+    """Per start of :data:`STEP_STARTS`, the worse sign's bound on the output's mass, ``|u| <=`` :func:`peak_limit`."""
     plant = CableParams(m_c=m_c, k=k)
-    limit = ratio * float(np.max(np.abs(feedforward(plant, 1e-3))))
-    return [max(lower_bound(plant, lambda t, a=a: a, plant.n, start, limit, h)[0] for a in (0.02, -0.02))
-            for start in (2.0, 4.5, 7.0)]
+    limit = peak_limit(plant, ratio)
+    return [max(lower_bound(plant, lambda t, a=a: a, plant.n, start, limit, h)[0] for a in STEP_AMPLITUDES)
+            for start in STEP_STARTS]
 
 
 def sine_bounds(m_c: float, k: float, h: float, ratio: float = PEAK_RATIO) -> list:
     """The bound for sines of 0.01 N at each of :data:`SINES` Hz from 2 s on the output's mass, over [2, 10] s."""
     plant = CableParams(m_c=m_c, k=k)
-    limit = ratio * float(np.max(np.abs(feedforward(plant, 1e-3))))
+    limit = peak_limit(plant, ratio)
     return [lower_bound(plant, lambda t, f=f: 0.01 * math.sin(2 * math.pi * f * (t - 2.0)), plant.n, 2.0, limit, h,
                         window=8.0)[0] for f in SINES]
 

@@ -11,14 +11,10 @@ from plant_fmu.cable_model import CableModel, CableParams, equilibrium
 from test_robust_bounds import run
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from robust_bound import PEAK_RATIO, feedforward, lower_bound  # noqa: E402
+from robust_bound import feedforward, lower_bound, peak_limit as limit_of  # noqa: E402
 
 # the light, soft corner; a +0.02 N step on mass 3, the output's, from 4.5 s; the program's step
 LIGHT_SOFT, MASS, START, H = CableParams(m_c=0.07, k=0.7), 3, 4.5, 0.01
-
-
-def limit_of(plant: CableParams) -> float:
-    return PEAK_RATIO * float(np.max(np.abs(feedforward(plant, 1e-3))))
 
 
 @pytest.fixture(scope="module")
