@@ -1,6 +1,7 @@
 """Issue 25's table, run in process: the robust variant over the +/-30 % box with forces that vary.
 
-``python benchmarks/robust_sweep.py --issue25 [--workers 2] [--csv FILE]`` (this module does the work).
+``python benchmarks/robust_sweep.py --issue25 [--workers 2] [--csv FILE] [--set KEY=VALUE ...]`` (this module does
+the work).
 Each of the 9 plants (m_c in 0.07, 0.1, 0.13 kg x k in 0.7, 1.0, 1.3 N/m), 1e-5 m of noise, runs
 ``scenarios/robust.toml`` with one force on one mass (1, 2 or 3):
 
@@ -59,12 +60,15 @@ def one(task) -> dict:
     m = metrics(run_scenario(load_scenario(resolve("robust"), over)))
     return {"case": case, "force": label, "m_c": m_c, "k": k, "mass": mass,
             **{key: m[key] for key, _ in TARGETS[:3]}, "peak_abs_u": m["peak_abs_u"],
-            "peak_ratio": m["peak_abs_u"] / limit, "stretch": m["controller"]["stretch"]}
+            "peak_ratio": m["peak_abs_u"] / limit, "stretch": m["controller"]["stretch"],
+            "sine_onsets": m["controller"].get("sine_onsets", 0)}
 
 
 def table(rows: list) -> str:
     lines = ["| case | runs meeting all four | worst max \\|e\\|, t >= 2 s (<= 0.01 m) | worst \\|e(10 s)\\| (<= 1e-3 m) "
-             "| worst TV(u) late (<= 1 N) | worst peak \\|u\\| / target (<= 1) | largest stretch |", "|---|---|---|---|---|---|---|"]
+             "| worst TV(u) late (<= 1 N) | worst peak \\|u\\| / target (<= 1) | largest stretch "
+             "| runs corrected at a sine's onset |",
+             "|---|---|---|---|---|---|---|---|"]
     for case in dict.fromkeys(r["case"] for r in rows):
         runs = [r for r in rows if r["case"] == case]
         meet = sum(all(r[key] <= bound for key, bound in TARGETS) for r in runs)
@@ -72,17 +76,25 @@ def table(rows: list) -> str:
         for key, _ in TARGETS:
             worst = max(runs, key=lambda r: r[key])
             cells.append(f"{worst[key]:.3g} ({worst['force']}, mass {worst['mass']}, m_c {worst['m_c']}, k {worst['k']})")
+        onsets = {}
+        for r in runs:
+            if r["sine_onsets"]:
+                kind = r["force"].split()[0] + ("s" if r["force"].split()[0] != "none" else "")
+                onsets[kind] = onsets.get(kind, 0) + 1
         lines.append(f"| {case} | {meet} / {len(runs)} | " + " | ".join(cells)
-                     + f" | {max(r['stretch'] for r in runs):.3f} |")
+                     + f" | {max(r['stretch'] for r in runs):.3f} | "
+                     + (", ".join(f"{v} {k}" for k, v in onsets.items()) or "none") + " |")
     return "\n".join(lines)
 
 
-def main(workers: int = 2, out: Path | None = None) -> None:
+def main(workers: int = 2, out: Path | None = None, overrides: dict | None = None) -> None:
+    """Run every case (``overrides``: scenario keys set in every run, e.g. the band model) and print the table."""
+    common = dict(overrides or {})
     with tempfile.TemporaryDirectory() as folder:
-        tasks = [(case, label, m_c, k, mass, over) for case in ("unbounded", "bounded")
+        tasks = [(case, label, m_c, k, mass, {**common, **over}) for case in ("unbounded", "bounded")
                  for label, over in forces(Path(folder)) for (m_c, k) in PLANTS for mass in (1, 2, 3)]
         tasks.append(("nominal, no noise, no force", "none", 0.1, 1.0, 1,
-                      {"noise.std": 0.0, "disturbance.0.amplitude": 0.0}))
+                      {**common, "noise.std": 0.0, "disturbance.0.amplitude": 0.0}))
         with ProcessPoolExecutor(workers) as pool:
             rows = list(pool.map(one, tasks, chunksize=4))
     if out is not None:

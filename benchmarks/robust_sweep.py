@@ -1,7 +1,8 @@
 """Worst case of each controller over a finished ``scenarios/sweep-robust.toml``, and its figure.
 
 Run: ``python benchmarks/robust_sweep.py runs/sweep-robust [--figure docs/figures/sweep_robust.png]``, or
-``python benchmarks/robust_sweep.py --issue25 [--workers 2] [--csv FILE]`` for issue 25's table (run here, in
+``python benchmarks/robust_sweep.py --issue25 [--workers 2] [--csv FILE] [--set KEY=VALUE ...]`` for issue 25's
+table (run here, in
 process: steps, sines and ramps, each unbounded and with u_max = 1.15x the true feedforward peak;
 :mod:`robust_cases`).
 Prints the Markdown table of ``docs/robust.md``: per controller (the spec's cases), how many runs
@@ -96,11 +97,14 @@ def main() -> None:
     parser.add_argument("--issue25", action="store_true", help="run issue 25's cases and print its table")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--csv", type=Path, help="--issue25: write every run's figures here")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="--issue25: a scenario override for every run, as cosim run --set (repeatable)")
     args = parser.parse_args()
     if args.issue25:
+        from cosim.commands.common import parse_overrides
         from robust_cases import main as cases_main
 
-        cases_main(args.workers, args.csv)
+        cases_main(args.workers, args.csv, parse_overrides(args.set))
         return
     if args.sweep is None:
         parser.error("give the sweep folder, or --issue25")

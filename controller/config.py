@@ -120,6 +120,9 @@ class ControllerConfig:
     robust_band_bandwidth : float
         ``robust``, with ``robust_force_band``: ``omega_s`` [rad/s], from which the band part's process
         noise follows (``q_s = s^2 h omega_s^12``): how fast a sine's amplitude and phase are learnt.
+    robust_onset_test : bool
+        ``robust``, with ``robust_force_band``: find a sine's onset in the filter's innovations and correct
+        the estimate at once (:mod:`controller.onset`, docs/robust.md, section 1).
     input_delay : int or None
         Samples from the controller's output to the plant's input that its estimators account
         for: they take the input held over ``[t_(n-1), t_n)`` to be the one output ``input_delay``
@@ -160,7 +163,8 @@ class ControllerConfig:
     robust_root_scale_max: float = _setting(1.3, POSITIVE)
     robust_input_filter: float = _setting(70.0, above(0.0, inf_ok=True))
     robust_force_band: float = _setting(0.0, NON_NEGATIVE)
-    robust_band_bandwidth: float = _setting(5.5, POSITIVE)
+    robust_band_bandwidth: float = _setting(3.5, POSITIVE)
+    robust_onset_test: bool = _setting(True, FLAG)
     input_delay: int | None = _setting(None, integer(0, unit="steps"))
 
     def problems(self) -> list[str]:

@@ -190,6 +190,9 @@ class JointEstimator:
         self.P = self._P0.copy()
         self._started = False
         self.held = False
+        # the band part (a'', a''') stays out of the filter until the hold (no force acts before it,
+        # docs/robust.md, section 1): until then the filter is the ramp-only one on the leading states
+        self._live = self.m if self.band is None else 4 * self.n + 2
 
     def _predict(self, u: float) -> None:
         """Eqs. (J1)-(J2): the estimate and its covariance one sampling period on, ``u`` held."""
@@ -210,6 +213,9 @@ class JointEstimator:
         J[n:2 * n, :n] = w * self.L
         J[n:2 * n, 2 * n] = Ly
         J[n, 2 * n + 1] = u
+        if self._live < self.m:  # the band model before the hold: the ramp-only filter on the leading states
+            self._predict_block(self._live, J, f, h)
+            return
         Jh = J * h
         Jh2 = Jh @ Jh
         # eq. (J1): along the flow w, theta and u are constant, so d^k z/dt^k = J^(k-1) f exactly
@@ -224,6 +230,21 @@ class JointEstimator:
         Phi = self._eye + Jh + Jh2 * 0.5 + (Jh2 @ Jh) * (1.0 / 6.0)
         self.P = Phi @ self.P @ Phi.T + self.Qh
 
+    def _predict_block(self, k: int, J: np.ndarray, f: np.ndarray, h: float) -> None:
+        """Eqs. (J1)-(J2) on the leading ``k`` states alone (the band model before the hold)."""
+        Jh = J[:k, :k] * h
+        Jh2 = Jh @ Jh
+        fk = f[:k]
+        g1 = Jh @ fk
+        g2 = Jh2 @ fk
+        g3 = Jh @ g2
+        g4 = Jh2 @ g2
+        g5 = Jh @ g4
+        self.z[:k] += h * (fk + g1 * 0.5 + g2 * (1.0 / 6.0) + g3 * (1.0 / 24.0) + g4 * (1.0 / 120.0)
+                           + g5 * (1.0 / 720.0))
+        Phi = self._eye[:k, :k] + Jh + Jh2 * 0.5 + (Jh2 @ Jh) * (1.0 / 6.0)
+        self.P[:k, :k] = Phi @ self.P[:k, :k] @ Phi.T + self.Qh[:k, :k]
+
     def update(self, y, u_prev: float) -> np.ndarray:
         """Add the positions ``y`` measured at a sample; ``u_prev`` was held over the period before it.
 
@@ -234,7 +255,8 @@ class JointEstimator:
         if self._started:
             self._predict(float(u_prev))
         self._started = True
-        P, z, r = self.P, self.z, self.r
+        k = self._live
+        P, z, r = (self.P, self.z, self.r) if k == self.m else (self.P[:k, :k], self.z[:k], self.r)
         # eq. (J3): one position at a time
         for i in range(n):
             Pi = P[:, i].copy()
@@ -244,7 +266,10 @@ class JointEstimator:
         # w and theta within the clip box around the model
         for i, (lo, hi) in enumerate(self._box, start=2 * n):
             z[i] = min(max(z[i], lo), hi)
-        self.P = (P + P.T) * 0.5
+        if k == self.m:
+            self.P = (P + P.T) * 0.5
+        else:
+            self.P[:k, :k] = (P + P.T) * 0.5
         return self.z
 
     def hold_parameters(self) -> None:
@@ -258,6 +283,12 @@ class JointEstimator:
         n = self.n
         self.P[2 * n:2 * n + 2, :] = 0.0
         self.P[:, 2 * n:2 * n + 2] = 0.0
+        if self._live < self.m:  # the band part joins the filter, with its prior
+            k = self._live
+            self.P[k:, :] = 0.0
+            self.P[:, k:] = 0.0
+            self.P[k:, k:] = self._P0[k:, k:]
+            self._live = self.m
         self.held = True
 
     @property
@@ -268,6 +299,15 @@ class JointEstimator:
 
     def steady_observer(self, tol: float = 1e-12, max_iter: int = 60) -> np.ndarray:
         """``M`` with ``x_n = M [x_(n-1), y_n, u_(n-1), 1]``: the steady filter at the held ``(w, theta)``.
+
+        See :meth:`steady_filter`; ``M = [(I - K C) A_d, K, (I - K C) B_d, (I - K C) G_d]``.
+        """
+        Ad, Bd, Gd, K, _ = self.steady_filter(tol, max_iter)
+        correct = np.eye(len(Ad)) - K @ np.eye(self.n, len(Ad))
+        return np.hstack([correct @ Ad, K, (correct @ Bd)[:, None], (correct @ Gd)[:, None]])
+
+    def steady_filter(self, tol: float = 1e-12, max_iter: int = 60) -> tuple:
+        """``(A_d, B_d, G_d, K, P^-)``: one period of the held model and its steady Kalman gain.
 
         With ``w, theta`` held, ``x = [y, v, a, r]`` obeys ``x' = A_c x + B u + G`` exactly
         (``A_c`` the rows of (joint-model), ``B = theta e_(v_1)``, ``G = g`` on each ``v_i``),
@@ -310,8 +350,7 @@ class JointEstimator:
             if done:
                 break
         K = np.linalg.solve(H[:n, :n] + self.r * np.eye(n), H[:n, :]).T
-        correct = np.eye(m) - K @ C
-        return np.hstack([correct @ Ad, K, (correct @ Bd)[:, None], (correct @ Gd)[:, None]])
+        return Ad, Bd, Gd, K, H
 
     @property
     def w(self) -> float:

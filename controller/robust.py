@@ -28,6 +28,7 @@ import numpy as np
 from .adaptive import AdaptiveFlatness
 from .estimators import positions
 from .joint import JointEstimator
+from .onset import SineOnsetTest
 from .flatness import FlatnessModel
 from .interface import Pipeline
 from .ordered import ordered_view
@@ -101,13 +102,16 @@ class RobustPipeline(PlannedReference, Pipeline):
         plan does not depend on how many rows ``reference`` has; by default found from its rows.
     root_scale_max : float
         The cap ``lambda_max`` of eq. (R3).
+    onset_test : bool
+        With the band model, correct the estimate once a sine's onset is recognised in the steady
+        filter's innovations (:class:`controller.onset.SineOnsetTest`, docs/robust.md, section 1).
     """
 
     def __init__(self, estimator: JointEstimator, maps: AdaptiveFlatness, surface: SlidingSurface, law,
                  reference: np.ndarray, u_hold: float, warmup_steps: int, learn_steps: int, settle_steps: int,
                  transition_steps: int, gain_exponent=0.0, input_filter: float = math.inf,
                  input_delay: int = 0, bounds: tuple = (math.inf, math.inf), t0: float = 0.0, moves=None,
-                 root_scale_max: float = MAX_ROOT_SCALE):
+                 root_scale_max: float = MAX_ROOT_SCALE, onset_test: bool = True):
         super().__init__(input_delay)
         self.estimator, self.maps, self.law = estimator, maps, law
         self.law0 = law
@@ -136,6 +140,14 @@ class RobustPipeline(PlannedReference, Pipeline):
         self.back_offs, self.surface_scale, self._saturated, self._backed_off = 0, 1.0, 0, -SATURATED
         self.u_prev = self._u_ref_prev = 0.0
         self._fold = None
+        # docs/robust.md, section 1: with the band model, a sine's onset is corrected once recognised
+        self.onset_test = bool(onset_test)
+        self._onset = None
+
+    @property
+    def sine_onsets(self) -> int:
+        """How many times the onset test (docs/robust.md, section 1) corrected the estimate."""
+        return self._onset.fired if self._onset is not None else 0
 
     def _use_surface(self, surface: SlidingSurface) -> None:
         """The combinations of sigma (24) and u_eq (without delta and b) on ``surface``, and their reference parts."""
@@ -148,7 +160,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         self.u_prev = self._u_ref_prev = float(u0)  # u_r of eq. (R4) at the last sample
         self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
-        self.plan, self._fold = None, None
+        self.plan, self._fold, self._onset = None, None, None
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
         self.back_offs, self.surface_scale, self._saturated, self._backed_off = 0, 1.0, 0, -SATURATED
         self.law = self.law0
@@ -180,7 +192,8 @@ class RobustPipeline(PlannedReference, Pipeline):
         for the model ``K = 2`` without a band, whose maps take them as zero), from ``force = [a, ..., a^(K-1)]``."""
         A = self.estimator.forcing(force, 2 * self.n - 1)
         accel = (self.maps.g + A[0]).tolist()
-        higher = [a.tolist() for a in A[2:]] if self._forced else []
+        # the band part is zero until the hold (controller.joint): the maps without it are the same, and cheaper
+        higher = [a.tolist() for a in A[2:]] if self._forced and self.estimator.held else []
         return self.maps.derivatives(w, y.tolist(), v.tolist(), accel, A[1].tolist(), higher), accel, higher
 
     def _feedforward(self, n: int, w: float, b: float, accel, higher=()) -> float:
@@ -189,10 +202,16 @@ class RobustPipeline(PlannedReference, Pipeline):
         return (float(row[2 * self.n]) - self.maps.delta(w, row[0:2 * self.n:2].tolist(), accel, higher)) / b
 
     def _build_fold(self) -> None:
-        """Eq. (R5): the steady filter (J5) with the maps, sigma, u_eq and the feedforward, at the held estimate."""
+        """Eq. (R5): the steady filter (J5) with the maps, sigma, u_eq and the feedforward, at the held estimate.
+
+        With the band model and the onset test, ``N`` more rows give the innovations ``y_n - C x_n^-`` that
+        :class:`controller.onset.SineOnsetTest` reads.
+        """
         est, n, maps = self.estimator, self.n, self.maps
-        M = est.steady_observer()
+        Ad, Bd, Gd, K, P_pred = est.steady_filter()
         m = self._m = len(est.reduced)
+        correct = np.eye(m) - K @ np.eye(n, m)
+        M = np.hstack([correct @ Ad, K, (correct @ Bd)[:, None], (correct @ Gd)[:, None]])
         w, theta = est.w, est.theta
         b = maps.input_gain(w, theta)
 
@@ -205,12 +224,21 @@ class RobustPipeline(PlannedReference, Pipeline):
 
         base = outputs(np.zeros(m))
         lin = np.column_stack([outputs(np.eye(m)[i]) - base for i in range(m)])
-        width = m + max(n, 3) + 2
+        onset = self.onset_test and est.band is not None
+        slots = m + max(n, 3)
+        width = slots + (n if onset else 0) + 2
         S = np.zeros((width, width))
         S[:m, :m], S[:m, m:m + n] = M[:, :m], M[:, m:m + n]
         S[:m, width - 2], S[:m, width - 1] = M[:, m + n], M[:, m + n + 1]
         S[m:m + 3] = lin @ S[:m]
         S[m:m + 3, width - 1] += base
+        if onset:
+            # the innovation y_n - C (A_d x_(n-1) + B_d u_(n-1) + G_d) of the sample
+            self._nu_slots = slice(slots, slots + n)
+            S[self._nu_slots, :m], S[self._nu_slots, m:m + n] = -Ad[:n], np.eye(n)
+            S[self._nu_slots, width - 2], S[self._nu_slots, width - 1] = -Bd[:n], -Gd[:n]
+            if self._onset is None:  # a back-off (eq. (R7)) rebuilds the fold on the same filter: the test goes on
+                self._onset = SineOnsetTest(Ad, K, P_pred, est.r, n, est.band[0], est.h)
         S[-1, -1] = 1.0
         self._S = ordered_view(S)
         self._w = np.zeros(width)
@@ -236,13 +264,20 @@ class RobustPipeline(PlannedReference, Pipeline):
             w[self._u_slot] = self._held()
         w = self._w = self._S @ w
         m = self._m
-        sigma = w.item(m) + self._sigma_list[n]
+        if self._onset is not None:
+            # docs/robust.md, section 1: a sine's onset, corrected once recognised (blended over a few samples)
+            part = self._onset.add(w[self._nu_slots])
+            if part is not None:
+                w[:m] += part
+        out_sigma, out_ueq, out_ff = w[m:m + 3].tolist()
+        sigma = out_sigma + self._sigma_list[n]
         inv_b = self._inv_b
-        u_eq = (w.item(m + 1) + self._ueq_list[n]) * inv_b
-        u = self.law(sigma * self._inv_scale, u_eq, self._b_scaled)
-        # eq. (R4)
-        u_ref = (w.item(m + 2) + self._ff_ref[n]) * inv_b
-        u = self._smooth(u, u_ref)
+        u = self.law(sigma * self._inv_scale, (out_ueq + self._ueq_list[n]) * inv_b, self._b_scaled)
+        # eq. (R4), as in _smooth
+        u_ref = (out_ff + self._ff_ref[n]) * inv_b
+        held = self.u_prev - self._u_ref_prev
+        self._u_ref_prev = u_ref
+        u = u_ref + held + self.smoothing * (u - u_ref - held)
         w[self._u_slot] = u
         self.u_prev = u
         u_max = self.bounds[0]
@@ -327,6 +362,7 @@ class RobustPipeline(PlannedReference, Pipeline):
             "plan_within_bounds": self.feasible,
             "back_offs": self.back_offs,
             "surface_scale": self.surface_scale,
+            "sine_onsets": self.sine_onsets,
         }
 
 
@@ -350,4 +386,5 @@ def robust_pipeline(config, model, h: float, surface: SlidingSurface, law, refer
                           (config.robust_gain_exponent, config.robust_gain_exponent if config.robust_gain_exponent_low is None
                            else config.robust_gain_exponent_low), config.robust_input_filter, config.input_delay or 0,
                           bounds, t0, None if schedule is None else
-                          [(s.t_start, s.t_end, s.F_from, s.F_to) for s in schedule.segments], config.robust_root_scale_max)
+                          [(s.t_start, s.t_end, s.F_from, s.F_to) for s in schedule.segments], config.robust_root_scale_max,
+                          config.robust_onset_test)

@@ -71,6 +71,7 @@ SETTING_TEXT = {
     "robust_input_filter": ("rad/s", "robust: corner omega_u of the smoothing of the law's input (inf: none)"),
     "robust_force_band": ("Hz", "robust: f_0 of the force model's band, a ramp plus a sine of f_0 (0: a ramp only)"),
     "robust_band_bandwidth": ("rad/s", "robust: bandwidth omega_s of the band part of the force estimate"),
+    "robust_onset_test": ("", "robust, with a band: correct the estimate once a sine's onset is recognised"),
     "input_delay": ("", "steps from the output u to the plant's input that the estimators account for "
                         "(1 in a Jacobi master such as libcosim or Ecos)"),
 }

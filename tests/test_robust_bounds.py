@@ -257,24 +257,6 @@ def test_cosim_run_says_when_the_loop_backed_off(tmp_path, capsys):
     assert m["final_abs_error"] <= FINAL_E
 
 
-# the band setting of docs/robust.md, section 1 (each force a ramp plus a sine of 0.5 Hz): to stay within
-# TV(u) <= 1 N the surface's roots at most 1.2x faster and the smoothing (R4) at 45 rad/s
-# the band setting of docs/robust.md section 1, on the layer and bandwidth it was tuned with
-BAND = {"controller.robust_force_band": 0.5, "controller.robust_band_bandwidth": 5.5,
-        "controller.robust_root_scale_max": 1.2, "controller.robust_input_filter": 45.0,
-        "controller.robust_gain_exponent_low": 0.25, "controller.mu_r_steps": 100.0,
-        "controller.robust_bandwidth": 10.0}
-
-
-def test_a_half_hertz_sine_on_the_output_mass_meets_the_table_with_the_band_model():
-    """The light cable (a 0.01 N force is 0.14 m/s^2 there): without the band model |e(10 s)| is 6.3 mm."""
-    sine = {**SINE, "disturbance.0.frequency": 0.5, "disturbance.0.mass": 3}
-    m, _ = run(**{"plant.m_c": 0.07, "plant.k": 1.0, **sine, **BAND})
-    ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(0.07, 1.0))
-    assert ok, figures
-    assert m["controller"]["robust_force_band"] == 0.5
-
-
 @pytest.mark.parametrize("band_bandwidth, after", [(9.0, 1.0), (5.5, 3.0)])
 def test_the_band_model_recovers_a_half_hertz_sine(band_bandwidth, after):
     """Open loop, the filter alone: a 0.01 N sine of 0.5 Hz on the last mass from 1 s is known within 10 % of its

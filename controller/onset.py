@@ -1,0 +1,222 @@
+"""A sine's onset, found in the steady filter's innovations and corrected at once (docs/robust.md, section 1).
+
+With the band model (:mod:`controller.joint`, eq. (band)) every force of the forms the variant
+covers is a free response of the held model from the moment it starts: a step is a jump of
+``a``, a ramp's start one of ``r``, and the onset of ``A sin(Omega_0 (t - theta))`` a jump of
+``(r, a''') = A (Omega_0, -Omega_0^3)`` (of ``A cos``: ``(a, a'') = A (1, -Omega_0^2)``). The
+steady filter (eq. (J5)) absorbs a step or a ramp within a few time constants of its force part,
+but a sine only at the pace of its band part, which is kept slow so that noise and steps do not
+excite it. So the estimate is corrected once a sine is recognised.
+
+A jump ``delta`` of the state just after the sample ``theta`` leaves the filter an error
+``e_(theta+k) = F_c^k delta``, ``F_c = (I - K C) A_d``, and the innovations
+``nu_(theta+k) = C A_d F_c^(k-1) delta`` beyond their white part: a known signature for each jump
+direction (Willsky and Jones's generalized likelihood ratio). With ``d_j`` the step and ramp of
+each mass (hypothesis H0) and, besides, their sine and cosine onsets (H1), the innovations of
+the window after ``theta`` whitened by ``S = C P^- C^T + R``, ``G_k`` the whitened signatures,
+
+    b = sum_k G_k^T nu_k,   M = sum_k G_k^T G_k + I,   alpha = M^(-1) b,   l = b^T M^(-1) b      (onset)
+
+(``I``: a prior of std 1 m/s^2 on each amplitude, which keeps short windows well posed). A sine
+has started when H1 explains the innovations far better than H0 at the best onset,
+``l_1 - l_0 > max(100, 0.05 l_0)`` (``l_0`` maximised over the onset on its own), and explains
+them (the residual per innovation below twice the white level); the estimate then receives the
+remaining error ``F_c^(n - theta) D alpha``, blended in over ``BLEND`` s so that the input does not
+jump. A step or a ramp gives ``l_1 - l_0`` of order 10 and no correction.
+
+The test runs only around an event: once the innovations' mean square (an exponential average
+over ``STAT_TIME``) exceeds ``STAT_LEVEL`` times its white value, every ``EVERY`` s from ``SETTLE``
+s after that crossing (until then a sine's start looks like a ramp's) until the crossing is
+``WINDOW - LEAD`` s old, over the onsets from ``LEAD`` s before the crossing up to it. One
+correction per event: the test is armed again only after ``REARM`` s of white innovations.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["SineOnsetTest"]
+
+#: window of innovations the onset is looked for in [s]; onsets on a grid of GRID s, at least MIN_SPAN back
+WINDOW, GRID, MIN_SPAN = 1.0, 0.005, 0.02
+#: the test runs every EVERY s while the innovations' mean square (averaged over STAT_TIME s) exceeds
+#: STAT_LEVEL times its white value; onsets from LEAD s before the crossing (after QUIET s below) are tried,
+#: from SETTLE s after the crossing (a sine's start is a ramp's until then) until it is WINDOW - LEAD s old
+EVERY, STAT_TIME, STAT_LEVEL, LEAD, QUIET, SETTLE = 0.02, 0.05, 2.0, 0.3, 0.2, 0.25
+#: a sine is recognised when l_1 - l_0 > max(GAIN, SHARE l_0) and the fit's residual is below FIT of the white level
+GAIN, SHARE, FIT = 100.0, 0.05, 2.0
+#: the correction is blended in with this time constant [s]; the test is armed again after REARM s of white innovations
+BLEND, REARM = 0.05, 1.0
+
+
+class SineOnsetTest:
+    """Eq. (onset) on the steady filter ``(A_d, K, P^-)`` of the band model, ``N`` masses, sampled every ``h``.
+
+    :meth:`add` takes each sample's innovation ``y_n - C x_n^-`` (a view of the fold's slots is fine)
+    and returns the correction to add to the estimate ``x_n`` (an array of its length), or ``None``.
+    """
+
+    def __init__(self, Ad: np.ndarray, K: np.ndarray, P_pred: np.ndarray, r: float, n: int, omega0: float,
+                 h: float):
+        m = Ad.shape[0]
+        self.n, self.h = n, h
+        C = np.eye(n, m)
+        S = C @ P_pred @ C.T + r * np.eye(n)
+        self._whiten = np.linalg.inv(np.linalg.cholesky(S))
+        self._white = 1.0 / np.diag(S)
+        self._Fc = (np.eye(m) - K @ C) @ Ad
+        # the jump directions: a step, a ramp (H0), a sine's and a cosine's onset, on each mass
+        D = np.zeros((m, 4 * n))
+        for i in range(n):
+            D[2 * n + i, i] = 1.0
+            D[3 * n + i, n + i] = 1.0
+            D[3 * n + i, 2 * n + i], D[5 * n + i, 2 * n + i] = omega0, -omega0 ** 3
+            D[2 * n + i, 3 * n + i], D[4 * n + i, 3 * n + i] = 1.0, -omega0 ** 2
+        self._D, self._q0 = D, 2 * n
+        steps = lambda seconds: max(1, int(round(seconds / h)))  # noqa: E731
+        self._window, self._grid, self._min_span = steps(WINDOW), steps(GRID), steps(MIN_SPAN)
+        self._every, self._lead, self._quiet, self._settle = steps(EVERY), steps(LEAD), steps(QUIET), steps(SETTLE)
+        self._rearm = steps(REARM)
+        self._rate = 1.0 - math.exp(-h / STAT_TIME)
+        self._blend = 1.0 - math.exp(-h / BLEND)
+        self._C, self._Ad, self._G_hat = C, Ad, None
+        self._buffer = np.zeros((self._window, n))
+        self.fired = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """No innovation seen, no correction pending, the test armed."""
+        self._buffer[:] = 0.0
+        self._i = self._count = 0
+        self._due = self._every
+        self._stat, self._below, self._crossed, self._armed = 1.0, self._quiet, 0, True
+        self._pending = None
+
+    def add(self, nu) -> np.ndarray | None:
+        """The innovation of this sample; the part of a correction to add to the estimate now, or ``None``."""
+        i = self._i
+        self._buffer[i] = nu
+        self._i = i + 1 if i + 1 < self._window else 0
+        self._count += 1
+        if self._pending is not None:
+            return self._blend_step()
+        self._due -= 1
+        if self._due:
+            return None
+        self._due = self._every
+        return self._check()
+
+    def _recent(self, k: int) -> np.ndarray:
+        """The last ``k`` innovations in time order."""
+        i = self._i
+        if k <= i:
+            return self._buffer[i - k:i]
+        return np.concatenate([self._buffer[i - k:], self._buffer[:i]])
+
+    def _check(self) -> np.ndarray | None:
+        """Every EVERY s: the mean square, the event's start, and the test when due."""
+        last = self._recent(min(self._every, self._count))
+        mean = float(np.einsum("ij,ij,j->", last, last, self._white)) / last.size
+        # the exponential average over STAT_TIME, advanced by EVERY samples at once
+        self._stat += (1.0 - (1.0 - self._rate) ** len(last)) * (mean - self._stat)
+        if self._stat <= STAT_LEVEL:
+            self._below += len(last)
+            if self._below >= self._rearm:
+                self._armed = True
+            return None
+        if self._below >= self._quiet:
+            self._crossed = self._count
+        self._below = 0
+        span = self._count - self._crossed + self._lead
+        if not self._armed or span > self._window:
+            return None  # tested already, or an event longer than the window: its onset is out of reach
+        if span < self._lead + self._settle:
+            return None
+        found = self._test(min(self._count, span), self._count - self._crossed)
+        if found is None:
+            return None
+        self._armed = False
+        self._pending = found
+        self.fired += 1
+        return self._blend_step()
+
+    def _signatures(self) -> None:
+        """The whitened signatures, their transform and the inverted M of eq. (onset): once, at the first test."""
+        C, Ad, D, n, m = self._C, self._Ad, self._D, self.n, self._Ad.shape[0]
+        # the whitened signatures G_k = W C A_d F_c^(k-1) D (k = 1..window), F_c^k D in blocks of BLOCK powers
+        block = 32
+        powers = [np.eye(m)]
+        for _ in range(block - 1):
+            powers.append(self._Fc @ powers[-1])
+        powers = np.array(powers)
+        starts = [D]
+        for _ in range(-(-self._window // block) - 1):
+            starts.append(powers[-1] @ self._Fc @ starts[-1])
+        T = (powers[None] @ np.array(starts)[:, None]).reshape(-1, m, D.shape[1])[:self._window]
+        G = np.einsum("nm,kmi->kni", self._whiten @ C @ Ad, T)
+        # b of eq. (onset) for every onset at once is a convolution (see _test): the signatures' transform, once
+        self._fft = 1 << (2 * self._window - 1).bit_length()  # no wrap-around for spans up to the window
+        self._G_hat = np.ascontiguousarray(np.fft.rfft(G, n=self._fft, axis=0).transpose(1, 0, 2))  # (N, f, q)
+        # M of eq. (onset) at the onsets tried (every GRID s from MIN_SPAN), inverted once
+        self._spans = np.arange(self._min_span, self._window + 1, self._grid)
+        gram = np.cumsum(np.swapaxes(G, 1, 2) @ G, axis=0)[self._spans - 1] + np.eye(D.shape[1])
+        q0 = 2 * n
+        self._gram_inv, self._gram0_inv = np.linalg.inv(gram), np.linalg.inv(gram[:, :q0, :q0])
+
+    def likelihoods(self, longest: int, shortest: int = 0) -> tuple:
+        """Eq. (onset) for the onsets ``shortest`` to ``longest`` samples back (on the grid):
+        ``(spans, b, alpha, l_1, l_0, window)``, ``window`` the whitened innovations, oldest first.
+
+        For the onset ``k`` samples back, ``b_k = sum_(j<k) G_j^T nu_(L-k+j)`` over the last ``L`` innovations;
+        with ``y_i = nu_(L-1-i)`` (time reversed) that is ``sum_j G_j^T y_(k-1-j)``, a convolution, so every
+        ``b_k`` comes from one product of transforms.
+        """
+        if self._G_hat is None:
+            self._signatures()
+        nu = self._recent(longest) @ self._whiten.T
+        y_hat = np.fft.rfft(nu[::-1], n=self._fft, axis=0)
+        product = self._G_hat[0] * y_hat[:, 0, None]
+        for c in range(1, self.n):
+            product += self._G_hat[c] * y_hat[:, c, None]
+        B = np.fft.irfft(product, n=self._fft, axis=0)
+        # onsets before the crossing only: the event made the innovations cross
+        first = int(np.searchsorted(self._spans, shortest, side="left"))
+        count = int(np.searchsorted(self._spans, longest, side="right"))
+        ks = self._spans[first:count]
+        b = B[ks - 1]
+        alpha = np.einsum("kij,kj->ki", self._gram_inv[first:count], b)
+        l1 = np.einsum("ki,ki->k", b, alpha)
+        q0 = self._q0
+        l0 = np.einsum("ki,kij,kj->k", b[:, :q0], self._gram0_inv[first:count], b[:, :q0])
+        return ks, b, alpha, l1, l0, nu
+
+    def _test(self, longest: int, shortest: int = 0) -> np.ndarray | None:
+        """The error a sine's onset ``shortest`` to ``longest`` samples back left in the estimate, or ``None``."""
+        if longest < self._min_span:
+            return None
+        ks, b, alpha, l1, l0, nu = self.likelihoods(longest, shortest)
+        if not len(ks):
+            return None
+        best = int(np.argmax(l1))
+        k = int(ks[best])
+        energy = np.cumsum(np.sum(nu[::-1] ** 2, axis=1))[k - 1]
+        residual = (energy - l1[best]) / (k * self.n)
+        if l1[best] - l0.max() <= max(GAIN, SHARE * l0.max()) or residual >= FIT:
+            return None
+        error = self._D @ alpha[best]
+        for _ in range(k):
+            error = self._Fc @ error
+        return error
+
+    def _blend_step(self) -> np.ndarray:
+        """The part of the pending correction added at this sample; the rest follows the filter's error dynamics."""
+        part = self._blend * self._pending
+        rest = self._Fc @ (self._pending - part)
+        if np.max(np.abs(rest)) < 1e-9:
+            self._pending = None
+            self._buffer[:] = 0.0
+            self._count, self._crossed, self._stat, self._due = 0, 0, 1.0, self._every
+        else:
+            self._pending = rest
+        return part

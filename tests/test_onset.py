@@ -1,0 +1,80 @@
+"""Issue 25's sine row: the band model and the onset test of controller/onset.py (docs/robust.md, section 1).
+
+``controller.robust_force_band = 0.5`` on robust.toml: each force a ramp plus a sine of 0.5 Hz, with the
+defaults of the band's bandwidth (3.5 rad/s) and of the onset test (on)."""
+import numpy as np
+import pytest
+
+from test_robust_bounds import FINAL_E, MAX_E, PEAK_FACTOR, SINE, meets_the_table, ramp, run
+from test_robust_controller import feedforward_peak
+
+HALF_HERTZ = {**SINE, "disturbance.0.frequency": 0.5}
+BAND = {"controller.robust_force_band": 0.5}
+
+
+# the heavy, soft cable and its neighbour (where the sine's first cycle peaked at 1.4-1.9 cm), the light cable
+# (where a 0.01 N force is the largest acceleration), and mass 2 at the light, stiff corner (1.02 mm at 10 s)
+@pytest.mark.parametrize("m_c, k, mass", [(0.13, 0.7, 3), (0.1, 0.7, 3), (0.07, 1.0, 3), (0.07, 1.3, 2)])
+def test_a_half_hertz_sine_meets_the_table_with_the_band_model(m_c, k, mass):
+    """The ramp-only model of robust.toml misses all four (mass 3: 5-9 mm off at 10 s, max |e| up to 18.6 mm);
+    the band model learns the sine once the onset test has found it, once per run."""
+    m, _ = run(**{"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, **HALF_HERTZ, **BAND})
+    ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(m_c, k))
+    assert ok, figures
+    assert m["controller"]["sine_onsets"] == 1
+
+
+@pytest.mark.parametrize("force", ["none", "step 3", "step 2", "ramp 3", "sine 0.2 Hz"])
+def test_the_onset_test_leaves_noise_steps_ramps_and_slower_sines_alone(force, tmp_path):
+    """No correction where the innovations are white or a step or ramp explains them; at the light, soft
+    cable, whose 0.02 N step is the largest acceleration of the box."""
+    over = {"none": {"disturbance.0.amplitude": 0.0},
+            "step 3": {"disturbance.0.amplitude": 0.02, "disturbance.0.start": 4.5, "disturbance.0.mass": 3},
+            "step 2": {"disturbance.0.amplitude": -0.02, "disturbance.0.start": 2.0, "disturbance.0.mass": 2},
+            "ramp 3": {"disturbance.0.kind": "csv", "disturbance.0.file": ramp(tmp_path, 0.02, 3.0, 1.0),
+                       "disturbance.0.start": 0.0, "disturbance.0.mass": 3},
+            "sine 0.2 Hz": {**SINE, "disturbance.0.mass": 3}}[force]
+    m, _ = run(**{"plant.m_c": 0.07, "plant.k": 0.7, **over, **BAND})
+    assert m["controller"]["sine_onsets"] == 0
+
+
+def test_without_the_onset_test_the_band_model_alone_is_slower():
+    """``robust_onset_test = false``: no correction, and the first cycles of the sine miss by more."""
+    over = {"plant.m_c": 0.13, "plant.k": 0.7, "disturbance.0.mass": 3, **HALF_HERTZ, **BAND}
+    m_off, _ = run(**over, **{"controller.robust_onset_test": False})
+    m_on, _ = run(**over)
+    assert m_off["controller"]["sine_onsets"] == 0
+    assert m_on["max_abs_error_after_transient"] <= MAX_E < m_off["max_abs_error_after_transient"]
+    assert m_on["final_abs_error"] <= FINAL_E
+
+
+def test_the_correction_is_blended_in_without_a_jump_of_the_input():
+    """Blended in over 50 ms, the correction moves u by under 0.05 N a sample (0.21 N added at once)."""
+    m, r = run(**{"plant.m_c": 0.07, "plant.k": 0.7, "disturbance.0.mass": 3, **HALF_HERTZ, **BAND})
+    assert m["controller"]["sine_onsets"] == 1
+    du = np.abs(np.diff(r.u[(r.t >= 2.0) & (r.t <= 4.0)]))
+    assert du.max() <= 0.05, du.max()
+
+
+def test_every_onsets_likelihood_is_the_direct_sum():
+    """The FFT convolution of SineOnsetTest.likelihoods gives b_k = sum_j G_j^T nu_(L-k+j) of eq. (onset)."""
+    from controller.joint import JointEstimator
+    from controller.onset import SineOnsetTest
+    from plant_fmu.cable_model import CableParams
+
+    est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
+    est.hold_parameters()
+    Ad, _, _, K, P = est.steady_filter()
+    test = SineOnsetTest(Ad, K, P, est.r, 3, np.pi, 1e-3)
+    rng = np.random.default_rng(5)
+    for nu in rng.normal(0.0, 1e-5, (700, 3)):
+        test._buffer[test._i] = nu
+        test._i += 1
+        test._count += 1
+    ks, b, alpha, l1, l0, window = test.likelihoods(700, 0)
+    G = np.einsum("nm,kmi->kni", test._whiten @ np.eye(3, len(Ad)) @ Ad,
+                  np.array([np.linalg.matrix_power(test._Fc, j) @ test._D for j in range(700)]))
+    for row, k in enumerate(ks):
+        direct = np.einsum("kni,kn->i", G[:k], window[len(window) - k:])
+        assert np.allclose(b[row], direct, rtol=1e-9, atol=1e-9 * np.abs(direct).max())
+    assert np.all(l1 >= l0 - 1e-9 * np.abs(l1).max())  # H1 holds H0
