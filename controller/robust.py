@@ -142,7 +142,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         self._fold = None
         # docs/robust.md, section 1: with the band model, a sine's onset is corrected once recognised
         self.onset_test = bool(onset_test)
-        self._onset = None
+        self._onset, self.onset_times = None, []
 
     @property
     def sine_onsets(self) -> int:
@@ -160,7 +160,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         self.u_prev = self._u_ref_prev = float(u0)  # u_r of eq. (R4) at the last sample
         self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
-        self.plan, self._fold, self._onset = None, None, None
+        self.plan, self._fold, self._onset, self.onset_times = None, None, None, []
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
         self.back_offs, self.surface_scale, self._saturated, self._backed_off = 0, 1.0, 0, -SATURATED
         self.law = self.law0
@@ -266,9 +266,12 @@ class RobustPipeline(PlannedReference, Pipeline):
         m = self._m
         if self._onset is not None:
             # docs/robust.md, section 1: a sine's onset, corrected once recognised (blended over a few samples)
+            fired = self._onset.fired
             part = self._onset.add(w[self._nu_slots])
             if part is not None:
                 w[:m] += part
+                if self._onset.fired > fired:
+                    self.onset_times.append(self.t0 + n * self.estimator.h)
         out_sigma, out_ueq, out_ff = w[m:m + 3].tolist()
         sigma = out_sigma + self._sigma_list[n]
         inv_b = self._inv_b
@@ -363,6 +366,7 @@ class RobustPipeline(PlannedReference, Pipeline):
             "back_offs": self.back_offs,
             "surface_scale": self.surface_scale,
             "sine_onsets": self.sine_onsets,
+            "sine_onset_times": list(self.onset_times),
         }
 
 

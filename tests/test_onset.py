@@ -78,3 +78,17 @@ def test_every_onsets_likelihood_is_the_direct_sum():
         direct = np.einsum("kni,kn->i", G[:k], window[len(window) - k:])
         assert np.allclose(b[row], direct, rtol=1e-9, atol=1e-9 * np.abs(direct).max())
     assert np.all(l1 >= l0 - 1e-9 * np.abs(l1).max())  # H1 holds H0
+
+
+def test_cosim_run_says_when_the_estimate_was_corrected_at_a_sines_onset(tmp_path, capsys):
+    """One summary line with the time of the correction (the sine starts at 2 s; found about 0.5 s later)."""
+    from cosim.cli import main
+
+    out = tmp_path / "run"
+    sets = [f"{k}={v}" for k, v in {**HALF_HERTZ, **BAND, "disturbance.0.mass": 3, "plant.m_c": 0.07}.items()]
+    args = ["run", "robust", "--backend", "inprocess", "--no-figures", "--no-companion", "--out", str(out)]
+    assert main(args + [a for s in sets for a in ("--set", s)]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if "sine onset" in line]
+    assert len(lines) == 1, lines
+    t = float(lines[0].split("t = ")[1].split()[0])
+    assert 2.0 < t < 3.0

@@ -113,6 +113,9 @@ def _summary(m: dict) -> None:
         if ctrl.get("plan_within_bounds") is False:
             print(f"  warning: no plan fits the actuator's bound, even stretched {ctrl.get('stretch', 1.0):.3f}x "
                   "(the largest tried): the reference cannot be tracked within u_max", file=sys.stderr)
+        if ctrl.get("sine_onsets"):
+            print("  sine onset         the estimate corrected at t = "
+                  + ", ".join(f"{t:.2f}" for t in ctrl.get("sine_onset_times", [])) + " s (docs/robust.md, section 1)")
         if ctrl.get("back_offs"):
             print(f"  saturated          the loop backed off {ctrl['back_offs']} time(s) (eq. (R7)): its poles "
                   f"x{ctrl.get('surface_scale', 1.0):.3g}")
