@@ -19,8 +19,9 @@ from controller.ordered import inv, lane_dot, matmul, norm, solve
 
 CONTROLLER = Path(__file__).resolve().parents[1] / "controller"
 # the robust variant (robust = true) is not CPU-independent: its joint EKF multiplies its
-# covariance with `@` at every step (README, "Bit for bit on every CPU")
-ROBUST_ONLY = {"robust.py", "joint.py", "transition.py"}
+# covariance with `@` at every step (README, "Bit for bit on every CPU"), and the band model's
+# onset test (onset.py) uses numpy's FFT, BLAS and LAPACK likewise
+ROBUST_ONLY = {"robust.py", "joint.py", "transition.py", "onset.py"}
 # numpy calls that go through BLAS or LAPACK, whose rounding depends on the CPU's kernel
 BLAS_CALLS = {"dot", "vdot", "inner", "outer", "matmul", "tensordot", "einsum", "convolve", "correlate", "poly",
               "solve", "inv", "lstsq", "pinv", "det", "eig", "eigh", "eigvals", "cholesky", "qr", "svd", "norm",
