@@ -43,7 +43,7 @@ plus a sine of ``Omega_0``: ``a' = r``, ``r' = a'' + nu_r``, ``a'''' = -Omega_0^
 
 Once ``w`` and ``theta`` are held (:meth:`JointEstimator.hold_parameters`), (joint-model) is
 linear and time-invariant in ``x = [y, v, a, r]``: its Kalman gain converges to the steady
-gain of the discrete Riccati equation, which :meth:`JointEstimator.steady_observer` computes
+gain of the discrete Riccati equation, which :meth:`JointEstimator.steady_filter` computes
 once (eq. (J5)), so that from then on the filter is one fixed matrix (:mod:`controller.robust`).
 """
 from __future__ import annotations
@@ -53,7 +53,7 @@ import numpy as np
 from .adaptive import unit_maps
 from .checks import POSITIVE, above, require
 
-__all__ = ["JointEstimator", "NOISE_FLOOR"]
+__all__ = ["JointEstimator", "NOISE_FLOOR", "observer_matrix"]
 
 #: smallest measurement-noise std [m] the filter assumes: a noise-free scenario still has
 #: the rounding of the sampled model, and ``R`` must stay positive definite
@@ -67,6 +67,14 @@ def _expm(E: np.ndarray, terms: int = 24) -> np.ndarray:
         term = term @ E / k
         out = out + term
     return out
+
+
+def observer_matrix(Ad: np.ndarray, Bd: np.ndarray, Gd: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``M`` of eq. (J5), ``x_n = M [x_(n-1), y_n, u_(n-1), 1]``, from :meth:`JointEstimator.steady_filter`:
+    ``M = [(I - K C) A_d, K, (I - K C) B_d, (I - K C) G_d]``, ``C = [I 0 ...]``."""
+    m, n = K.shape
+    correct = np.eye(m) - K @ np.eye(n, m)
+    return np.hstack([correct @ Ad, K, (correct @ Bd)[:, None], (correct @ Gd)[:, None]])
 
 
 class JointEstimator:
@@ -161,7 +169,8 @@ class JointEstimator:
             np.full(n, r), np.full(n, float(v_std) ** 2),
             [(param_std * self.w0) ** 2, (param_std * self.theta0) ** 2], np.full(n, float(a_std) ** 2),
             np.full((K - 1) * n, float(r_std) ** 2)]))
-        # the Jacobian's constant blocks: d y'/d v = I, d v'/d a = I, d a'/d r = I (and d r'/d a'' = I, d a'''/d a''' = I)
+        # the Jacobian's constant blocks: d y'/d v = I, d v'/d a = I, d a'/d r = I (with the band model also
+        # d r'/d a'' = I and d (a'')'/d a''' = I)
         self._J = np.zeros((m, m))
         self._J[:n, n:2 * n] = np.eye(n)
         self._J[n:2 * n, self._a] = np.eye(n)
@@ -213,35 +222,20 @@ class JointEstimator:
         J[n:2 * n, :n] = w * self.L
         J[n:2 * n, 2 * n] = Ly
         J[n, 2 * n + 1] = u
-        if self._live < self.m:  # the band model before the hold: the ramp-only filter on the leading states
-            self._predict_block(self._live, J, f, h)
-            return
-        Jh = J * h
-        Jh2 = Jh @ Jh
-        # eq. (J1): along the flow w, theta and u are constant, so d^k z/dt^k = J^(k-1) f exactly
-        # and z(h) = z + h (f + Jh f / 2 + Jh^2 f / 6 + ...), here to the (Jh)^5 term
-        g1 = Jh @ f
-        g2 = Jh2 @ f
-        g3 = Jh @ g2
-        g4 = Jh2 @ g2
-        g5 = Jh @ g4
-        z += h * (f + g1 * 0.5 + g2 * (1.0 / 6.0) + g3 * (1.0 / 24.0) + g4 * (1.0 / 120.0) + g5 * (1.0 / 720.0))
-        # eq. (J2)
-        Phi = self._eye + Jh + Jh2 * 0.5 + (Jh2 @ Jh) * (1.0 / 6.0)
-        self.P = Phi @ self.P @ Phi.T + self.Qh
-
-    def _predict_block(self, k: int, J: np.ndarray, f: np.ndarray, h: float) -> None:
-        """Eqs. (J1)-(J2) on the leading ``k`` states alone (the band model before the hold)."""
+        # the band model before the hold: the ramp-only filter on the leading k states (all of them otherwise)
+        k = self._live
         Jh = J[:k, :k] * h
         Jh2 = Jh @ Jh
         fk = f[:k]
+        # eq. (J1): along the flow w, theta and u are constant, so d^k z/dt^k = J^(k-1) f exactly
+        # and z(h) = z + h (f + Jh f / 2 + Jh^2 f / 6 + ...), here to the (Jh)^5 term
         g1 = Jh @ fk
         g2 = Jh2 @ fk
         g3 = Jh @ g2
         g4 = Jh2 @ g2
         g5 = Jh @ g4
-        self.z[:k] += h * (fk + g1 * 0.5 + g2 * (1.0 / 6.0) + g3 * (1.0 / 24.0) + g4 * (1.0 / 120.0)
-                           + g5 * (1.0 / 720.0))
+        z[:k] += h * (fk + g1 * 0.5 + g2 * (1.0 / 6.0) + g3 * (1.0 / 24.0) + g4 * (1.0 / 120.0) + g5 * (1.0 / 720.0))
+        # eq. (J2)
         Phi = self._eye[:k, :k] + Jh + Jh2 * 0.5 + (Jh2 @ Jh) * (1.0 / 6.0)
         self.P[:k, :k] = Phi @ self.P[:k, :k] @ Phi.T + self.Qh[:k, :k]
 
@@ -256,7 +250,7 @@ class JointEstimator:
             self._predict(float(u_prev))
         self._started = True
         k = self._live
-        P, z, r = (self.P, self.z, self.r) if k == self.m else (self.P[:k, :k], self.z[:k], self.r)
+        P, z, r = self.P[:k, :k], self.z[:k], self.r
         # eq. (J3): one position at a time
         for i in range(n):
             Pi = P[:, i].copy()
@@ -266,10 +260,7 @@ class JointEstimator:
         # w and theta within the clip box around the model
         for i, (lo, hi) in enumerate(self._box, start=2 * n):
             z[i] = min(max(z[i], lo), hi)
-        if k == self.m:
-            self.P = (P + P.T) * 0.5
-        else:
-            self.P[:k, :k] = (P + P.T) * 0.5
+        self.P[:k, :k] = (P + P.T) * 0.5
         return self.z
 
     def hold_parameters(self) -> None:
@@ -297,17 +288,9 @@ class JointEstimator:
         n = self.n
         return list(range(2 * n)) + list(range(2 * n + 2, self.m))
 
-    def steady_observer(self, tol: float = 1e-12, max_iter: int = 60) -> np.ndarray:
-        """``M`` with ``x_n = M [x_(n-1), y_n, u_(n-1), 1]``: the steady filter at the held ``(w, theta)``.
-
-        See :meth:`steady_filter`; ``M = [(I - K C) A_d, K, (I - K C) B_d, (I - K C) G_d]``.
-        """
-        Ad, Bd, Gd, K, _ = self.steady_filter(tol, max_iter)
-        correct = np.eye(len(Ad)) - K @ np.eye(self.n, len(Ad))
-        return np.hstack([correct @ Ad, K, (correct @ Bd)[:, None], (correct @ Gd)[:, None]])
-
     def steady_filter(self, tol: float = 1e-12, max_iter: int = 60) -> tuple:
-        """``(A_d, B_d, G_d, K, P^-)``: one period of the held model and its steady Kalman gain.
+        """``(A_d, B_d, G_d, K, P^-)``: one period of the held model and its steady Kalman gain at the held
+        ``(w, theta)`` (:func:`observer_matrix` folds them into eq. (J5)'s ``M``).
 
         With ``w, theta`` held, ``x = [y, v, a, r]`` obeys ``x' = A_c x + B u + G`` exactly
         (``A_c`` the rows of (joint-model), ``B = theta e_(v_1)``, ``G = g`` on each ``v_i``),

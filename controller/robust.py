@@ -27,7 +27,7 @@ import numpy as np
 
 from .adaptive import AdaptiveFlatness
 from .estimators import positions
-from .joint import JointEstimator
+from .joint import JointEstimator, observer_matrix
 from .onset import SineOnsetTest
 from .flatness import FlatnessModel
 from .interface import Pipeline
@@ -209,9 +209,8 @@ class RobustPipeline(PlannedReference, Pipeline):
         """
         est, n, maps = self.estimator, self.n, self.maps
         Ad, Bd, Gd, K, P_pred = est.steady_filter()
+        M = observer_matrix(Ad, Bd, Gd, K)
         m = self._m = len(est.reduced)
-        correct = np.eye(m) - K @ np.eye(n, m)
-        M = np.hstack([correct @ Ad, K, (correct @ Bd)[:, None], (correct @ Gd)[:, None]])
         w, theta = est.w, est.theta
         b = maps.input_gain(w, theta)
 
@@ -272,15 +271,13 @@ class RobustPipeline(PlannedReference, Pipeline):
                 w[:m] += part
                 if self._onset.fired > fired:
                     self.onset_times.append(self.t0 + n * self.estimator.h)
-        out_sigma, out_ueq, out_ff = w[m:m + 3].tolist()
-        sigma = out_sigma + self._sigma_list[n]
+        sigma = w.item(m) + self._sigma_list[n]
         inv_b = self._inv_b
-        u = self.law(sigma * self._inv_scale, (out_ueq + self._ueq_list[n]) * inv_b, self._b_scaled)
-        # eq. (R4), as in _smooth
-        u_ref = (out_ff + self._ff_ref[n]) * inv_b
-        held = self.u_prev - self._u_ref_prev
-        self._u_ref_prev = u_ref
-        u = u_ref + held + self.smoothing * (u - u_ref - held)
+        u_eq = (w.item(m + 1) + self._ueq_list[n]) * inv_b
+        u = self.law(sigma * self._inv_scale, u_eq, self._b_scaled)
+        # eq. (R4)
+        u_ref = (w.item(m + 2) + self._ff_ref[n]) * inv_b
+        u = self._smooth(u, u_ref)
         w[self._u_slot] = u
         self.u_prev = u
         u_max = self.bounds[0]
