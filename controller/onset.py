@@ -53,12 +53,17 @@ BLEND, REARM = 0.05, 1.0
 class SineOnsetTest:
     """Eq. (onset) on the steady filter ``(A_d, K, P^-)`` of the band model, ``N`` masses, sampled every ``h``.
 
-    :meth:`add` takes each sample's innovation ``y_n - C x_n^-`` (a view of the fold's slots is fine)
-    and returns the correction to add to the estimate ``x_n`` (an array of its length), or ``None``.
+    The caller writes each sample's innovation ``y_n - C x_n^-`` into the next row of :attr:`buffer`
+    (``window`` rows, used as a ring) and calls :meth:`samples` every :attr:`every` samples, and at every
+    sample while :attr:`blending`: it returns the part of a correction to add to the estimate ``x_n`` now
+    (an array of its length), or ``None``. :meth:`add` does both for one innovation. With
+    ``record = (width, columns)`` the buffer is those columns of :attr:`rows`, ``window`` rows ``width``
+    wide: the caller's own record of each sample (the fold's state, whose slots ``columns`` hold the
+    innovation, :mod:`controller.robust`), written in place.
     """
 
     def __init__(self, Ad: np.ndarray, K: np.ndarray, P_pred: np.ndarray, r: float, n: int, omega0: float,
-                 h: float):
+                 h: float, record: tuple[int, slice] | None = None):
         m = Ad.shape[0]
         self.n, self.h = n, h
         C = np.eye(n, m)
@@ -81,43 +86,53 @@ class SineOnsetTest:
         self._rate = 1.0 - math.exp(-h / STAT_TIME)
         self._blend = 1.0 - math.exp(-h / BLEND)
         self._C, self._Ad, self._G_hat = C, Ad, None
-        self._buffer = np.zeros((self._window, n))
+        width, columns = record if record is not None else (n, slice(0, n))
+        self.rows = np.zeros((self._window, width))
+        self.buffer, self.every = self.rows[:, columns], self._every
+        if self.buffer.shape != (self._window, n):
+            raise ValueError(f"record: the columns {columns} of rows {width} wide do not hold {n} innovations")
         self.fired = 0
         self.reset()
 
     def reset(self) -> None:
         """No innovation seen, no correction pending, the test armed."""
-        self._buffer[:] = 0.0
-        self._i = self._count = 0
-        self._due = self._every
+        self.buffer[:] = 0.0
+        self._i = self._count = self._due = 0
         self._stat, self._below, self._crossed, self._armed = 1.0, self._quiet, 0, True
-        self._pending = None
+        self._pending, self.blending = None, False
 
     def add(self, nu) -> np.ndarray | None:
         """The innovation of this sample; the part of a correction to add to the estimate now, or ``None``."""
         i = self._i
-        self._buffer[i] = nu
-        self._i = i + 1 if i + 1 < self._window else 0
-        self._count += 1
+        self.buffer[i] = nu
+        i = i + 1 if i + 1 < self._window else 0
+        self._due += 1
+        if self._due < self._every and not self.blending:
+            self._i, self._count = i, self._count + 1
+            return None
+        k, self._due = self._due, 0
+        return self.samples(i, k)
+
+    def samples(self, i: int, k: int) -> np.ndarray | None:
+        """``k`` more innovations are in :attr:`buffer`, the newest in the row before ``i``: the part of a
+        correction to add to the estimate now, or ``None``."""
+        self._i = i
+        self._count += k
         if self._pending is not None:
             return self._blend_step()
-        self._due -= 1
-        if self._due:
-            return None
-        self._due = self._every
-        return self._check()
+        return self._check(k)
 
     def _recent(self, k: int) -> np.ndarray:
         """The last ``k`` innovations in time order."""
         i = self._i
         if k <= i:
-            return self._buffer[i - k:i]
-        return np.concatenate([self._buffer[i - k:], self._buffer[:i]])
+            return self.buffer[i - k:i]
+        return np.concatenate([self.buffer[i - k:], self.buffer[:i]])
 
-    def _check(self) -> np.ndarray | None:
-        """Every EVERY s: the mean square, the event's start, and the test when due."""
-        last = self._recent(min(self._every, self._count))
-        mean = float(np.einsum("ij,ij,j->", last, last, self._white)) / last.size
+    def _check(self, k: int) -> np.ndarray | None:
+        """Every EVERY s (``k`` new samples): the mean square, the event's start, and the test when due."""
+        last = self._recent(min(k, self._count))
+        mean = float(np.sum(last * last * self._white)) / last.size
         # the exponential average over STAT_TIME, advanced by EVERY samples at once
         self._stat += (1.0 - (1.0 - self._rate) ** len(last)) * (mean - self._stat)
         if self._stat <= STAT_LEVEL:
@@ -137,30 +152,35 @@ class SineOnsetTest:
         if found is None:
             return None
         self._armed = False
-        self._pending = found
+        self._pending, self.blending = found, True
         self.fired += 1
         return self._blend_step()
 
     def _signatures(self) -> None:
         """The whitened signatures, their transform and the inverted M of eq. (onset): once, at the first test."""
-        C, Ad, D, n, m = self._C, self._Ad, self._D, self.n, self._Ad.shape[0]
-        # the whitened signatures G_k = W C A_d F_c^(k-1) D (k = 1..window), F_c^k D in blocks of BLOCK powers
+        C, Ad, D, n = self._C, self._Ad, self._D, self.n
+        q, window = D.shape[1], self._window
+        # the whitened signatures G_k = W C A_d F_c^(k-1) D (k = 1..window): with H = W C A_d, in blocks of
+        # BLOCK powers, G_(jB+i+1) = (H F_c^(jB)) (F_c^i D), all of them in one product
         block = 32
-        powers = [np.eye(m)]
+        right = [D]
         for _ in range(block - 1):
-            powers.append(self._Fc @ powers[-1])
-        powers = np.array(powers)
-        starts = [D]
-        for _ in range(-(-self._window // block) - 1):
-            starts.append(powers[-1] @ self._Fc @ starts[-1])
-        T = (powers[None] @ np.array(starts)[:, None]).reshape(-1, m, D.shape[1])[:self._window]
-        G = np.einsum("nm,kmi->kni", self._whiten @ C @ Ad, T)
+            right.append(self._Fc @ right[-1])
+        jump = np.linalg.matrix_power(self._Fc, block)
+        left = [self._whiten @ C @ Ad]
+        for _ in range(-(-window // block) - 1):
+            left.append(left[-1] @ jump)
+        G = (np.vstack(left) @ np.hstack(right)).reshape(len(left), n, block, q)
+        G = G.transpose(0, 2, 1, 3).reshape(-1, n, q)[:window]
         # b of eq. (onset) for every onset at once is a convolution (see _test): the signatures' transform, once
         self._fft = 1 << (2 * self._window - 1).bit_length()  # no wrap-around for spans up to the window
         self._G_hat = np.ascontiguousarray(np.fft.rfft(G, n=self._fft, axis=0).transpose(1, 0, 2))  # (N, f, q)
         # M of eq. (onset) at the onsets tried (every GRID s from MIN_SPAN), inverted once
         self._spans = np.arange(self._min_span, self._window + 1, self._grid)
-        gram = np.cumsum(np.swapaxes(G, 1, 2) @ G, axis=0)[self._spans - 1] + np.eye(D.shape[1])
+        outer = G[:, 0, :, None] * G[:, 0, None, :]
+        for c in range(1, n):
+            outer += G[:, c, :, None] * G[:, c, None, :]
+        gram = np.cumsum(outer, axis=0)[self._spans - 1] + np.eye(q)
         q0 = 2 * n
         self._gram_inv, self._gram0_inv = np.linalg.inv(gram), np.linalg.inv(gram[:, :q0, :q0])
 
@@ -185,10 +205,10 @@ class SineOnsetTest:
         count = int(np.searchsorted(self._spans, longest, side="right"))
         ks = self._spans[first:count]
         b = B[ks - 1]
-        alpha = np.einsum("kij,kj->ki", self._gram_inv[first:count], b)
-        l1 = np.einsum("ki,ki->k", b, alpha)
-        q0 = self._q0
-        l0 = np.einsum("ki,kij,kj->k", b[:, :q0], self._gram0_inv[first:count], b[:, :q0])
+        alpha = (self._gram_inv[first:count] @ b[:, :, None])[:, :, 0]
+        l1 = np.sum(b * alpha, axis=1)
+        b0 = b[:, :self._q0]
+        l0 = np.sum(b0 * (self._gram0_inv[first:count] @ b0[:, :, None])[:, :, 0], axis=1)
         return ks, b, alpha, l1, l0, nu
 
     def _test(self, longest: int, shortest: int = 0) -> np.ndarray | None:
@@ -214,9 +234,9 @@ class SineOnsetTest:
         part = self._blend * self._pending
         rest = self._Fc @ (self._pending - part)
         if np.max(np.abs(rest)) < 1e-9:
-            self._pending = None
-            self._buffer[:] = 0.0
-            self._count, self._crossed, self._stat, self._due = 0, 0, 1.0, self._every
+            self._pending, self.blending = None, False
+            self.buffer[:] = 0.0
+            self._count, self._crossed, self._stat = 0, 0, 1.0
         else:
             self._pending = rest
         return part

@@ -237,7 +237,12 @@ class RobustPipeline(PlannedReference, Pipeline):
             S[self._nu_slots, :m], S[self._nu_slots, m:m + n] = -Ad[:n], np.eye(n)
             S[self._nu_slots, width - 2], S[self._nu_slots, width - 1] = -Bd[:n], -Gd[:n]
             if self._onset is None:  # a back-off (eq. (R7)) rebuilds the fold on the same filter: the test goes on
-                self._onset = SineOnsetTest(Ad, K, P_pred, est.r, n, est.band[0], est.h)
+                self._onset = SineOnsetTest(Ad, K, P_pred, est.r, n, est.band[0], est.h,
+                                            record=(width, self._nu_slots))
+                self._ring, self._row, self._seen = list(self._onset.rows), 0, 0
+        else:
+            # each sample's state is written into the next of these rows (with the onset test, the test's record)
+            self._ring, self._row = [np.zeros(width), np.zeros(width)], 0
         S[-1, -1] = 1.0
         self._S = ordered_view(S)
         self._w = np.zeros(width)
@@ -261,16 +266,25 @@ class RobustPipeline(PlannedReference, Pipeline):
         w[self._y_slots] = y
         if self._pending is not None:
             w[self._u_slot] = self._held()
-        w = self._w = self._S @ w
+        row = self._row
+        w = self._w = np.matmul(self._S, w, out=self._ring[row])
+        row += 1
+        self._row = row = row if row < len(self._ring) else 0
         m = self._m
-        if self._onset is not None:
-            # docs/robust.md, section 1: a sine's onset, corrected once recognised (blended over a few samples)
-            fired = self._onset.fired
-            part = self._onset.add(w[self._nu_slots])
-            if part is not None:
-                w[:m] += part
-                if self._onset.fired > fired:
-                    self.onset_times.append(self.t0 + n * self.estimator.h)
+        onset = self._onset
+        if onset is not None:
+            # docs/robust.md, section 1: a sine's onset, corrected once recognised (blended over a few samples);
+            # the innovation is in the row just written
+            seen = self._seen + 1
+            if seen < onset.every and not onset.blending:
+                self._seen = seen
+            else:
+                self._seen, fired = 0, onset.fired
+                part = onset.samples(row, seen)
+                if part is not None:
+                    w[:m] += part
+                    if onset.fired > fired:
+                        self.onset_times.append(self.t0 + n * self.estimator.h)
         sigma = w.item(m) + self._sigma_list[n]
         inv_b = self._inv_b
         u_eq = (w.item(m + 1) + self._ueq_list[n]) * inv_b

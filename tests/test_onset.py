@@ -68,7 +68,7 @@ def test_every_onsets_likelihood_is_the_direct_sum():
     test = SineOnsetTest(Ad, K, P, est.r, 3, np.pi, 1e-3)
     rng = np.random.default_rng(5)
     for nu in rng.normal(0.0, 1e-5, (700, 3)):
-        test._buffer[test._i] = nu
+        test.buffer[test._i] = nu
         test._i += 1
         test._count += 1
     ks, b, alpha, l1, l0, window = test.likelihoods(700, 0)
