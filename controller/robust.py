@@ -190,10 +190,11 @@ class RobustPipeline(PlannedReference, Pipeline):
     def _maps_at(self, w: float, y, v, force) -> tuple[list, list, list]:
         """``F .. F^(2N-1)``, each mass's ``g + a`` and the force's derivatives from the second on (lists; empty
         for the model ``K = 2`` without a band, whose maps take them as zero), from ``force = [a, ..., a^(K-1)]``."""
-        A = self.estimator.forcing(force, 2 * self.n - 1)
-        accel = (self.maps.g + A[0]).tolist()
         # the band part is zero until the hold (controller.joint): the maps without it are the same, and cheaper
-        higher = [a.tolist() for a in A[2:]] if self._forced and self.estimator.held else []
+        forced = self._forced and self.estimator.held
+        A = self.estimator.forcing(force, 2 * self.n - 1 if forced else 2)
+        accel = (self.maps.g + A[0]).tolist()
+        higher = [a.tolist() for a in A[2:]] if forced else []
         return self.maps.derivatives(w, y.tolist(), v.tolist(), accel, A[1].tolist(), higher), accel, higher
 
     def _feedforward(self, n: int, w: float, b: float, accel, higher=()) -> float:
