@@ -108,7 +108,7 @@ class SineOnsetTest:
         i = i + 1 if i + 1 < self._window else 0
         self._due += 1
         if self._due < self._every and not self.blending:
-            self._i, self._count = i, self._count + 1
+            self._i = i
             return None
         k, self._due = self._due, 0
         return self.samples(i, k)

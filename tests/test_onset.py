@@ -92,3 +92,41 @@ def test_cosim_run_says_when_the_estimate_was_corrected_at_a_sines_onset(tmp_pat
     assert len(lines) == 1, lines
     t = float(lines[0].split("t = ")[1].split()[0])
     assert 2.0 < t < 3.0
+
+
+def test_the_test_reads_the_callers_record_as_its_own_buffer():
+    """``SineOnsetTest(record=...)`` read in the rows the caller writes (as the fold does, checked every ``every``
+    samples and at each one while blending) decides and corrects as :meth:`add` does on its own buffer: the
+    same correction, at the same samples, on innovations that carry a 0.5 Hz sine's onset."""
+    from controller.joint import JointEstimator
+    from controller.onset import SineOnsetTest
+    from plant_fmu.cable_model import CableParams
+
+    est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
+    est.hold_parameters()
+    Ad, _, _, K, P = est.steady_filter()
+    own = SineOnsetTest(Ad, K, P, est.r, 3, np.pi, 1e-3)
+    fold = SineOnsetTest(Ad, K, P, est.r, 3, np.pi, 1e-3, record=(7, slice(2, 5)))
+    # white innovations, and from sample 1500 those of a sine's onset on mass 3 (a jump of (r, a'''))
+    rng = np.random.default_rng(3)
+    nus = rng.normal(0.0, 1.0, (3000, 3)) * np.sqrt(1.0 / own._white)
+    C = np.eye(3, len(Ad))
+    error = own._D[:, 2 * 3 + 2] * 0.05
+    for k in range(1500, 3000):
+        nus[k] += C @ Ad @ error
+        error = own._Fc @ error
+    row, seen, parts = 0, 0, []
+    for nu in nus:
+        a = own.add(nu)
+        fold.rows[row, 2:5] = nu
+        row = row + 1 if row + 1 < len(fold.rows) else 0
+        seen += 1
+        b = None
+        if seen == fold.every or fold.blending:
+            b, seen = fold.samples(row, seen), 0
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert np.array_equal(a, b)
+            parts.append(a)
+    assert own.fired == fold.fired == 1
+    assert len(parts) > 1  # blended over several samples
