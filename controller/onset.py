@@ -132,7 +132,7 @@ class SineOnsetTest:
     def _check(self, k: int) -> np.ndarray | None:
         """Every EVERY s (``k`` new samples): the mean square, the event's start, and the test when due."""
         last = self._recent(min(k, self._count))
-        mean = float(np.sum(last * last * self._white)) / last.size
+        mean = float(((last * last) @ self._white).sum()) / last.size
         # the exponential average over STAT_TIME, advanced by EVERY samples at once
         self._stat += (1.0 - (1.0 - self._rate) ** len(last)) * (mean - self._stat)
         if self._stat <= STAT_LEVEL:
@@ -177,10 +177,11 @@ class SineOnsetTest:
         self._G_hat = np.ascontiguousarray(np.fft.rfft(G, n=self._fft, axis=0).transpose(1, 0, 2))  # (N, f, q)
         # M of eq. (onset) at the onsets tried (every GRID s from MIN_SPAN), inverted once
         self._spans = np.arange(self._min_span, self._window + 1, self._grid)
-        outer = G[:, 0, :, None] * G[:, 0, None, :]
-        for c in range(1, n):
-            outer += G[:, c, :, None] * G[:, c, None, :]
-        gram = np.cumsum(outer, axis=0)[self._spans - 1] + np.eye(q)
+        # sum_(k<span) G_k^T G_k: the first span's rows, then GRID samples' at a time
+        rows, first, last = G.reshape(-1, q), self._spans[0] * n, self._spans[-1] * n
+        blocks = rows[first:last].reshape(len(self._spans) - 1, self._grid * n, q)
+        gram = np.cumsum(np.concatenate([(rows[:first].T @ rows[:first])[None], np.swapaxes(blocks, 1, 2) @ blocks]),
+                         axis=0) + np.eye(q)
         q0 = 2 * n
         self._gram_inv, self._gram0_inv = np.linalg.inv(gram), np.linalg.inv(gram[:, :q0, :q0])
 

@@ -143,6 +143,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         # docs/robust.md, section 1: with the band model, a sine's onset is corrected once recognised
         self.onset_test = bool(onset_test)
         self._onset, self.onset_times = None, []
+        self._shape = (self.n,)
 
     @property
     def sine_onsets(self) -> int:
@@ -241,9 +242,10 @@ class RobustPipeline(PlannedReference, Pipeline):
                 self._onset = SineOnsetTest(Ad, K, P_pred, est.r, n, est.band[0], est.h,
                                             record=(width, self._nu_slots))
                 self._ring, self._row, self._seen = list(self._onset.rows), 0, 0
+                self._ring_rows = len(self._ring)
         else:
             # each sample's state is written into the next of these rows (with the onset test, the test's record)
-            self._ring, self._row = [np.zeros(width), np.zeros(width)], 0
+            self._ring, self._row, self._ring_rows = [np.zeros(width), np.zeros(width)], 0, 2
         S[-1, -1] = 1.0
         self._S = ordered_view(S)
         self._w = np.zeros(width)
@@ -270,7 +272,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         row = self._row
         w = self._w = np.matmul(self._S, w, out=self._ring[row])
         row += 1
-        self._row = row = row if row < len(self._ring) else 0
+        self._row = row = row if row < self._ring_rows else 0
         m = self._m
         onset = self._onset
         if onset is not None:
@@ -323,23 +325,25 @@ class RobustPipeline(PlannedReference, Pipeline):
 
     def step(self, n: int, y) -> tuple[float, float]:
         """``(u_n, sigma_n)`` from the positions ``y`` measured at ``t_n``."""
-        y = positions(y, self.n)
         if self._fold is not None:
-            return self._fast_step(n, y)
+            # the master's row of N positions as it is (the fold copies it into its state), anything else as positions()
+            return self._fast_step(n, y if type(y) is np.ndarray and y.shape == self._shape and y.dtype.kind == "f"
+                                   else positions(y, self.n))
+        y = positions(y, self.n)
         est = self.estimator
         z = est.update(y, self._held())
         if n == self.warmup_steps and self.plan is None:
             self._plan(n, z)
         F, accel, w, b, higher = self._flat_state(z)
         sigma = self._sigma_ref[n]
-        u_eq = self._ueq_ref[n] - self.maps.delta(w, F[0::2], accel, higher)
         for a, x in zip(self._sigma_on_F, F):
             sigma += a * x
-        for a, x in zip(self._ueq_on_F, F):
-            u_eq += a * x
         if n < self.warmup_steps:
             u = self._u_ref_prev = self.u_hold
         else:
+            u_eq = self._ueq_ref[n] - self.maps.delta(w, F[0::2], accel, higher)
+            for a, x in zip(self._ueq_on_F, F):
+                u_eq += a * x
             # eq. (R2): the law with its switching gain and layer scaled by s = (w / w_0)^N
             scale = (w / self.w0) ** self.n
             u = self.law(sigma / scale, u_eq / b, b / scale)

@@ -57,7 +57,8 @@ def test_the_correction_is_blended_in_without_a_jump_of_the_input():
 
 
 def test_every_onsets_likelihood_is_the_direct_sum():
-    """The FFT convolution of SineOnsetTest.likelihoods gives b_k = sum_j G_j^T nu_(L-k+j) of eq. (onset)."""
+    """The FFT convolution of SineOnsetTest.likelihoods gives b_k = sum_j G_j^T nu_(L-k+j) of eq. (onset), and
+    alpha the solution of M alpha = b with M summed directly."""
     from controller.joint import JointEstimator
     from controller.onset import SineOnsetTest
     from plant_fmu.cable_model import CableParams
@@ -77,6 +78,9 @@ def test_every_onsets_likelihood_is_the_direct_sum():
     for row, k in enumerate(ks):
         direct = np.einsum("kni,kn->i", G[:k], window[len(window) - k:])
         assert np.allclose(b[row], direct, rtol=1e-9, atol=1e-9 * np.abs(direct).max())
+        # alpha = M^-1 b with M = sum_(j<k) G_j^T G_j + I
+        M = np.einsum("kni,knj->ij", G[:k], G[:k]) + np.eye(G.shape[2])
+        assert np.allclose(alpha[row], np.linalg.solve(M, b[row]), rtol=1e-7, atol=1e-7 * np.abs(alpha[row]).max())
     assert np.all(l1 >= l0 - 1e-9 * np.abs(l1).max())  # H1 holds H0
 
 
