@@ -44,6 +44,8 @@ WINDOW, GRID, MIN_SPAN = 1.0, 0.005, 0.02
 #: STAT_LEVEL times its white value; onsets from LEAD s before the crossing (after QUIET s below) are tried,
 #: from SETTLE s after the crossing (a sine's start is a ramp's until then) until it is WINDOW - LEAD s old
 EVERY, STAT_TIME, STAT_LEVEL, LEAD, QUIET, SETTLE = 0.02, 0.05, 2.0, 0.3, 0.2, 0.25
+#: the test itself runs at most every TEST_EVERY s (the mean square is followed every EVERY s)
+TEST_EVERY = 0.04
 #: a sine is recognised when l_1 - l_0 > max(GAIN, SHARE l_0) and the fit's residual is below FIT of the white level
 GAIN, SHARE, FIT = 100.0, 0.05, 2.0
 #: the correction is blended in with this time constant [s]; the test is armed again after REARM s of white innovations
@@ -82,6 +84,7 @@ class SineOnsetTest:
         steps = lambda seconds: max(1, int(round(seconds / h)))  # noqa: E731
         self._window, self._grid, self._min_span = steps(WINDOW), steps(GRID), steps(MIN_SPAN)
         self._every, self._lead, self._quiet, self._settle = steps(EVERY), steps(LEAD), steps(QUIET), steps(SETTLE)
+        self._test_every = steps(TEST_EVERY)
         self._rearm = steps(REARM)
         self._rate = 1.0 - math.exp(-h / STAT_TIME)
         self._blend = 1.0 - math.exp(-h / BLEND)
@@ -98,7 +101,7 @@ class SineOnsetTest:
         """No innovation seen, no correction pending, the test armed."""
         self.buffer[:] = 0.0
         self._i = self._count = self._due = 0
-        self._stat, self._below, self._crossed, self._armed = 1.0, self._quiet, 0, True
+        self._stat, self._below, self._crossed, self._armed, self._tested = 1.0, self._quiet, 0, True, None
         self._pending, self.blending = None, False
 
     def add(self, nu) -> np.ndarray | None:
@@ -141,13 +144,15 @@ class SineOnsetTest:
                 self._armed = True
             return None
         if self._below >= self._quiet:
-            self._crossed = self._count
+            self._crossed, self._tested = self._count, None
         self._below = 0
         span = self._count - self._crossed + self._lead
         if not self._armed or span > self._window:
             return None  # tested already, or an event longer than the window: its onset is out of reach
-        if span < self._lead + self._settle:
+        if span < self._lead + self._settle or (self._tested is not None
+                                                 and self._count - self._tested < self._test_every):
             return None
+        self._tested = self._count
         found = self._test(min(self._count, span), self._count - self._crossed)
         if found is None:
             return None
