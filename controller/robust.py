@@ -241,11 +241,14 @@ class RobustPipeline(PlannedReference, Pipeline):
             if self._onset is None:  # a back-off (eq. (R7)) rebuilds the fold on the same filter: the test goes on
                 self._onset = SineOnsetTest(Ad, K, P_pred, est.r, n, est.band[0], est.h,
                                             record=(width, self._nu_slots))
-                self._ring, self._row, self._seen = list(self._onset.rows), 0, 0
-                self._ring_rows = len(self._ring)
+                self._ring, self._row = list(self._onset.rows), 0
+                # samples until the test reads the record next (a back-off's rebuild goes on counting)
+                self._ring_rows, self._block = len(self._ring), self._onset.every
+                self._due = self._block
         else:
             # each sample's state is written into the next of these rows (with the onset test, the test's record)
             self._ring, self._row, self._ring_rows = [np.zeros(width), np.zeros(width)], 0, 2
+            self._due = -1  # no test: counts down forever
         S[-1, -1] = 1.0
         self._S = ordered_view(S)
         self._w = np.zeros(width)
@@ -273,21 +276,12 @@ class RobustPipeline(PlannedReference, Pipeline):
         w = self._w = np.matmul(self._S, w, out=self._ring[row])
         row += 1
         self._row = row = row if row < self._ring_rows else 0
+        due = self._due - 1
+        if due:
+            self._due = due
+        else:
+            self._onset_block(n, row, w)
         m = self._m
-        onset = self._onset
-        if onset is not None:
-            # docs/robust.md, section 1: a sine's onset, corrected once recognised (blended over a few samples);
-            # the innovation is in the row just written
-            seen = self._seen + 1
-            if seen < onset.every and not onset.blending:
-                self._seen = seen
-            else:
-                self._seen, fired = 0, onset.fired
-                part = onset.samples(row, seen)
-                if part is not None:
-                    w[:m] += part
-                    if onset.fired > fired:
-                        self.onset_times.append(self.t0 + n * self.estimator.h)
         sigma = w.item(m) + self._sigma_list[n]
         inv_b = self._inv_b
         u_eq = (w.item(m + 1) + self._ueq_list[n]) * inv_b
@@ -304,6 +298,18 @@ class RobustPipeline(PlannedReference, Pipeline):
                 self._back_off()  # eq. (R7)
                 self._backed_off = n
         return u, sigma
+
+    def _onset_block(self, n: int, row: int, w: np.ndarray) -> None:
+        """docs/robust.md, section 1: the onset test's samples since the last call, the newest in the row before
+        ``row``; a correction once a sine is recognised, blended over a few samples (called at each one then)."""
+        onset = self._onset
+        fired = onset.fired
+        part = onset.samples(row, self._block)
+        self._block = self._due = 1 if onset.blending else onset.every
+        if part is not None:
+            w[:self._m] += part
+            if onset.fired > fired:
+                self.onset_times.append(self.t0 + n * self.estimator.h)
 
     def _root_scale(self, b: float) -> float:
         """Eq. (R3): the factor ``lambda = min((b / b_0)^q, lambda_max)`` on the surface's roots at the estimated
