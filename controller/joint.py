@@ -196,12 +196,14 @@ class JointEstimator:
         if y0.shape != (n,):
             raise ValueError(f"y0: expected shape ({n},), got {y0.shape}")
         self.z = np.concatenate([y0, np.zeros(n), [self.w0, self.theta0], np.zeros(self.force_order * n)])
-        self.P = self._P0.copy()
         self._started = False
         self.held = False
         # the band part (a'', a''') stays out of the filter until the hold (no force acts before it,
         # docs/robust.md, section 1): until then the filter is the ramp-only one on the leading states
-        self._live = self.m if self.band is None else 4 * self.n + 2
+        # (whose covariance P is then the (4N + 2)-square array it has, contiguous, as the ramp-only filter's)
+        self._live = k = self.m if self.band is None else 4 * self.n + 2
+        self.P = self._P0[:k, :k].copy()
+        self._f[:] = 0.0  # the band part's rows of the vector field stay zero until the hold
 
     def _predict(self, u: float) -> None:
         """Eqs. (J1)-(J2): the estimate and its covariance one sampling period on, ``u`` held."""
@@ -214,7 +216,8 @@ class JointEstimator:
         f[n:2 * n] = w * Ly + self.g + z[self._a]
         f[n] += theta * u
         f[self._a] = z[self._r]
-        if self.band is not None:
+        k = self._live
+        if k == self.m and self.band is not None:  # (before the hold the band part is zero and out of the filter)
             f[self._r] = z[self._force[2]]
             f[self._force[2]] = z[self._force[3]]
             f[self._force[3]] = self._band * z[self._force[2]]
@@ -223,7 +226,6 @@ class JointEstimator:
         J[n:2 * n, 2 * n] = Ly
         J[n, 2 * n + 1] = u
         # the band model before the hold: the ramp-only filter on the leading k states (all of them otherwise)
-        k = self._live
         Jh = J[:k, :k] * h
         Jh2 = Jh @ Jh
         fk = f[:k]
@@ -272,14 +274,13 @@ class JointEstimator:
         have no process noise, so those rows stay zero and eq. (J3) no longer corrects them.
         """
         n = self.n
-        self.P[2 * n:2 * n + 2, :] = 0.0
-        self.P[:, 2 * n:2 * n + 2] = 0.0
         if self._live < self.m:  # the band part joins the filter, with its prior
             k = self._live
-            self.P[k:, :] = 0.0
-            self.P[:, k:] = 0.0
-            self.P[k:, k:] = self._P0[k:, k:]
-            self._live = self.m
+            P = np.zeros((self.m, self.m))
+            P[:k, :k], P[k:, k:] = self.P, self._P0[k:, k:]
+            self.P, self._live = P, self.m
+        self.P[2 * n:2 * n + 2, :] = 0.0
+        self.P[:, 2 * n:2 * n + 2] = 0.0
         self.held = True
 
     @property

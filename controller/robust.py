@@ -133,6 +133,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         self.w0 = estimator.w0
         self.b0 = maps.input_gain(estimator.w0, estimator.theta0)
         self.bounds = (float(bounds[0]), float(bounds[1]))
+        self._bounded = self.bounds[0] < math.inf
         self.t0 = float(t0)
         self._use_surface(surface)
         self.plan = None  # (first sample, epsilon on the samples of the transition), once planned
@@ -263,8 +264,8 @@ class RobustPipeline(PlannedReference, Pipeline):
     def _reference_parts(self) -> None:
         """The planned reference's parts ``r^sigma, r^u, r^f`` of eq. (R5), as lists (rows from now on are read)."""
         rows, n, w = self.planned, self.n, self.estimator.w
-        self._ff_ref = (rows[:, 2 * n] - self.maps.delta(w, [rows[:, 2 * j] for j in range(n)], [0.0] * n)).tolist()
-        self._sigma_list, self._ueq_list = list(self._sigma_ref), list(self._ueq_ref)
+        ff_ref = (rows[:, 2 * n] - self.maps.delta(w, [rows[:, 2 * j] for j in range(n)], [0.0] * n)).tolist()
+        self._refs = list(zip(np.asarray(self._sigma_ref).tolist(), np.asarray(self._ueq_ref).tolist(), ff_ref))
 
     def _fast_step(self, n: int, y) -> tuple[float, float]:
         """Eq. (R5) and the law: the step once ``w`` and ``theta`` are held."""
@@ -282,17 +283,17 @@ class RobustPipeline(PlannedReference, Pipeline):
         else:
             self._onset_block(n, row, w)
         m = self._m
-        sigma = w.item(m) + self._sigma_list[n]
+        sigma_ref, ueq_ref, ff_ref = self._refs[n]
+        sigma = w.item(m) + sigma_ref
         inv_b = self._inv_b
-        u_eq = (w.item(m + 1) + self._ueq_list[n]) * inv_b
+        u_eq = (w.item(m + 1) + ueq_ref) * inv_b
         u = self.law(sigma * self._inv_scale, u_eq, self._b_scaled)
         # eq. (R4)
-        u_ref = (w.item(m + 2) + self._ff_ref[n]) * inv_b
-        u = self._smooth(u, u_ref)
+        u = self._smooth(u, (w.item(m + 2) + ff_ref) * inv_b)
         w[self._u_slot] = u
         self.u_prev = u
-        u_max = self.bounds[0]
-        if u_max < math.inf:
+        if self._bounded:
+            u_max = self.bounds[0]
             self._saturated = self._saturated + 1 if abs(u) > OVER * u_max else 0
             if self._saturated == SATURATED and (n - self._backed_off) * self.estimator.h >= BACK_OFF_EVERY:
                 self._back_off()  # eq. (R7)
