@@ -3,9 +3,9 @@
 Run: ``python benchmarks/bench_controller.py [--steps 200000]``. Prints microseconds per
 step for every estimator and law (best of 5 repeats over a pre-recorded measurement record),
 then the robust variant beside the paper's law in the same in-process loop (``cosim run
-scenarios/robust.toml`` and its plant under law (28), h = 1e-3 s, 10 s, best of 3 each,
-alternated), with the ratio issue 25 bounds (<= 3x), and the robust variant with the band model
-(``--set controller.robust_force_band=0.5``).
+scenarios/robust.toml`` and its plant under law (28), h = 1e-3 s, 10 s, best of 5 each,
+alternated), with the ratio issue 25 bounds (<= 3x), and robust.toml with the ramp-only force model
+(``--set controller.robust_force_band=0``: no band, no onset test).
 """
 from __future__ import annotations
 
@@ -37,9 +37,10 @@ def bench(config: ControllerConfig, steps: int, repeats: int = 5) -> float:
     return best * 1e6
 
 
-def loop_side_by_side(repeats: int = 3) -> tuple[float, float, float]:
-    """Best ``us_per_step`` of the in-process loop: the paper's law (28), the robust variant and the robust variant
-    with the band model (``controller.robust_force_band = 0.5``, docs/robust.md section 1), same plant."""
+def loop_side_by_side(repeats: int = 5) -> tuple[float, float, float]:
+    """Best ``us_per_step`` of the in-process loop: the paper's law (28), the robust variant of robust.toml
+    (the band model and its onset test, docs/robust.md section 1) and robust.toml with the ramp-only force
+    model (``controller.robust_force_band = 0``), same plant."""
     from cosim.loop.master import metrics
     from cosim.loop.runner import run_scenario
     from cosim.scenario.load import load_scenario
@@ -49,10 +50,10 @@ def loop_side_by_side(repeats: int = 3) -> tuple[float, float, float]:
     robust = load_scenario(resolve("robust"), base)
     paper = load_scenario(resolve("robust"), {**base, "controller.robust": False, "controller.law": "boundary_layer",
                                      "controller.omega": 5.0, "controller.p": 5.0})
-    band = load_scenario(resolve("robust"), {**base, "controller.robust_force_band": 0.5})
+    ramp = load_scenario(resolve("robust"), {**base, "controller.robust_force_band": 0.0})
     best = [float("inf")] * 3
     for _ in range(repeats):
-        for i, s in enumerate((paper, robust, band)):
+        for i, s in enumerate((paper, robust, ramp)):
             best[i] = min(best[i], metrics(run_scenario(s))["us_per_step"])
     return best[0], best[1], best[2]
 
@@ -70,9 +71,9 @@ def main() -> None:
         print(f"{est:10s} {'adaptive':15s} {us:6.2f} us/step (equivalent, adaptive = true)")
     us = bench(ControllerConfig(law="equivalent", robust=True, robust_noise=1e-5), args.steps)
     print(f"{'joint':10s} {'robust':15s} {us:6.2f} us/step (equivalent, robust = true)")
-    paper, robust, band = loop_side_by_side()
+    paper, robust, ramp = loop_side_by_side()
     print(f"in-process loop, scenarios/robust.toml: paper's law (28) {paper:.1f} us/step, robust {robust:.1f} us/step: "
-          f"{robust / paper:.2f}x (target <= 3x); with the band model {band:.1f} us/step: {band / paper:.2f}x")
+          f"{robust / paper:.2f}x (target <= 3x); with the ramp-only force model {ramp:.1f} us/step: {ramp / paper:.2f}x")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Issue 25's table, run in process: the robust variant over the +/-30 % box with forces that vary.
 
 ``python benchmarks/robust_sweep.py --issue25 [--workers 2] [--csv FILE] [--set KEY=VALUE ...]`` (this module does
-the work).
+the work); ``python benchmarks/robust_sweep.py --rows TITLE=FILE [TITLE=FILE ...]`` prints those CSVs row by row
+(a kind of force on one mass over the 9 plants), side by side.
 Each of the 9 plants (m_c in 0.07, 0.1, 0.13 kg x k in 0.7, 1.0, 1.3 N/m), 1e-5 m of noise, runs
 ``scenarios/robust.toml`` with one force on one mass (1, 2 or 3):
 
@@ -85,6 +86,46 @@ def table(rows: list) -> str:
                      + f" | {max(r['stretch'] for r in runs):.3f} | "
                      + (", ".join(f"{v} {k}" for k, v in onsets.items()) or "none") + " |")
     return "\n".join(lines)
+
+
+def _row(force: str, mass: str) -> str:
+    """The row of the row-by-row table a run belongs to: its kind of force (the sine's frequency), on its mass."""
+    words = force.split()
+    kind = {"sine": f"sine {words[-2]} Hz", "step": "steps +/-0.02 N", "ramp": "ramps"}.get(words[0], force)
+    return f"{kind} on mass {mass}"
+
+
+def _order(row: str) -> tuple:
+    """Sines (the fastest first), steps, ramps, each by mass."""
+    words = row.split()
+    rank = {"sine": 0, "steps": 1, "ramps": 2}.get(words[0], 3)
+    return rank, -float(words[1]) if rank == 0 else 0.0, words[-1]
+
+
+def rows_table(runs: dict) -> str:
+    """Row by row (a kind of force on one mass over the 9 plants; unbounded, then bounded), one column per CSV of
+    ``--issue25 --csv`` in ``runs`` (title: rows): runs meeting all four; worst max |e| after 2 s / worst
+    |e(10 s)| [mm], worst TV(u) late [N], worst peak over its target."""
+    titles = list(runs)
+    out = []
+    for case in ("unbounded", "bounded"):
+        out += [f"| {case}: rows (9 plants each) | " + " | ".join(titles) + " |", "|---|" + "---|" * len(titles)]
+        groups = {}
+        for title in titles:
+            for r in runs[title]:
+                if r["case"] == case:
+                    groups.setdefault(_row(r["force"], r["mass"]), {}).setdefault(title, []).append(r)
+        for name, cols in sorted(groups.items(), key=lambda item: _order(item[0])):
+            cells = []
+            for title in titles:
+                rs = cols.get(title, [])
+                meet = sum(all(float(r[key]) <= bound for key, bound in TARGETS) for r in rs)
+                worst = [max(float(r[key]) for r in rs) for key, _ in TARGETS]
+                cells.append(f"{meet}/{len(rs)}: {1e3 * worst[0]:.1f} / {1e3 * worst[1]:.2f} mm, {worst[2]:.2f} N, "
+                             f"{worst[3]:.2f}")
+            out.append(f"| {name} | " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out).rstrip()
 
 
 def main(workers: int = 2, out: Path | None = None, overrides: dict | None = None) -> None:

@@ -99,7 +99,24 @@ def main() -> None:
     parser.add_argument("--csv", type=Path, help="--issue25: write every run's figures here")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="--issue25: a scenario override for every run, as cosim run --set (repeatable)")
+    parser.add_argument("--rows", nargs="+", metavar="TITLE=CSV",
+                        help="print --issue25 CSVs row by row (a kind of force on one mass), one column each")
     args = parser.parse_args()
+    if args.rows:
+        from robust_cases import rows_table
+
+        runs = {}
+        for item in args.rows:
+            title, sep, name = item.rpartition("=")
+            if not sep or not title:
+                parser.error(f"--rows {item}: expected TITLE=CSV")
+            try:
+                with open(name, newline="", encoding="utf-8") as f:
+                    runs[title] = list(csv.DictReader(f))
+            except OSError as exc:
+                parser.error(f"--rows {item}: cannot read {name}: {exc.strerror}")
+        print(rows_table(runs))
+        return
     if args.issue25:
         from cosim.commands.common import parse_overrides
         from robust_cases import main as cases_main

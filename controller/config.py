@@ -116,7 +116,7 @@ class ControllerConfig:
     robust_force_band : float
         ``robust``: ``f_0`` [Hz] of the force model's band (docs/robust.md, section 1): each force is
         a ramp plus a sine of ``Omega_0 = 2 pi f_0``, ``a'''' = -Omega_0^2 a''``, both slowly varying;
-        ``0``: a ramp only (``a'' = 0``).
+        ``0`` (the default): a ramp only (``a'' = 0``); ``scenarios/robust.toml`` sets 0.5.
     robust_band_bandwidth : float
         ``robust``, with ``robust_force_band``: ``omega_s`` [rad/s], from which the band part's process
         noise follows (``q_s = s^2 h omega_s^12``): how fast a sine's amplitude and phase are learnt.

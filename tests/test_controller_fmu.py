@@ -202,9 +202,10 @@ def _set_parameters(slave, md, values):
             slave.setReal([v.valueReference], [float(value)])
 
 
-def _library_and_fmu(ctrl_dir, scenario, steps, stop=None):
+def _library_and_fmu(ctrl_dir, scenario, steps, stop=None, info=None):
     """``(u, sigma)`` of the FMU (given ``stop`` as its stopTime) and of the library (the scenario's
-    whole run), each ``(steps,)``, on the in-process plant.
+    whole run), each ``(steps,)``, on the in-process plant with the scenario's forces; ``info``, a dict,
+    receives the library controller's ``info()`` at the end.
 
     Every call loads the one extracted copy: the FMU's binary stays loaded until the process
     exits, so extracting it again over a loaded copy would rewrite mapped code (a crash).
@@ -214,7 +215,7 @@ def _library_and_fmu(ctrl_dir, scenario, steps, stop=None):
 
     from controller import FlatnessController
     from controller.actuator import Actuator
-    from cosim.loop.signals import reference_grid, reference_schedule, time_grid
+    from cosim.loop.signals import disturbance_grid, reference_grid, reference_schedule, time_grid
     from plant_fmu.cable_model import CableModel
 
     h, n = scenario.simulation.step, scenario.n
@@ -232,6 +233,7 @@ def _library_and_fmu(ctrl_dir, scenario, steps, stop=None):
     _set_parameters(slave, md, start_values(scenario))
     slave.exitInitializationMode()
     plant = CableModel(scenario.plant, scenario.initial.y, scenario.initial.v)
+    forces = disturbance_grid(scenario, t)
     ys = [vr[f"y{i + 1}"] for i in range(n)]
     out = np.empty((2, 2, steps))
     assert slave.getReal([vr["u"]]) == [scenario.initial.u]  # u = u0 after initialization
@@ -246,20 +248,24 @@ def _library_and_fmu(ctrl_dir, scenario, steps, stop=None):
         u_cmd, out[1, 1, k] = ctrl.step(k, y)
         out[1, 0, k] = act.apply(u_cmd)
         ctrl.applied(out[1, 0, k])
-        plant.step(out[1, 0, k], h)
+        plant.step(out[1, 0, k], h, None if forces is None else forces[k])
     slave.terminate()
     slave.freeInstance()
+    if info is not None:
+        info.update(ctrl.info())
     return out[0], out[1]
 
 
-def _quiet_robust(**overrides):
-    """scenarios/robust.toml's plant (m_c +30 %, k -30 %) and controller, without noise or disturbance."""
+def _quiet_robust(disturbance=False, **overrides):
+    """scenarios/robust.toml's plant (m_c +30 %, k -30 %) and controller, without noise (and its disturbance
+    only with ``disturbance``)."""
     import tomllib
 
     from cosim.scenario.load import load_scenario
 
     tables = tomllib.loads((ROOT / "scenarios/robust.toml").read_text())
-    del tables["disturbance"]
+    if not disturbance:
+        del tables["disturbance"]
     tables["noise"] = {"std": 0.0}
     return load_scenario(None, overrides, tables=tables, source="robust.toml without noise and disturbance")
 
@@ -281,6 +287,18 @@ def test_robust_variant_gives_the_libraries_u_bit_for_bit(ctrl_dir, overrides):
     # the warm-up holds one input, then the law acts
     warmup = round(scenario.controller.warmup / scenario.simulation.step)
     assert np.ptp(fmu[0][:warmup]) == 0.0 and np.ptp(fmu[0][warmup:]) > 1e-2
+
+
+def test_robust_fmu_corrects_a_sines_onset_as_the_library(ctrl_dir):
+    """robust.toml's band model in the FMU: a 0.01 N sine of 0.5 Hz on mass 3 from 2 s, found by the onset test
+    (numpy's FFT inside the FMU) and corrected at the same sample, the same u bit for bit."""
+    scenario = _quiet_robust(**{"disturbance.0.kind": "sine", "disturbance.0.amplitude": 0.01,
+                                "disturbance.0.frequency": 0.5, "disturbance.0.start": 2.0, "disturbance.0.mass": 3},
+                             disturbance=True)
+    info = {}
+    fmu, lib = _library_and_fmu(ctrl_dir, scenario, 3500, info=info)
+    assert info["sine_onsets"] == 1 and 2.3 < info["sine_onset_times"][0] < 3.0, info
+    assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
 
 
 def test_robust_fmu_plans_as_the_library_whatever_its_stop_time(ctrl_dir):

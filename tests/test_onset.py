@@ -1,7 +1,7 @@
 """Issue 25's sine row: the band model and the onset test of controller/onset.py (docs/robust.md, section 1).
 
-``controller.robust_force_band = 0.5`` on robust.toml: each force a ramp plus a sine of 0.5 Hz, with the
-defaults of the band's bandwidth (3.5 rad/s) and of the onset test (on)."""
+robust.toml's ``controller.robust_force_band = 0.5``: each force a ramp plus a sine of 0.5 Hz, with the
+defaults of the band's bandwidth (3.5 rad/s) and of the onset test (on); ``RAMP_ONLY`` the model without it."""
 import numpy as np
 import pytest
 
@@ -9,19 +9,23 @@ from test_robust_bounds import FINAL_E, MAX_E, PEAK_FACTOR, SINE, meets_the_tabl
 from test_robust_controller import feedforward_peak
 
 HALF_HERTZ = {**SINE, "disturbance.0.frequency": 0.5}
-BAND = {"controller.robust_force_band": 0.5}
+RAMP_ONLY = {"controller.robust_force_band": 0.0}
 
 
 # the heavy, soft cable and its neighbour (where the sine's first cycle peaked at 1.4-1.9 cm), the light cable
 # (where a 0.01 N force is the largest acceleration), and mass 2 at the light, stiff corner (1.02 mm at 10 s)
 @pytest.mark.parametrize("m_c, k, mass", [(0.13, 0.7, 3), (0.1, 0.7, 3), (0.07, 1.0, 3), (0.07, 1.3, 2)])
 def test_a_half_hertz_sine_meets_the_table_with_the_band_model(m_c, k, mass):
-    """The ramp-only model of robust.toml misses all four (mass 3: 5-9 mm off at 10 s, max |e| up to 18.6 mm);
-    the band model learns the sine once the onset test has found it, once per run."""
-    m, _ = run(**{"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, **HALF_HERTZ, **BAND})
+    """The band model learns the sine once the onset test has found it, once per run; the ramp-only model misses
+    all four (mass 3: 5-9 mm off at 10 s, max |e| up to 18.6 mm; mass 2: 1.02 mm)."""
+    case = {"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, **HALF_HERTZ}
+    m, _ = run(**case)
     ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(m_c, k))
     assert ok, figures
     assert m["controller"]["sine_onsets"] == 1
+    m_ramp, _ = run(**case, **RAMP_ONLY)
+    assert not meets_the_table(m_ramp, PEAK_FACTOR * feedforward_peak(m_c, k))[0]
+    assert m_ramp["controller"]["sine_onsets"] == 0
 
 
 @pytest.mark.parametrize("force", ["none", "step 3", "step 2", "ramp 3", "sine 0.2 Hz"])
@@ -34,13 +38,13 @@ def test_the_onset_test_leaves_noise_steps_ramps_and_slower_sines_alone(force, t
             "ramp 3": {"disturbance.0.kind": "csv", "disturbance.0.file": ramp(tmp_path, 0.02, 3.0, 1.0),
                        "disturbance.0.start": 0.0, "disturbance.0.mass": 3},
             "sine 0.2 Hz": {**SINE, "disturbance.0.mass": 3}}[force]
-    m, _ = run(**{"plant.m_c": 0.07, "plant.k": 0.7, **over, **BAND})
+    m, _ = run(**{"plant.m_c": 0.07, "plant.k": 0.7, **over})
     assert m["controller"]["sine_onsets"] == 0
 
 
 def test_without_the_onset_test_the_band_model_alone_is_slower():
     """``robust_onset_test = false``: no correction, and the first cycles of the sine miss by more."""
-    over = {"plant.m_c": 0.13, "plant.k": 0.7, "disturbance.0.mass": 3, **HALF_HERTZ, **BAND}
+    over = {"plant.m_c": 0.13, "plant.k": 0.7, "disturbance.0.mass": 3, **HALF_HERTZ}
     m_off, _ = run(**over, **{"controller.robust_onset_test": False})
     m_on, _ = run(**over)
     assert m_off["controller"]["sine_onsets"] == 0
@@ -50,7 +54,7 @@ def test_without_the_onset_test_the_band_model_alone_is_slower():
 
 def test_the_correction_is_blended_in_without_a_jump_of_the_input():
     """Blended in over 50 ms, the correction moves u by under 0.05 N a sample (0.21 N added at once)."""
-    m, r = run(**{"plant.m_c": 0.07, "plant.k": 0.7, "disturbance.0.mass": 3, **HALF_HERTZ, **BAND})
+    m, r = run(**{"plant.m_c": 0.07, "plant.k": 0.7, "disturbance.0.mass": 3, **HALF_HERTZ})
     assert m["controller"]["sine_onsets"] == 1
     du = np.abs(np.diff(r.u[(r.t >= 2.0) & (r.t <= 4.0)]))
     assert du.max() <= 0.05, du.max()
@@ -89,7 +93,7 @@ def test_cosim_run_says_when_the_estimate_was_corrected_at_a_sines_onset(tmp_pat
     from cosim.cli import main
 
     out = tmp_path / "run"
-    sets = [f"{k}={v}" for k, v in {**HALF_HERTZ, **BAND, "disturbance.0.mass": 3, "plant.m_c": 0.07}.items()]
+    sets = [f"{k}={v}" for k, v in {**HALF_HERTZ, "disturbance.0.mass": 3, "plant.m_c": 0.07}.items()]
     args = ["run", "robust", "--backend", "inprocess", "--no-figures", "--no-companion", "--out", str(out)]
     assert main(args + [a for s in sets for a in ("--set", s)]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if "sine onset" in line]
