@@ -239,7 +239,7 @@ class JointEstimator:
         z[:k] += h * (fk + g1 * 0.5 + g2 * (1.0 / 6.0) + g3 * (1.0 / 24.0) + g4 * (1.0 / 120.0) + g5 * (1.0 / 720.0))
         # eq. (J2)
         Phi = self._eye[:k, :k] + Jh + Jh2 * 0.5 + (Jh2 @ Jh) * (1.0 / 6.0)
-        self.P[:k, :k] = Phi @ self.P[:k, :k] @ Phi.T + self.Qh[:k, :k]
+        self.P = Phi @ self.P @ Phi.T + self.Qh[:k, :k]  # P is k square (reset, hold_parameters)
 
     def update(self, y, u_prev: float) -> np.ndarray:
         """Add the positions ``y`` measured at a sample; ``u_prev`` was held over the period before it.
@@ -252,7 +252,7 @@ class JointEstimator:
             self._predict(float(u_prev))
         self._started = True
         k = self._live
-        P, z, r = self.P[:k, :k], self.z[:k], self.r
+        P, z, r = self.P, self.z[:k], self.r
         # eq. (J3): one position at a time
         for i in range(n):
             Pi = P[:, i].copy()
@@ -262,7 +262,7 @@ class JointEstimator:
         # w and theta within the clip box around the model
         for i, (lo, hi) in enumerate(self._box, start=2 * n):
             z[i] = min(max(z[i], lo), hi)
-        self.P[:k, :k] = (P + P.T) * 0.5
+        self.P = (P + P.T) * 0.5
         return self.z
 
     def hold_parameters(self) -> None:

@@ -83,7 +83,7 @@ class SineOnsetTest:
         self._D, self._q0 = D, 2 * n
         steps = lambda seconds: max(1, int(round(seconds / h)))  # noqa: E731
         self._window, self._grid, self._min_span = steps(WINDOW), steps(GRID), steps(MIN_SPAN)
-        self._every, self._lead, self._quiet, self._settle = steps(EVERY), steps(LEAD), steps(QUIET), steps(SETTLE)
+        self.every, self._lead, self._quiet, self._settle = steps(EVERY), steps(LEAD), steps(QUIET), steps(SETTLE)
         self._test_every = steps(TEST_EVERY)
         self._rearm = steps(REARM)
         self._rate = 1.0 - math.exp(-h / STAT_TIME)
@@ -91,7 +91,7 @@ class SineOnsetTest:
         self._C, self._Ad, self._G_hat = C, Ad, None
         width, columns = record if record is not None else (n, slice(0, n))
         self.rows = np.zeros((self._window, width))
-        self.buffer, self.every = self.rows[:, columns], self._every
+        self.buffer = self.rows[:, columns]
         if self.buffer.shape != (self._window, n):
             raise ValueError(f"record: the columns {columns} of rows {width} wide do not hold {n} innovations")
         self.fired = 0
@@ -102,7 +102,12 @@ class SineOnsetTest:
         self.buffer[:] = 0.0
         self._i = self._count = self._due = 0
         self._stat, self._below, self._crossed, self._armed, self._tested = 1.0, self._quiet, 0, True, None
-        self._pending, self.blending = None, False
+        self._pending = None
+
+    @property
+    def blending(self) -> bool:
+        """A correction is being blended in: :meth:`samples` wants every sample until it is done."""
+        return self._pending is not None
 
     def add(self, nu) -> np.ndarray | None:
         """The innovation of this sample; the part of a correction to add to the estimate now, or ``None``."""
@@ -110,7 +115,7 @@ class SineOnsetTest:
         self.buffer[i] = nu
         i = i + 1 if i + 1 < self._window else 0
         self._due += 1
-        if self._due < self._every and not self.blending:
+        if self._due < self.every and not self.blending:
             self._i = i
             return None
         k, self._due = self._due, 0
@@ -157,7 +162,7 @@ class SineOnsetTest:
         if found is None:
             return None
         self._armed = False
-        self._pending, self.blending = found, True
+        self._pending = found
         self.fired += 1
         return self._blend_step()
 
@@ -240,7 +245,7 @@ class SineOnsetTest:
         part = self._blend * self._pending
         rest = self._Fc @ (self._pending - part)
         if np.max(np.abs(rest)) < 1e-9:
-            self._pending, self.blending = None, False
+            self._pending = None
             self.buffer[:] = 0.0
             self._count, self._crossed, self._stat = 0, 0, 1.0
         else:
