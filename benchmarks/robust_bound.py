@@ -33,12 +33,12 @@ from scipy.optimize import linprog
 from controller import paper_schedule
 from controller.flatness import FlatnessModel
 from plant_fmu.cable_model import CableParams, ZohStepper
+from robust_cases import SINES  # the table's sines: 0.05 to 0.5 Hz
 
 #: issue 25's box, the peak target (a ratio to the true feedforward's peak) and its step case
 PLANTS = list(itertools.product((0.07, 0.1, 0.13), (0.7, 1.0, 1.3)))
 PEAK_RATIO = 1.3
 STEP_AMPLITUDES, STEP_STARTS = (0.02, -0.02), (2.0, 4.5, 7.0)
-SINES = (0.05, 0.2, 0.5)
 
 
 def feedforward(plant: CableParams, h: float, stop: float = 10.0) -> np.ndarray:
@@ -126,8 +126,8 @@ def main(argv=None) -> None:
         print(f"| {m_c:g} | {k:g} | {cells} |", flush=True)
     if args.sines:
         print(f"\nSines of 0.01 N from 2 s on mass 3, h = {max(args.h, 0.02):g} s\n")
-        print("| m_c [kg] | k [N/m] | lower bound on max \\|e\\| [mm], 0.05 Hz | 0.2 Hz | 0.5 Hz |")
-        print("|---|---|---|---|---|")
+        print("| m_c [kg] | k [N/m] | lower bound on max \\|e\\| [mm], " + " | ".join(f"{f:g} Hz" for f in SINES) + " |")
+        print("|---|---|" + "---|" * len(SINES))
         for m_c, k in PLANTS:
             cells = " | ".join(f"{1e3 * b:.2f}" for b in sine_bounds(m_c, k, max(args.h, 0.02), args.ratio))
             print(f"| {m_c:g} | {k:g} | {cells} |", flush=True)

@@ -7,7 +7,7 @@ Each of the 9 plants (m_c in 0.07, 0.1, 0.13 kg x k in 0.7, 1.0, 1.3 N/m), 1e-5 
 ``scenarios/robust.toml`` with one force on one mass (1, 2 or 3):
 
 - steps of +/-0.02 N from 2, 4.5 or 7 s;
-- sines of 0.01 N at 0.05, 0.2 or 0.5 Hz from 2 s;
+- sines of 0.01 N from 2 s at 0.05 to 0.5 Hz, every 0.05 Hz (:data:`SINES`: the table's whole band);
 - ramps from 0 at 3 s to +/-0.02 N over 1 or 3 s (a CSV force);
 
 each without a bound and with ``u_max = 1.15 x`` that plant's true feedforward peak, and the nominal
@@ -27,6 +27,8 @@ from robust_sweep import input_limit
 TARGETS = (("max_abs_error_after_transient", 1e-2), ("final_abs_error", 1e-3), ("u_total_variation_late", 1.0),
            ("peak_ratio", 1.0))
 PLANTS = list(itertools.product((0.07, 0.1, 0.13), (0.7, 1.0, 1.3)))
+#: the sines' frequencies [Hz]: issue 25 asks for 0.05 to 0.5 Hz, so the band every 0.05 Hz
+SINES = tuple(round(0.05 * i, 2) for i in range(1, 11))
 
 
 def forces(folder: Path) -> list:
@@ -35,7 +37,7 @@ def forces(folder: Path) -> list:
            for a in (0.02, -0.02) for t in (2.0, 4.5, 7.0)]
     out += [(f"sine 0.01 N {f:g} Hz", {"disturbance.0.kind": "sine", "disturbance.0.amplitude": 0.01,
                                        "disturbance.0.frequency": f, "disturbance.0.start": 2.0})
-            for f in (0.05, 0.2, 0.5)]
+            for f in SINES]
     for a, d in itertools.product((0.02, -0.02), (1.0, 3.0)):
         path = folder / f"ramp_{a:+g}_{d:g}.csv"
         path.write_text(f"t,force\n0,0\n3,0\n{3 + d:g},{a}\n20,{a}\n")

@@ -58,3 +58,17 @@ def test_the_robust_controller_within_the_same_bound_does_not_beat_it(bound):
     error = np.max(np.abs(r.x[window, MASS - 1] - reference[window]))
     assert np.max(np.abs(r.u)) <= limit_of(LIGHT_SOFT)
     assert error >= bound[0]
+
+
+def test_issue25s_sweep_and_bound_cover_the_sine_band(tmp_path):
+    """Issue 25's sine row asks for 0.05 to 0.5 Hz: the sweep's sines (benchmarks/robust_cases.py) span that band
+    at most 0.05 Hz apart, one case each, and the bound (``--sines``) is taken at the same frequencies."""
+    import robust_bound
+    import robust_cases
+
+    freqs = sorted(robust_cases.SINES)
+    assert freqs[0] <= 0.05 and freqs[-1] >= 0.5
+    assert max(np.diff(freqs)) <= 0.05 + 1e-9
+    sines = [over for label, over in robust_cases.forces(tmp_path) if label.startswith("sine")]
+    assert sorted(over["disturbance.0.frequency"] for over in sines) == freqs
+    assert robust_bound.SINES == robust_cases.SINES
