@@ -134,6 +134,7 @@ class JointEstimator:
     band : (float, float) or None
         ``(Omega_0, omega_s)`` [rad/s] of the band model, eq. (band): ``a''`` and ``a'''`` are states
         too (``4N + 2`` states become ``6N + 2``; their prior std is ``r_std``). ``None``: ramps only.
+        :meth:`retune` moves ``Omega_0`` (:attr:`band`); :attr:`configured_band` keeps this one.
     """
 
     def __init__(self, model, h: float, noise_std: float, bandwidth: float, param_std: float = 0.5,
@@ -158,7 +159,7 @@ class JointEstimator:
         self.q_r = r * h * self.bandwidth ** 8
         self.L = np.array(unit_maps(n).stiffness)
         # K derivatives of each force are states: a, r (K = 2), and with the band model a'', a''' (K = 4)
-        self.band = None if band is None else (float(band[0]), float(band[1]))
+        self.band = self.configured_band = None if band is None else (float(band[0]), float(band[1]))
         self.force_order = K = 2 if band is None else 4
         m = self.m = (K + 2) * n + 2
         self._force = [slice((2 + i) * n + 2, (3 + i) * n + 2) for i in range(K)]
@@ -195,6 +196,8 @@ class JointEstimator:
         y0 = np.asarray(y0, dtype=float)
         if y0.shape != (n,):
             raise ValueError(f"y0: expected shape ({n},), got {y0.shape}")
+        if self.band != self.configured_band:  # retuned: the configured band again
+            self.retune(self.configured_band[0])
         self.z = np.concatenate([y0, np.zeros(n), [self.w0, self.theta0], np.zeros(self.force_order * n)])
         self._started = False
         self.held = False
@@ -305,21 +308,10 @@ class JointEstimator:
             x_n = (I - K C)(A_d x_{n-1} + B_d u_{n-1} + G_d) + K y_n .
             \\tag{J5}
         """
-        n, h = self.n, self.h
+        n = self.n
         keep = self.reduced
         m = len(keep)
-        w, theta = self.w, self.theta
-        E = np.zeros((m + 2, m + 2))
-        E[:n, n:2 * n] = np.eye(n)
-        E[n:2 * n, :n] = w * self.L
-        for i in range(1, self.force_order + 1):  # v' on a, then each force derivative on the next
-            E[i * n:(i + 1) * n, (i + 1) * n:(i + 2) * n] = np.eye(n)
-        if self.band is not None:
-            E[5 * n:6 * n, 4 * n:5 * n] = self._band * np.eye(n)
-        E[n, m] = theta
-        E[n:2 * n, m + 1] = self.g
-        F = _expm(E * h)
-        Ad, Bd, Gd = F[:m, :m], F[:m, m], F[:m, m + 1]
+        Ad, Bd, Gd = self.transition()
         C = np.zeros((n, m))
         C[:, :n] = np.eye(n)
         Qh = self.Qh[np.ix_(keep, keep)]
@@ -335,6 +327,34 @@ class JointEstimator:
                 break
         K = np.linalg.solve(H[:n, :n] + self.r * np.eye(n), H[:n, :]).T
         return Ad, Bd, Gd, K, H
+
+    def transition(self, omega: float | None = None) -> tuple:
+        """``(A_d, B_d, G_d)``: one period of the held model, ``x^- = A_d x + B_d u + G_d`` (eq. (J5)), exactly:
+        ``[A_d B_d G_d] = exp(E h)`` of the augmented matrix at the held ``(w, theta)``. ``omega``: of the band model
+        with that frequency [rad/s] in place of its ``Omega_0`` (:class:`controller.onset.SineFrequency`)."""
+        n, h = self.n, self.h
+        m = len(self.reduced)
+        E = np.zeros((m + 2, m + 2))
+        E[:n, n:2 * n] = np.eye(n)
+        E[n:2 * n, :n] = self.w * self.L
+        for i in range(1, self.force_order + 1):  # v' on a, then each force derivative on the next
+            E[i * n:(i + 1) * n, (i + 1) * n:(i + 2) * n] = np.eye(n)
+        if self.band is not None:
+            E[5 * n:6 * n, 4 * n:5 * n] = (self._band if omega is None else -float(omega) ** 2) * np.eye(n)
+        E[n, m] = self.theta
+        E[n:2 * n, m + 1] = self.g
+        F = _expm(E * h)
+        return F[:m, :m], F[:m, m], F[:m, m + 1]
+
+    def retune(self, omega: float) -> None:
+        """The band model's frequency ``Omega_0`` [rad/s] from now on (its bandwidth stays); :meth:`reset` restores
+        the configured one."""
+        if self.band is None:
+            raise ValueError("joint estimator: retune needs the band model")
+        require([("band frequency", omega, POSITIVE)], prefix="joint estimator ")
+        self.band = (float(omega), self.band[1])
+        self._band = -self.band[0] ** 2
+        self._J[self._force[3], self._force[2]] = self._band * np.eye(self.n)
 
     @property
     def w(self) -> float:

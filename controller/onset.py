@@ -29,6 +29,10 @@ over ``STAT_TIME``) exceeds ``STAT_LEVEL`` times its white value, every ``EVERY`
 s after that crossing (until then a sine's start looks like a ramp's) until the crossing is
 ``WINDOW - LEAD`` s old, over the onsets from ``LEAD`` s before the crossing up to it. One
 correction per event: the test is armed again only after ``REARM`` s of white innovations.
+
+Within its window the test cannot tell a sine's frequency (a sine of 0.25 to 0.7 Hz fits as well as
+one of ``Omega_0``). :class:`SineFrequency` finds it over a few seconds from the positions since the
+onset, through the same filter; the caller (:mod:`controller.robust`) then tunes the band to it.
 """
 from __future__ import annotations
 
@@ -36,7 +40,7 @@ import math
 
 import numpy as np
 
-__all__ = ["SineOnsetTest"]
+__all__ = ["SineOnsetTest", "SineFrequency", "directions"]
 
 #: window of innovations the onset is looked for in [s]; onsets on a grid of GRID s, at least MIN_SPAN back
 WINDOW, GRID, MIN_SPAN = 1.0, 0.005, 0.02
@@ -50,6 +54,36 @@ TEST_EVERY = 0.04
 GAIN, SHARE, FIT = 100.0, 0.05, 2.0
 #: the correction is blended in with this time constant [s]; the test is armed again after REARM s of white innovations
 BLEND, REARM = 0.05, 1.0
+#: SineFrequency: the frequencies tried first, as ratios to Omega_0, a grid of RATIO_STEP (then refined)
+RATIOS, RATIO_STEP = (0.4, 1.6), 0.1
+
+
+def directions(m: int, n: int, omega: float) -> np.ndarray:
+    """The jumps of the band model's state (``m`` long) of a step and a ramp's start on each of the ``n`` masses
+    (H0), then of the onsets of ``sin(omega t)`` and ``cos(omega t)`` on each (H1): ``m x 4n``."""
+    D = np.zeros((m, 4 * n))
+    for i in range(n):
+        D[2 * n + i, i] = 1.0
+        D[3 * n + i, n + i] = 1.0
+        D[3 * n + i, 2 * n + i], D[5 * n + i, 2 * n + i] = omega, -omega ** 3
+        D[2 * n + i, 3 * n + i], D[4 * n + i, 3 * n + i] = 1.0, -omega ** 2
+    return D
+
+
+def powers(H: np.ndarray, F: np.ndarray, X: np.ndarray, length: int) -> np.ndarray:
+    """``H F^k X`` for ``k = 0 .. length - 1`` (``length x rows(H) x cols(X)``): in blocks of 32 powers,
+    ``H F^(32 j + i) X = (H F^(32 j)) (F^i X)``, all of them in one product."""
+    block = 32
+    right = [X]
+    for _ in range(block - 1):
+        right.append(F @ right[-1])
+    jump = np.linalg.matrix_power(F, block)
+    left = [H]
+    for _ in range(-(-length // block) - 1):
+        left.append(left[-1] @ jump)
+    rows, q = H.shape[0], X.shape[1]
+    G = (np.vstack(left) @ np.hstack(right)).reshape(len(left), rows, block, q)
+    return G.transpose(0, 2, 1, 3).reshape(-1, rows, q)[:length]
 
 
 class SineOnsetTest:
@@ -65,7 +99,8 @@ class SineOnsetTest:
     """
 
     def __init__(self, Ad: np.ndarray, K: np.ndarray, P_pred: np.ndarray, r: float, n: int, omega0: float,
-                 h: float, record: tuple[int, slice] | None = None):
+                 h: float, record: tuple[int, slice] | None = None, rows: np.ndarray | None = None,
+                 length: int | None = None):
         m = Ad.shape[0]
         self.n, self.h = n, h
         C = np.eye(n, m)
@@ -74,13 +109,8 @@ class SineOnsetTest:
         self._white = 1.0 / np.diag(S)
         self._Fc = (np.eye(m) - K @ C) @ Ad
         # the jump directions: a step, a ramp (H0), a sine's and a cosine's onset, on each mass
-        D = np.zeros((m, 4 * n))
-        for i in range(n):
-            D[2 * n + i, i] = 1.0
-            D[3 * n + i, n + i] = 1.0
-            D[3 * n + i, 2 * n + i], D[5 * n + i, 2 * n + i] = omega0, -omega0 ** 3
-            D[2 * n + i, 3 * n + i], D[4 * n + i, 3 * n + i] = 1.0, -omega0 ** 2
-        self._D, self._q0 = D, 2 * n
+        self._D, self._q0 = directions(m, n, omega0), 2 * n
+        self.onset_back = None  # of the last correction: its onset, in samples before the newest innovation
         steps = lambda seconds: max(1, int(round(seconds / h)))  # noqa: E731
         self._window, self._grid, self._min_span = steps(WINDOW), steps(GRID), steps(MIN_SPAN)
         self.every, self._lead, self._quiet, self._settle = steps(EVERY), steps(LEAD), steps(QUIET), steps(SETTLE)
@@ -90,10 +120,13 @@ class SineOnsetTest:
         self._blend = 1.0 - math.exp(-h / BLEND)
         self._C, self._Ad, self._G_hat = C, Ad, None
         width, columns = record if record is not None else (n, slice(0, n))
-        self.rows = np.zeros((self._window, width))
+        # length: rows of the record (at least the window's; the caller may keep more of its samples), or rows:
+        # the record of a test before this one (its filter retuned), which goes on
+        self.rows = np.zeros((max(self._window, length or 0), width)) if rows is None else rows
         self.buffer = self.rows[:, columns]
-        if self.buffer.shape != (self._window, n):
-            raise ValueError(f"record: the columns {columns} of rows {width} wide do not hold {n} innovations")
+        if self.buffer.shape[1] != n or len(self.buffer) < self._window:
+            raise ValueError(f"record: the columns {columns} of {len(self.rows)} rows {width} wide do not hold "
+                             f"{self._window} samples of {n} innovations")
         self.fired = 0
         self.reset()
 
@@ -113,7 +146,7 @@ class SineOnsetTest:
         """The innovation of this sample; the part of a correction to add to the estimate now, or ``None``."""
         i = self._i
         self.buffer[i] = nu
-        i = i + 1 if i + 1 < self._window else 0
+        i = i + 1 if i + 1 < len(self.buffer) else 0
         self._due += 1
         if self._due < self.every and not self.blending:
             self._i = i
@@ -170,18 +203,8 @@ class SineOnsetTest:
         """The whitened signatures, their transform and the inverted M of eq. (onset): once, at the first test."""
         C, Ad, D, n = self._C, self._Ad, self._D, self.n
         q, window = D.shape[1], self._window
-        # the whitened signatures G_k = W C A_d F_c^(k-1) D (k = 1..window): with H = W C A_d, in blocks of
-        # BLOCK powers, G_(jB+i+1) = (H F_c^(jB)) (F_c^i D), all of them in one product
-        block = 32
-        right = [D]
-        for _ in range(block - 1):
-            right.append(self._Fc @ right[-1])
-        jump = np.linalg.matrix_power(self._Fc, block)
-        left = [self._whiten @ C @ Ad]
-        for _ in range(-(-window // block) - 1):
-            left.append(left[-1] @ jump)
-        G = (np.vstack(left) @ np.hstack(right)).reshape(len(left), n, block, q)
-        G = G.transpose(0, 2, 1, 3).reshape(-1, n, q)[:window]
+        # the whitened signatures G_k = W C A_d F_c^(k-1) D (k = 1..window)
+        G = powers(self._whiten @ C @ Ad, self._Fc, D, window)
         # b of eq. (onset) for every onset at once is a convolution (see _test): the signatures' transform, once
         self._fft = 1 << (2 * self._window - 1).bit_length()  # no wrap-around for spans up to the window
         self._G_hat = np.ascontiguousarray(np.fft.rfft(G, n=self._fft, axis=0).transpose(1, 0, 2))  # (N, f, q)
@@ -238,7 +261,13 @@ class SineOnsetTest:
         error = self._D @ alpha[best]
         for _ in range(k):
             error = self._Fc @ error
+        self.onset_back = k
         return error
+
+    def correct(self, error: np.ndarray) -> None:
+        """Blend the estimate's ``error`` out from the next sample, as a correction of the test's own (the caller then
+        calls :meth:`samples` at every sample while :attr:`blending`)."""
+        self._pending = np.array(error, dtype=float)
 
     def _blend_step(self) -> np.ndarray:
         """The part of the pending correction added at this sample; the rest follows the filter's error dynamics."""
@@ -251,3 +280,140 @@ class SineOnsetTest:
         else:
             self._pending = rest
         return part
+
+
+class SineFrequency:
+    """A sine's frequency from the positions since its onset, through the steady filter ``(A_d, B_d, G_d, K, P^-)``
+    of the band model (docs/robust.md, section 1), and the state it left the plant in.
+
+    The onset test cannot tell a sine's frequency within its second (a sine of 0.25 to 0.7 Hz fits as well as
+    one of ``Omega_0``), but over a few seconds the frequency is sharp. The filter is run again over the
+    positions and inputs since the onset ``theta`` (:meth:`innovations`: whatever corrected or retuned the
+    loop's own estimate meanwhile, these are the innovations of this one filter). A sine of ``Omega`` that is not
+    the band's is no free response of the filter: from the jump ``delta`` just after ``theta`` the plant's state
+    moves by ``X_(k+1) = A X_k`` (``A`` one period of the model with ``Omega``, ``transition(Omega)[0]``), the
+    filter's error by ``e_(k+1) = F_c e_k + (I - K C)(A - A_d) X_k`` (``e_0 = X_0 = delta``), and the
+    innovations are ``nu_(k+1) = C A_d e_k + C (A - A_d) X_k``: the signatures of eq. (onset) at ``Omega``, with H0
+    (a step and a ramp on each mass) and the sine's and cosine's onsets. ``l(Omega)`` of eq. (onset) is maximised
+    over the frequency, and the plant's state now is the filter's estimate plus ``e_L alpha``.
+    """
+
+    def __init__(self, Ad: np.ndarray, Bd: np.ndarray, Gd: np.ndarray, K: np.ndarray, P_pred: np.ndarray, r: float,
+                 n: int, omega0: float, transition):
+        m = Ad.shape[0]
+        self.n, self.omega0, self._transition = n, float(omega0), transition
+        C = np.eye(n, m)
+        S = C @ P_pred @ C.T + r * np.eye(n)
+        self._whiten = np.linalg.inv(np.linalg.cholesky(S))
+        self._Ad, self._Bd, self._Gd, self._K = Ad, Bd, Gd, K
+        self._correct = np.eye(m) - K @ C
+        self._Fc = self._correct @ Ad
+        self._CA = C @ Ad
+        # innovations(): blocks of 16 samples, the block-Toeplitz matrix of F_c's powers within one, and the powers
+        block = 16
+        powers_ = [np.eye(m)]
+        for _ in range(block):
+            powers_.append(self._Fc @ powers_[-1])
+        T = np.zeros((block * m, block * m))
+        for i in range(block):
+            for j in range(i + 1):
+                T[i * m:(i + 1) * m, j * m:(j + 1) * m] = powers_[i - j]
+        self._block = (block, T, np.array(powers_))
+
+    def innovations(self, x: np.ndarray, ys: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The whitened innovations of the filter run from the estimate ``x`` over the positions ``ys`` at the
+        next samples (``L x N``) and the inputs held before each (``us``, ``L``), and its estimate after the last.
+
+        The filter is ``x_k = F_c x_(k-1) + z_k``, ``z_k = K y_k + (I - K C)(B_d u_(k-1) + G_d)``: in blocks of
+        ``B`` samples, ``x_(jB+i) = F_c^(i+1) x_(jB-1) + sum_(l<=i) F_c^(i-l) z_(jB+l)``, the sums of every block in
+        one product and only the blocks' last states in turn."""
+        Ad, n, m = self._Ad, self.n, len(x)
+        block, T, powers_ = self._block
+        length = len(ys)
+        count = -(-length // block)
+        z = np.zeros((count * block, m))
+        z[:length] = ys @ self._K.T + np.outer(us, self._correct @ self._Bd) + self._correct @ self._Gd
+        sums = (z.reshape(count, block * m) @ T.T).reshape(count, block, m)
+        first = np.empty((count, m))  # the state before each block
+        state = np.array(x, dtype=float)
+        for j in range(count):
+            first[j] = state
+            state = powers_[block] @ state + sums[j, -1]
+        xs = (sums + np.einsum("iab,jb->jia", powers_[1:], first)).reshape(-1, m)[:length]
+        before = np.vstack([x, xs[:-1]])
+        nu = ys - (before @ self._CA.T + np.outer(us, self._Bd[:n]) + self._Gd[:n])
+        return nu @ self._whiten.T, xs[-1]
+
+    def signatures(self, omega: float, length: int) -> tuple[np.ndarray, np.ndarray]:
+        """The whitened signatures ``(length, N, 4N)`` at ``omega`` and the filter's error after them, ``e_L``."""
+        Ad, n = self._Ad, self.n
+        m = Ad.shape[0]
+        A = self._transition(omega)[0]
+        delta = A - Ad
+        step = np.zeros((2 * m, 2 * m))
+        step[:m, :m], step[:m, m:], step[m:, m:] = self._Fc, self._correct @ delta, A
+        D = directions(m, n, omega)
+        xi = np.vstack([D, D])  # the jump at theta: the filter's error and the plant's state alike
+        H = self._whiten @ np.hstack([self._CA, delta[:n]])  # nu_(k+1) = C A_d e_k + C (A - A_d) X_k
+        G = powers(H, step, xi, length)
+        last = np.linalg.matrix_power(step, length) @ xi
+        return G, last[:m]
+
+    def likelihood(self, omega: float, nu: np.ndarray, G: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """``(l, alpha)`` of eq. (onset) at ``omega`` on the whitened innovations ``nu`` (``L x N``) since the onset;
+        ``G``: the signatures at ``omega`` (at least ``L`` of them) if known."""
+        if G is None:
+            G = self.signatures(omega, len(nu))[0]
+        rows = G[:len(nu)].reshape(-1, G.shape[2])
+        b = rows.T @ nu.reshape(-1)
+        alpha = np.linalg.solve(rows.T @ rows + np.eye(len(b)), b)
+        return float(b @ alpha), alpha
+
+    def _best_frequency(self, white: np.ndarray, ratios: np.ndarray) -> float:
+        """The best ``Omega`` of ``ratios`` (times ``Omega_0``, a grid), refined by two parabolas through it and its
+        neighbours, the second at a fifth of the grid's step."""
+        seen = {}
+
+        def at(ratio: float) -> float:
+            """l at ``ratio`` Omega_0, each once."""
+            if ratio not in seen:
+                seen[ratio] = self.likelihood(ratio * self.omega0, white)[0]
+            return seen[ratio]
+
+        ls = [at(float(ratio)) for ratio in ratios]
+        best = int(np.argmax(ls))
+        ratio, step = float(ratios[best]), float(ratios[1] - ratios[0]) if len(ratios) > 1 else RATIO_STEP
+        for _ in range(2):
+            lm, l0, lp = (at(ratio + d) for d in (-step, 0.0, step))
+            curve = lm - 2.0 * l0 + lp
+            if curve < 0.0:  # a maximum between the neighbours: the parabola's vertex
+                ratio += float(np.clip(0.5 * step * (lm - lp) / curve, -step, step))
+            elif lp > lm:
+                ratio += step
+            else:
+                ratio -= step
+            step /= 5.0
+        return ratio * self.omega0
+
+    def identify(self, white: np.ndarray, x: np.ndarray, onsets, near: float | None = None) -> tuple:
+        """``(Omega, the plant's state now, the onset, l(Omega) - l(Omega_0))``: the sine's frequency that explains
+        the data best, and by how much better than ``Omega_0``.
+
+        ``white``: the filter's whitened innovations over the samples since some first one and ``x`` its estimate
+        after them (:meth:`innovations`); ``onsets``: the onsets to try, in samples after the first (the first of
+        them where the frequency is looked for first); ``near``: look within a grid step of this frequency only.
+        """
+        onsets = [int(k) for k in onsets]
+        first = onsets[0]
+        ratios = (np.arange(RATIOS[0], RATIOS[1] + 1e-9, RATIO_STEP) if near is None
+                  else near / self.omega0 + RATIO_STEP * np.array([-1.0, 0.0, 1.0]))
+        omega = self._best_frequency(white[first:], ratios)
+        # the onset at that frequency (the test finds a slow sine's onset late), then the frequency at that onset
+        G = self.signatures(omega, len(white) - min(onsets))[0]
+        onset = max(onsets, key=lambda k: self.likelihood(omega, white[k:], G)[0])
+        if onset != first:
+            omega = self._best_frequency(white[onset:], omega / self.omega0 + RATIO_STEP * np.array([-1.0, 0.0, 1.0]))
+        nu = white[onset:]
+        G, last = self.signatures(omega, len(nu))
+        l_best, alpha = self.likelihood(omega, nu, G)
+        return omega, x + last @ alpha, onset, l_best - self.likelihood(self.omega0, nu)[0]

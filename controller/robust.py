@@ -28,7 +28,7 @@ import numpy as np
 from .adaptive import AdaptiveFlatness
 from .estimators import positions
 from .joint import JointEstimator, observer_matrix
-from .onset import SineOnsetTest
+from .onset import SineFrequency, SineOnsetTest
 from .flatness import FlatnessModel
 from .interface import Pipeline
 from .ordered import ordered_view
@@ -36,7 +36,27 @@ from .robust_plan import MAX_ROOT_SCALE, SATURATED, BACK_OFF_EVERY, OVER, Planne
 from .pipeline import at_estimate
 from .smc import SlidingSurface
 
+#: docs/robust.md, section 1: the frequency of a sine corrected at its onset is identified these times after the
+#: onset [s]; the band is tuned to it if it explains the data by RETUNE_GAIN more than the configured band's
+#: (l of eq. (onset)), unless within RETUNE_TOLERANCE (of Omega_0) of the band's frequency then
+IDENTIFY_AFTER, RETUNE_GAIN, RETUNE_TOLERANCE = (1.5, 2.5, 4.0), 25.0, 1e-3
+#: onsets tried: the test's, and every ONSET_STEP s from LOOK_BACK s before it; the record keeps RECORD s of samples
+LOOK_BACK, ONSET_STEP, RECORD = 1.5, 0.05, 3.0
+
+
 __all__ = ["RobustPipeline"]
+
+
+class _Track:
+    """What the frequency of a sine corrected at its onset is identified from: from the sample ``start`` on, the
+    positions and inputs (the samples up to ``kept``; those not yet filtered), the filter's innovations and its
+    estimate ``x`` after those filtered; the onsets to try (samples after ``start``), the samples to identify it
+    at, and the frequency last found."""
+
+    def __init__(self, start: int, x0: np.ndarray, onsets: list, due: list):
+        self.start, self.x, self.onsets, self.due = start, np.array(x0), onsets, due
+        self.ys, self.us, self.kept, self.near = [], [], start - 1, None
+        self.white = []  # the innovations of the configured band's filter up to the samples kept so far
 
 
 class RobustPipeline(PlannedReference, Pipeline):
@@ -144,12 +164,13 @@ class RobustPipeline(PlannedReference, Pipeline):
         # docs/robust.md, section 1: with the band model, a sine's onset is corrected once recognised
         self.onset_test = bool(onset_test)
         self._onset, self.onset_times = None, []
+        self._frequency, self._track, self.retunes, self._onset_rows = None, None, [], None
         self._shape = (self.n,)
 
     @property
     def sine_onsets(self) -> int:
         """How many times the onset test (docs/robust.md, section 1) corrected the estimate."""
-        return self._onset.fired if self._onset is not None else 0
+        return len(self.onset_times)
 
     def _use_surface(self, surface: SlidingSurface) -> None:
         """The combinations of sigma (24) and u_eq (without delta and b) on ``surface``, and their reference parts."""
@@ -163,6 +184,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
         self.plan, self._fold, self._onset, self.onset_times = None, None, None, []
+        self._frequency, self._track, self.retunes, self._onset_rows = None, None, [], None
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
         self.back_offs, self.surface_scale, self._saturated, self._backed_off = 0, 1.0, 0, -SATURATED
         self.law = self.law0
@@ -240,19 +262,27 @@ class RobustPipeline(PlannedReference, Pipeline):
             S[self._nu_slots, :m], S[self._nu_slots, m:m + n] = -Ad[:n], np.eye(n)
             S[self._nu_slots, width - 2], S[self._nu_slots, width - 1] = -Bd[:n], -Gd[:n]
             if self._onset is None:  # a back-off (eq. (R7)) rebuilds the fold on the same filter: the test goes on
+                # a retune (_identify) gives the band a new filter, and a new test on the same record
+                kept = self._frequency is not None
                 self._onset = SineOnsetTest(Ad, K, P_pred, est.r, n, est.band[0], est.h,
-                                            record=(width, self._nu_slots))
-                self._ring, self._row = list(self._onset.rows), 0
+                                            record=(width, self._nu_slots), rows=self._onset_rows if kept else None,
+                                            length=int(round(RECORD / est.h)))
+                if not kept:  # the frequency is identified through the filter of the configured band, throughout
+                    self._frequency = SineFrequency(Ad, Bd, Gd, K, P_pred, est.r, n, est.band[0], est.transition)
+                    self._onset_rows = self._onset.rows
+                    self._ring, self._row = list(self._onset.rows), 0
+                    self._ring_rows = len(self._ring)
                 # samples until the test reads the record next (a back-off's rebuild goes on counting)
-                self._ring_rows, self._block = len(self._ring), self._onset.every
-                self._due = self._block
+                self._block = self._due = self._onset.every
         else:
             # each sample's state is written into the next of these rows (with the onset test, the test's record)
             self._ring, self._row, self._ring_rows = [np.zeros(width), np.zeros(width)], 0, 2
             self._due = -1  # no test: counts down forever
         S[-1, -1] = 1.0
         self._S = ordered_view(S)
-        self._w = np.zeros(width)
+        # once the fold runs, its state is the record's newest row: it goes on there (the next sample's positions
+        # and input are written into it, as every row's; the product reads no other slot of it)
+        self._w = np.zeros(width) if self._fold is None else self._w
         self._w[:m] = est.z[est.reduced]
         self._w[width - 2], self._w[-1] = self.u_prev, 1.0
         self._u_slot, self._y_slots = width - 2, slice(m, m + n)
@@ -302,8 +332,9 @@ class RobustPipeline(PlannedReference, Pipeline):
 
     def _onset_block(self, n: int, row: int, w: np.ndarray) -> None:
         """docs/robust.md, section 1: the onset test's samples since the last call, the newest in the row before
-        ``row``; a correction once a sine is recognised, blended over a few samples (called at each one then)."""
-        onset = self._onset
+        ``row``; a correction once a sine is recognised, blended over a few samples (called at each one then); and
+        the sine's frequency, IDENTIFY_AFTER s after its onset."""
+        onset, track = self._onset, self._track
         fired = onset.fired
         part = onset.samples(row, self._block)
         self._block = self._due = 1 if onset.blending else onset.every
@@ -311,6 +342,59 @@ class RobustPipeline(PlannedReference, Pipeline):
             w[:self._m] += part
             if onset.fired > fired:
                 self.onset_times.append(self.t0 + n * self.estimator.h)
+                if track is None:
+                    h = self.estimator.h
+                    onset_at = n - onset.onset_back
+                    # onsets from LOOK_BACK s before the test's (within the record, after the hold) are tried
+                    start = max(onset_at - int(round(LOOK_BACK / h)), n - self._ring_rows + 1, self.learn_steps + 1)
+                    onsets = [onset_at - start] + list(range(0, onset_at - start, int(round(ONSET_STEP / h))))
+                    self._track = track = _Track(start, self._ring[(row - 1 - (n - start)) % self._ring_rows][:self._m],
+                                                 onsets, [onset_at + int(round(after / h)) for after in IDENTIFY_AFTER])
+        if track is not None and (n >= track.due[0] or n - track.kept > onset.every):  # (not at each blended sample)
+            self._keep(track, n, row)
+            if n >= track.due[0]:
+                self._identify(n, track)
+
+    def _keep(self, track: "_Track", n: int, row: int) -> None:
+        """The positions and inputs of the samples the record completed since the last call, into ``track``: the
+        row of a sample ``k`` holds ``y_(k+1)`` and the input held after ``k`` once the next sample is in."""
+        first, last = track.kept + 1, n - 1
+        if last < first:
+            return
+        rows = self._onset_rows[np.arange(row - 1 - (n - first), row - 1 - (n - last) + 1) % self._ring_rows]
+        track.ys.append(rows[:, self._y_slots].copy())
+        track.us.append(rows[:, self._u_slot].copy())
+        track.kept = last
+
+    def _filtered(self, track: "_Track") -> tuple[np.ndarray, np.ndarray]:
+        """The innovations of the configured band's filter since ``track.start`` and its estimate now, run on over
+        the samples kept since the last time."""
+        if track.ys:
+            white, track.x = self._frequency.innovations(track.x, np.concatenate(track.ys), np.concatenate(track.us))
+            track.white.append(white)
+            track.ys, track.us = [], []
+        return np.concatenate(track.white), track.x
+
+    def _identify(self, n: int, track: "_Track") -> None:
+        """docs/robust.md, section 1: the frequency of the sine whose onset was corrected, from the positions since
+        (:class:`controller.onset.SineFrequency`); if it is not the band's, the band is tuned to it and the
+        estimate's error blended out as the onset test's correction is."""
+        track.due.pop(0)
+        if not track.due:
+            self._track = None
+        est = self.estimator
+        omega, state, onset, gain = self._frequency.identify(*self._filtered(track), track.onsets, track.near)
+        track.near, track.onsets = omega, [onset]  # the onset found: the later looks keep it
+        if gain <= RETUNE_GAIN or abs(omega - est.band[0]) <= RETUNE_TOLERANCE * self._frequency.omega0:
+            return  # the configured band's frequency explains it as well, or the band has this one already
+        change = state - self._w[:self._m]
+        self._sync()
+        est.retune(omega)
+        self._onset = None
+        self._build_fold()
+        self._onset.correct(change)
+        self._block = self._due = 1
+        self.retunes.append((self.t0 + n * est.h, omega / (2.0 * math.pi)))
 
     def _root_scale(self, b: float) -> float:
         """Eq. (R3): the factor ``lambda = min((b / b_0)^q, lambda_max)`` on the surface's roots at the estimated
@@ -372,8 +456,8 @@ class RobustPipeline(PlannedReference, Pipeline):
             "robust": True,
             "robust_noise": est.noise_std,
             "robust_bandwidth": est.bandwidth,
-            "robust_force_band": 0.0 if est.band is None else est.band[0] / (2 * math.pi),
-            "robust_band_bandwidth": None if est.band is None else est.band[1],
+            "robust_force_band": 0.0 if est.band is None else est.configured_band[0] / (2 * math.pi),
+            "robust_band_bandwidth": None if est.band is None else est.configured_band[1],
             "warmup": self.warmup_steps * est.h,
             "learn": self.learn_steps * est.h,
             "transition": self.transition_steps * est.h,
@@ -390,6 +474,7 @@ class RobustPipeline(PlannedReference, Pipeline):
             "surface_scale": self.surface_scale,
             "sine_onsets": self.sine_onsets,
             "sine_onset_times": list(self.onset_times),
+            "band_retuned": [[t, f] for t, f in self.retunes],
         }
 
 

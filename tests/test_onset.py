@@ -88,15 +88,19 @@ def test_every_onsets_likelihood_is_the_direct_sum():
     assert np.all(l1 >= l0 - 1e-9 * np.abs(l1).max())  # H1 holds H0
 
 
-def test_cosim_run_says_when_the_estimate_was_corrected_at_a_sines_onset(tmp_path, capsys):
-    """One summary line with the time of the correction (the sine starts at 2 s; found about 0.5 s later)."""
+def summary_lines(tmp_path, capsys, settings: dict, label: str) -> list:
+    """The lines of ``cosim run robust``'s summary (with ``settings``) that hold ``label``."""
     from cosim.cli import main
 
-    out = tmp_path / "run"
-    sets = [f"{k}={v}" for k, v in {**HALF_HERTZ, "disturbance.0.mass": 3, "plant.m_c": 0.07}.items()]
-    args = ["run", "robust", "--backend", "inprocess", "--no-figures", "--no-companion", "--out", str(out)]
+    sets = [f"{k}={v}" for k, v in settings.items()]
+    args = ["run", "robust", "--backend", "inprocess", "--no-figures", "--no-companion", "--out", str(tmp_path / "run")]
     assert main(args + [a for s in sets for a in ("--set", s)]) == 0
-    lines = [line for line in capsys.readouterr().out.splitlines() if "sine onset" in line]
+    return [line for line in capsys.readouterr().out.splitlines() if label in line]
+
+
+def test_cosim_run_says_when_the_estimate_was_corrected_at_a_sines_onset(tmp_path, capsys):
+    """One summary line with the time of the correction (the sine starts at 2 s; found about 0.5 s later)."""
+    lines = summary_lines(tmp_path, capsys, {**HALF_HERTZ, "disturbance.0.mass": 3, "plant.m_c": 0.07}, "sine onset")
     assert len(lines) == 1, lines
     t = float(lines[0].split("t = ")[1].split()[0])
     assert 2.0 < t < 3.0
@@ -138,3 +142,81 @@ def test_the_test_reads_the_callers_record_as_its_own_buffer():
             parts.append(a)
     assert own.fired == fold.fired == 1
     assert len(parts) > 1  # blended over several samples
+
+
+# sines between 0.25 and 0.5 Hz, which the onset test corrects as 0.5 Hz ones: on the output's mass of a soft and of
+# the light, stiff cable, and on masses 1 and 2 of the heavy, soft one (where that correction cost the table)
+@pytest.mark.parametrize("f, m_c, k, mass", [(0.35, 0.1, 0.7, 3), (0.45, 0.1, 0.7, 3), (0.4, 0.07, 1.3, 3),
+                                             (0.35, 0.13, 0.7, 1), (0.45, 0.13, 0.7, 2)])
+def test_a_sine_of_another_frequency_is_identified_and_meets_the_table(f, m_c, k, mass):
+    """Its frequency is identified from the positions since its onset (controller.onset.SineFrequency) and the band
+    tuned to it, within 0.5 %, the estimate's error blended out without a jump of ``u``; the table is met (with
+    the band held at 0.5 Hz these ended 1.1-17.5 mm off at 10 s). metrics.json keeps the configured band."""
+    case = {"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, **SINE, "disturbance.0.frequency": f}
+    m, r = run(**case)
+    ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(m_c, k))
+    assert ok, figures
+    ctrl = m["controller"]
+    assert ctrl["sine_onsets"] >= 1 and ctrl["robust_force_band"] == 0.5
+    tuned = ctrl["band_retuned"]
+    assert tuned and abs(tuned[-1][1] / f - 1.0) < 5e-3, tuned
+    for t, _ in tuned:
+        du = np.abs(np.diff(r.u[(r.t >= t - 0.01) & (r.t <= t + 0.3)]))
+        assert du.max() <= 0.05, (t, du.max())
+
+
+def test_a_sine_through_a_filter_of_another_frequency_gives_its_signature():
+    """SineFrequency's derivation: the onset of a 0.35 Hz sine on mass 3, a free response of the band model at
+    0.35 Hz, run through the steady filter of the 0.5 Hz band (no noise), gives whitened innovations that are
+    exactly its signatures times the jump's amplitudes, and identify() finds the frequency and the plant's state."""
+    from controller.joint import JointEstimator
+    from controller.onset import SineFrequency, directions
+    from plant_fmu.cable_model import CableParams
+
+    est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
+    est.hold_parameters()
+    Ad, Bd, Gd, K, P = est.steady_filter()
+    frequency = SineFrequency(Ad, Bd, Gd, K, P, est.r, 3, np.pi, est.transition)
+    omega, n, length = 2 * np.pi * 0.35, 3, 2500
+    A, _, G_plant = est.transition(omega)
+    alpha = np.zeros(4 * n)
+    alpha[2 * n + 2], alpha[3 * n + 2] = 0.05, -0.02  # the sine's and the cosine's onsets on mass 3
+    X = directions(len(Ad), n, omega) @ alpha  # the plant's state just after the onset; the filter's is 0
+    ys = []
+    for _ in range(length):
+        X = A @ X + G_plant
+        ys.append(X[:n])
+    white, x = frequency.innovations(np.zeros(len(Ad)), np.array(ys), np.zeros(length))
+    G, error = frequency.signatures(omega, length)
+    assert np.allclose(white, G @ alpha, rtol=0.0, atol=1e-9 * np.abs(white).max())
+    assert np.allclose(x + error @ alpha, X, rtol=0.0, atol=1e-9 * np.abs(X).max())
+    found, state, onset, gain = frequency.identify(white, x, [0])
+    assert abs(found / omega - 1.0) < 1e-3 and onset == 0 and gain > 0
+    assert np.allclose(state, X, rtol=0.0, atol=1e-3 * np.abs(X).max())
+
+
+def test_a_retuned_band_is_the_configured_one_again_after_reset():
+    """JointEstimator.retune moves the band's frequency (its transition is that of the band there); reset restores
+    the configured one."""
+    from controller.joint import JointEstimator
+    from plant_fmu.cable_model import CableParams
+
+    est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
+    est.hold_parameters()
+    configured = est.transition()[0]
+    est.retune(2.0)
+    assert est.band == (2.0, 3.5) and est.configured_band == (np.pi, 3.5)
+    assert np.array_equal(est.transition()[0], est.transition(2.0)[0])
+    assert not np.allclose(est.transition()[0], configured)
+    est.reset(np.zeros(3))
+    est.hold_parameters()
+    assert est.band == (np.pi, 3.5) and np.array_equal(est.transition()[0], configured)
+
+
+def test_cosim_run_says_when_the_band_was_tuned_to_a_sines_frequency(tmp_path, capsys):
+    """One summary line with the frequencies the band was tuned to and when (a 0.4 Hz sine on mass 3)."""
+    settings = {**SINE, "disturbance.0.frequency": 0.4, "disturbance.0.mass": 3}
+    lines = summary_lines(tmp_path, capsys, settings, "sine frequency")
+    assert len(lines) == 1, lines
+    last = float(lines[0].split("tuned to ")[1].split(", ")[-1].split()[0])
+    assert abs(last / 0.4 - 1.0) < 5e-3

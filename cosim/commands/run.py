@@ -116,6 +116,9 @@ def _summary(m: dict) -> None:
         if ctrl.get("sine_onsets"):
             print("  sine onset         the estimate corrected at t = "
                   + ", ".join(f"{t:.2f}" for t in ctrl.get("sine_onset_times", [])) + " s (docs/robust.md, section 1)")
+        if ctrl.get("band_retuned"):
+            print("  sine frequency     the band tuned to "
+                  + ", ".join(f"{f:.4f} Hz at t = {t:.2f} s" for t, f in ctrl["band_retuned"]))
         if ctrl.get("back_offs"):
             print(f"  saturated          the loop backed off {ctrl['back_offs']} time(s) (eq. (R7)): its poles "
                   f"x{ctrl.get('surface_scale', 1.0):.3g}")
