@@ -301,6 +301,19 @@ def test_robust_fmu_corrects_a_sines_onset_as_the_library(ctrl_dir):
     assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
 
 
+def test_robust_fmu_tunes_the_band_to_a_sines_frequency_as_the_library(ctrl_dir):
+    """A 0.4 Hz sine, corrected as a 0.5 Hz one: in the FMU its frequency is found (controller.onset.SineFrequency)
+    and the band tuned to it at the same samples as in the library, the same u bit for bit."""
+    scenario = _quiet_robust(**{"disturbance.0.kind": "sine", "disturbance.0.amplitude": 0.01,
+                                "disturbance.0.frequency": 0.4, "disturbance.0.start": 2.0, "disturbance.0.mass": 3},
+                             disturbance=True)
+    info = {}
+    fmu, lib = _library_and_fmu(ctrl_dir, scenario, 4600, info=info)
+    tuned = info["band_retuned"]
+    assert tuned and abs(tuned[-1][1] / 0.4 - 1.0) < 0.02, info
+    assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
+
+
 def test_robust_fmu_plans_as_the_library_whatever_its_stop_time(ctrl_dir):
     # a bound below the paper schedule's need at this corner (6.86 N): the plan stretches the moves;
     # stopped at 0.5 s, the FMU's rows end before the transition does, and it plans all the same
