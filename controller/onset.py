@@ -45,9 +45,10 @@ __all__ = ["SineOnsetTest", "SineFrequency", "directions"]
 #: window of innovations the onset is looked for in [s]; onsets on a grid of GRID s, at least MIN_SPAN back
 WINDOW, GRID, MIN_SPAN = 1.0, 0.005, 0.02
 #: the test runs every EVERY s while the innovations' mean square (averaged over STAT_TIME s) exceeds
-#: STAT_LEVEL times its white value; onsets from LEAD s before the crossing (after QUIET s below) are tried,
+#: STAT_LEVEL times its white value (5 standard deviations of that average above it; at 2 slow sines did not
+#: cross); onsets from LEAD s before the crossing (after QUIET s below) are tried,
 #: from SETTLE s after the crossing (a sine's start is a ramp's until then) until it is WINDOW - LEAD s old
-EVERY, STAT_TIME, STAT_LEVEL, LEAD, QUIET, SETTLE = 0.02, 0.05, 2.0, 0.3, 0.2, 0.25
+EVERY, STAT_TIME, STAT_LEVEL, LEAD, QUIET, SETTLE = 0.02, 0.05, 1.6, 0.3, 0.2, 0.25
 #: the test itself runs at most every TEST_EVERY s (the mean square is followed every EVERY s)
 TEST_EVERY = 0.04
 #: a sine is recognised when l_1 - l_0 > max(GAIN, SHARE l_0) and the fit's residual is below FIT of the white level

@@ -145,13 +145,16 @@ def test_the_test_reads_the_callers_record_as_its_own_buffer():
 
 
 # sines between 0.25 and 0.5 Hz, which the onset test corrects as 0.5 Hz ones: on the output's mass of a soft and of
-# the light, stiff cable, and on masses 1 and 2 of the heavy, soft one (where that correction cost the table)
+# the light, stiff cable, and on masses 1 and 2 of the heavy, soft one (where that correction cost the table); and
+# two slow ones whose innovations' mean square stays under twice its white value (no event at that level)
 @pytest.mark.parametrize("f, m_c, k, mass", [(0.35, 0.1, 0.7, 3), (0.45, 0.1, 0.7, 3), (0.4, 0.07, 1.3, 3),
-                                             (0.35, 0.13, 0.7, 1), (0.45, 0.13, 0.7, 2)])
+                                             (0.35, 0.13, 0.7, 1), (0.45, 0.13, 0.7, 2),
+                                             (0.3, 0.13, 0.7, 3), (0.25, 0.07, 1.3, 3)])
 def test_a_sine_of_another_frequency_is_identified_and_meets_the_table(f, m_c, k, mass):
     """Its frequency is identified from the positions since its onset (controller.onset.SineFrequency) and the band
     tuned to it, within 0.5 %, the estimate's error blended out without a jump of ``u``; the table is met (with
-    the band held at 0.5 Hz these ended 1.1-17.5 mm off at 10 s). metrics.json keeps the configured band."""
+    the band held at 0.5 Hz these ended 1.1-17.5 mm off at 10 s; the two slow ones were not corrected when the
+    event level was 2). metrics.json keeps the configured band."""
     case = {"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, **SINE, "disturbance.0.frequency": f}
     m, r = run(**case)
     ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(m_c, k))
