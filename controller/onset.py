@@ -328,7 +328,7 @@ class SineFrequency:
         The filter is ``x_k = F_c x_(k-1) + z_k``, ``z_k = K y_k + (I - K C)(B_d u_(k-1) + G_d)``: in blocks of
         ``B`` samples, ``x_(jB+i) = F_c^(i+1) x_(jB-1) + sum_(l<=i) F_c^(i-l) z_(jB+l)``, the sums of every block in
         one product and only the blocks' last states in turn."""
-        Ad, n, m = self._Ad, self.n, len(x)
+        n, m = self.n, len(x)
         block, T, powers_ = self._block
         length = len(ys)
         count = -(-length // block)
