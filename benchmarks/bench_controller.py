@@ -4,8 +4,10 @@ Run: ``python benchmarks/bench_controller.py [--steps 200000]``. Prints microsec
 step for every estimator and law (best of 5 repeats over a pre-recorded measurement record),
 then the robust variant beside the paper's law in the same in-process loop (``cosim run
 scenarios/robust.toml`` and its plant under law (28), h = 1e-3 s, 10 s, best of 5 each,
-alternated), with the ratio issue 25 bounds (<= 3x), and robust.toml with the ramp-only force model
-(``--set controller.robust_force_band=0``: no band, no onset test).
+alternated), with the ratio issue 25 bounds (<= 3x), robust.toml with the ramp-only force model
+(``--set controller.robust_force_band=0``: no band, no onset test), and robust.toml with a 0.01 N sine of
+0.4 Hz on mass 3 instead of its step (corrected at its onset, its frequency found three times and the band
+tuned to it: docs/robust.md, section 1).
 """
 from __future__ import annotations
 
@@ -37,10 +39,10 @@ def bench(config: ControllerConfig, steps: int, repeats: int = 5) -> float:
     return best * 1e6
 
 
-def loop_side_by_side(repeats: int = 5) -> tuple[float, float, float]:
+def loop_side_by_side(repeats: int = 5) -> tuple[float, float, float, float]:
     """Best ``us_per_step`` of the in-process loop: the paper's law (28), the robust variant of robust.toml
-    (the band model and its onset test, docs/robust.md section 1) and robust.toml with the ramp-only force
-    model (``controller.robust_force_band = 0``), same plant."""
+    (the band model and its onset test, docs/robust.md section 1), robust.toml with the ramp-only force
+    model (``controller.robust_force_band = 0``), same plant, and robust.toml with a 0.4 Hz sine on mass 3."""
     from cosim.loop.master import metrics
     from cosim.loop.runner import run_scenario
     from cosim.scenario.load import load_scenario
@@ -51,11 +53,14 @@ def loop_side_by_side(repeats: int = 5) -> tuple[float, float, float]:
     paper = load_scenario(resolve("robust"), {**base, "controller.robust": False, "controller.law": "boundary_layer",
                                      "controller.omega": 5.0, "controller.p": 5.0})
     ramp = load_scenario(resolve("robust"), {**base, "controller.robust_force_band": 0.0})
-    best = [float("inf")] * 3
+    sine = load_scenario(resolve("robust"), {**base, "disturbance.0.kind": "sine", "disturbance.0.amplitude": 0.01,
+                                             "disturbance.0.frequency": 0.4, "disturbance.0.start": 2.0,
+                                             "disturbance.0.mass": 3})
+    best = [float("inf")] * 4
     for _ in range(repeats):
-        for i, s in enumerate((paper, robust, ramp)):
+        for i, s in enumerate((paper, robust, ramp, sine)):
             best[i] = min(best[i], metrics(run_scenario(s))["us_per_step"])
-    return best[0], best[1], best[2]
+    return best[0], best[1], best[2], best[3]
 
 
 def main() -> None:
@@ -71,9 +76,11 @@ def main() -> None:
         print(f"{est:10s} {'adaptive':15s} {us:6.2f} us/step (equivalent, adaptive = true)")
     us = bench(ControllerConfig(law="equivalent", robust=True, robust_noise=1e-5), args.steps)
     print(f"{'joint':10s} {'robust':15s} {us:6.2f} us/step (equivalent, robust = true)")
-    paper, robust, ramp = loop_side_by_side()
+    paper, robust, ramp, sine = loop_side_by_side()
     print(f"in-process loop, scenarios/robust.toml: paper's law (28) {paper:.1f} us/step, robust {robust:.1f} us/step: "
           f"{robust / paper:.2f}x (target <= 3x); with the ramp-only force model {ramp:.1f} us/step: {ramp / paper:.2f}x")
+    print(f"  with a 0.4 Hz sine on mass 3 instead of the step (corrected, its frequency found, the band tuned): "
+          f"{sine:.1f} us/step, {sine / paper:.2f}x")
 
 
 if __name__ == "__main__":
