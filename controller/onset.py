@@ -87,6 +87,16 @@ def powers(H: np.ndarray, F: np.ndarray, X: np.ndarray, length: int) -> np.ndarr
     return G.transpose(0, 2, 1, 3).reshape(-1, rows, q)[:length]
 
 
+def _whitened(Ad: np.ndarray, K: np.ndarray, P_pred: np.ndarray, r: float, n: int) -> tuple:
+    """``(C, S, W, I - K C, F_c)`` of the steady filter: ``S = C P^- C^T + R`` the innovations' covariance, ``W`` the
+    inverse of its Cholesky factor (``W nu`` is white), ``F_c = (I - K C) A_d`` the filter's error dynamics."""
+    m = Ad.shape[0]
+    C = np.eye(n, m)
+    S = C @ P_pred @ C.T + r * np.eye(n)
+    correct = np.eye(m) - K @ C
+    return C, S, np.linalg.inv(np.linalg.cholesky(S)), correct, correct @ Ad
+
+
 class SineOnsetTest:
     """Eq. (onset) on the steady filter ``(A_d, K, P^-)`` of the band model, ``N`` masses, sampled every ``h``.
 
@@ -104,11 +114,8 @@ class SineOnsetTest:
                  length: int | None = None):
         m = Ad.shape[0]
         self.n, self.h = n, h
-        C = np.eye(n, m)
-        S = C @ P_pred @ C.T + r * np.eye(n)
-        self._whiten = np.linalg.inv(np.linalg.cholesky(S))
+        C, S, self._whiten, _, self._Fc = _whitened(Ad, K, P_pred, r, n)
         self._white = 1.0 / np.diag(S)
-        self._Fc = (np.eye(m) - K @ C) @ Ad
         # the jump directions: a step, a ramp (H0), a sine's and a cosine's onset, on each mass
         self._D, self._q0 = directions(m, n, omega0), 2 * n
         self.onset_back = None  # of the last correction: its onset, in samples before the newest innovation
@@ -303,12 +310,8 @@ class SineFrequency:
                  n: int, omega0: float, transition):
         m = Ad.shape[0]
         self.n, self.omega0, self._transition = n, float(omega0), transition
-        C = np.eye(n, m)
-        S = C @ P_pred @ C.T + r * np.eye(n)
-        self._whiten = np.linalg.inv(np.linalg.cholesky(S))
+        C, _, self._whiten, self._correct, self._Fc = _whitened(Ad, K, P_pred, r, n)
         self._Ad, self._Bd, self._Gd, self._K = Ad, Bd, Gd, K
-        self._correct = np.eye(m) - K @ C
-        self._Fc = self._correct @ Ad
         self._CA = C @ Ad
         # innovations(): blocks of 16 samples, the block-Toeplitz matrix of F_c's powers within one, and the powers
         block = 16
@@ -345,8 +348,9 @@ class SineFrequency:
         nu = ys - (before @ self._CA.T + np.outer(us, self._Bd[:n]) + self._Gd[:n])
         return nu @ self._whiten.T, xs[-1]
 
-    def signatures(self, omega: float, length: int) -> tuple[np.ndarray, np.ndarray]:
-        """The whitened signatures ``(length, N, 4N)`` at ``omega`` and the filter's error after them, ``e_L``."""
+    def _jumps(self, omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(step, xi, H)`` of eq. (frequency) at ``omega``: one period of ``[e; X]``, the jumps of eq. (onset) in it
+        (the filter's error and the plant's state alike) and the whitened innovation it gives."""
         Ad, n = self._Ad, self.n
         m = Ad.shape[0]
         A = self._transition(omega)[0]
@@ -354,17 +358,24 @@ class SineFrequency:
         step = np.zeros((2 * m, 2 * m))
         step[:m, :m], step[:m, m:], step[m:, m:] = self._Fc, self._correct @ delta, A
         D = directions(m, n, omega)
-        xi = np.vstack([D, D])  # the jump at theta: the filter's error and the plant's state alike
         H = self._whiten @ np.hstack([self._CA, delta[:n]])  # nu_(k+1) = C A_d e_k + C (A - A_d) X_k
-        G = powers(H, step, xi, length)
-        last = np.linalg.matrix_power(step, length) @ xi
-        return G, last[:m]
+        return step, np.vstack([D, D]), H
+
+    def signatures(self, omega: float, length: int) -> np.ndarray:
+        """The whitened signatures ``(length, N, 4N)`` at ``omega``."""
+        step, xi, H = self._jumps(omega)
+        return powers(H, step, xi, length)
+
+    def error(self, omega: float, length: int) -> np.ndarray:
+        """``e_L`` (``m x 4N``): the filter's error ``length`` samples after each jump at ``omega``."""
+        step, xi, _ = self._jumps(omega)
+        return (np.linalg.matrix_power(step, length) @ xi)[:self._Ad.shape[0]]
 
     def likelihood(self, omega: float, nu: np.ndarray, G: np.ndarray | None = None) -> tuple[float, np.ndarray]:
         """``(l, alpha)`` of eq. (onset) at ``omega`` on the whitened innovations ``nu`` (``L x N``) since the onset;
         ``G``: the signatures at ``omega`` (at least ``L`` of them) if known."""
         if G is None:
-            G = self.signatures(omega, len(nu))[0]
+            G = self.signatures(omega, len(nu))
         rows = G[:len(nu)].reshape(-1, G.shape[2])
         b = rows.T @ nu.reshape(-1)
         alpha = np.linalg.solve(rows.T @ rows + np.eye(len(b)), b)
@@ -410,11 +421,10 @@ class SineFrequency:
                   else near / self.omega0 + RATIO_STEP * np.array([-1.0, 0.0, 1.0]))
         omega = self._best_frequency(white[first:], ratios)
         # the onset at that frequency (the test finds a slow sine's onset late), then the frequency at that onset
-        G = self.signatures(omega, len(white) - min(onsets))[0]
+        G = self.signatures(omega, len(white) - min(onsets))
         onset = max(onsets, key=lambda k: self.likelihood(omega, white[k:], G)[0])
         if onset != first:
             omega = self._best_frequency(white[onset:], omega / self.omega0 + RATIO_STEP * np.array([-1.0, 0.0, 1.0]))
         nu = white[onset:]
-        G, last = self.signatures(omega, len(nu))
-        l_best, alpha = self.likelihood(omega, nu, G)
-        return omega, x + last @ alpha, onset, l_best - self.likelihood(self.omega0, nu)[0]
+        l_best, alpha = self.likelihood(omega, nu)
+        return omega, x + self.error(omega, len(nu)) @ alpha, onset, l_best - self.likelihood(self.omega0, nu)[0]

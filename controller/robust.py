@@ -48,13 +48,13 @@ __all__ = ["RobustPipeline"]
 
 
 class _Track:
-    """What the frequency of a sine corrected at its onset is identified from: from the sample ``start`` on, the
-    positions and inputs (the samples up to ``kept``; those not yet filtered), the filter's innovations and its
-    estimate ``x`` after those filtered; the onsets to try (samples after ``start``), the samples to identify it
-    at, and the frequency last found."""
+    """What the frequency of a sine corrected at its onset is identified from: from the sample ``start`` on (its
+    estimate ``x0``), the positions and inputs (the samples up to ``kept``; those not yet filtered), the filter's
+    innovations and its estimate ``x`` after those filtered; the onsets to try (samples after ``start``), the
+    samples to identify it at, and the frequency last found."""
 
     def __init__(self, start: int, x0: np.ndarray, onsets: list, due: list):
-        self.start, self.x, self.onsets, self.due = start, np.array(x0), onsets, due
+        self.x, self.onsets, self.due = np.array(x0), onsets, due
         self.ys, self.us, self.kept, self.near = [], [], start - 1, None
         self.white = []  # the innovations of the configured band's filter up to the samples kept so far
 
@@ -164,7 +164,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         # docs/robust.md, section 1: with the band model, a sine's onset is corrected once recognised
         self.onset_test = bool(onset_test)
         self._onset, self.onset_times = None, []
-        self._frequency, self._track, self.retunes, self._onset_rows = None, None, [], None
+        self._frequency, self._track, self.retunes = None, None, []
         self._shape = (self.n,)
 
     @property
@@ -184,7 +184,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         self._start_pending(u0)
         self.estimator.reset(y0, self.u_prev)
         self.plan, self._fold, self._onset, self.onset_times = None, None, None, []
-        self._frequency, self._track, self.retunes, self._onset_rows = None, None, [], None
+        self._frequency, self._track, self.retunes = None, None, []
         self.stretch, self.planned_peak, self.feasible = 1.0, None, True
         self.back_offs, self.surface_scale, self._saturated, self._backed_off = 0, 1.0, 0, -SATURATED
         self.law = self.law0
@@ -226,8 +226,9 @@ class RobustPipeline(PlannedReference, Pipeline):
         row = self.planned[n]
         return (float(row[2 * self.n]) - self.maps.delta(w, row[0:2 * self.n:2].tolist(), accel, higher)) / b
 
-    def _build_fold(self) -> None:
-        """Eq. (R5): the steady filter (J5) with the maps, sigma, u_eq and the feedforward, at the held estimate.
+    def _build_fold(self, retuned: bool = False) -> None:
+        """Eq. (R5): the steady filter (J5) with the maps, sigma, u_eq and the feedforward, at the held estimate
+        (``retuned``: the band's frequency changed since the fold was built, :meth:`_identify`).
 
         With the band model and the onset test, ``N`` more rows give the innovations ``y_n - C x_n^-`` that
         :class:`controller.onset.SineOnsetTest` reads.
@@ -261,15 +262,14 @@ class RobustPipeline(PlannedReference, Pipeline):
             self._nu_slots = slice(slots, slots + n)
             S[self._nu_slots, :m], S[self._nu_slots, m:m + n] = -Ad[:n], np.eye(n)
             S[self._nu_slots, width - 2], S[self._nu_slots, width - 1] = -Bd[:n], -Gd[:n]
-            if self._onset is None:  # a back-off (eq. (R7)) rebuilds the fold on the same filter: the test goes on
-                # a retune (_identify) gives the band a new filter, and a new test on the same record
-                kept = self._frequency is not None
+            # a back-off (eq. (R7)) rebuilds the fold on the same filter: the test goes on; a retune gives the band
+            # a new filter, and a new test on the same record
+            if self._onset is None or retuned:
                 self._onset = SineOnsetTest(Ad, K, P_pred, est.r, n, est.band[0], est.h,
-                                            record=(width, self._nu_slots), rows=self._onset_rows if kept else None,
+                                            record=(width, self._nu_slots), rows=self._onset.rows if retuned else None,
                                             length=int(round(RECORD / est.h)))
-                if not kept:  # the frequency is identified through the filter of the configured band, throughout
+                if not retuned:  # the frequency is identified through the filter of the configured band, throughout
                     self._frequency = SineFrequency(Ad, Bd, Gd, K, P_pred, est.r, n, est.band[0], est.transition)
-                    self._onset_rows = self._onset.rows
                     self._ring, self._row = list(self._onset.rows), 0
                     self._ring_rows = len(self._ring)
                 # samples until the test reads the record next (a back-off's rebuild goes on counting)
@@ -361,13 +361,13 @@ class RobustPipeline(PlannedReference, Pipeline):
         first, last = track.kept + 1, n - 1
         if last < first:
             return
-        rows = self._onset_rows[np.arange(row - 1 - (n - first), row - 1 - (n - last) + 1) % self._ring_rows]
+        rows = self._onset.rows[np.arange(row - 1 - (n - first), row - 1 - (n - last) + 1) % self._ring_rows]
         track.ys.append(rows[:, self._y_slots].copy())
         track.us.append(rows[:, self._u_slot].copy())
         track.kept = last
 
     def _filtered(self, track: "_Track") -> tuple[np.ndarray, np.ndarray]:
-        """The innovations of the configured band's filter since ``track.start`` and its estimate now, run on over
+        """The innovations of the configured band's filter since the track's start and its estimate now, run on over
         the samples kept since the last time."""
         if track.ys:
             white, track.x = self._frequency.innovations(track.x, np.concatenate(track.ys), np.concatenate(track.us))
@@ -390,8 +390,7 @@ class RobustPipeline(PlannedReference, Pipeline):
         change = state - self._w[:self._m]
         self._sync()
         est.retune(omega)
-        self._onset = None
-        self._build_fold()
+        self._build_fold(retuned=True)
         self._onset.correct(change)
         self._block = self._due = 1
         self.retunes.append((self.t0 + n * est.h, omega / (2.0 * math.pi)))

@@ -190,7 +190,7 @@ def test_a_sine_through_a_filter_of_another_frequency_gives_its_signature():
         X = A @ X + G_plant
         ys.append(X[:n])
     white, x = frequency.innovations(np.zeros(len(Ad)), np.array(ys), np.zeros(length))
-    G, error = frequency.signatures(omega, length)
+    G, error = frequency.signatures(omega, length), frequency.error(omega, length)
     assert np.allclose(white, G @ alpha, rtol=0.0, atol=1e-9 * np.abs(white).max())
     assert np.allclose(x + error @ alpha, X, rtol=0.0, atol=1e-9 * np.abs(X).max())
     found, state, onset, gain = frequency.identify(white, x, [0])
