@@ -33,6 +33,13 @@ correction per event: the test is armed again only after ``REARM`` s of white in
 Within its window the test cannot tell a sine's frequency (a sine of 0.25 to 0.7 Hz fits as well as
 one of ``Omega_0``). :class:`SineFrequency` finds it over a few seconds from the positions since the
 onset, through the same filter; the caller (:mod:`controller.robust`) then tunes the band to it.
+
+A slow sine (0.15-0.25 Hz) the ramp part follows closely enough that the mean square never crosses
+the event's level, yet the innovations are not white: the ramp part lags one way, then the other, and
+their mean over ``SLOW_TIME`` s stands 15-30 of its standard deviations off zero. That is a slow event
+(:attr:`SineOnsetTest.bias` above ``SLOW_LEVEL``); the caller then looks for a sine with
+:class:`SineFrequency` while the bias lasts (a step's is gone 1.5 s on), against H0 at one onset or
+two (:meth:`SineFrequency.two_onsets`: a ramp that ends).
 """
 from __future__ import annotations
 
@@ -55,6 +62,11 @@ TEST_EVERY = 0.04
 GAIN, SHARE, FIT = 100.0, 0.05, 2.0
 #: the correction is blended in with this time constant [s]; the test is armed again after REARM s of white innovations
 BLEND, REARM = 0.05, 1.0
+#: a slow event: the mean of the whitened innovations over SLOW_TIME s (followed every SLOW_EVERY s) exceeds
+#: SLOW_LEVEL times its standard deviation on some mass (armed again after REARM s below)
+SLOW_TIME, SLOW_EVERY, SLOW_LEVEL = 0.5, 0.1, 10.0
+#: SineFrequency.two_onsets: the second onset of H0 is tried every SECOND_ONSET s
+SECOND_ONSET = 0.05
 #: SineFrequency: the frequencies tried first, as ratios to Omega_0, a grid of RATIO_STEP (then refined)
 RATIOS, RATIO_STEP = (0.4, 1.6), 0.1
 
@@ -124,6 +136,8 @@ class SineOnsetTest:
         self.every, self._lead, self._quiet, self._settle = steps(EVERY), steps(LEAD), steps(QUIET), steps(SETTLE)
         self._test_every = steps(TEST_EVERY)
         self._rearm = steps(REARM)
+        self._slow_time, self._slow_every = steps(SLOW_TIME), steps(SLOW_EVERY)
+        self._slow_root, self._slow_ones = math.sqrt(self._slow_time), np.ones(self._slow_time)
         self._rate = 1.0 - math.exp(-h / STAT_TIME)
         self._blend = 1.0 - math.exp(-h / BLEND)
         self._C, self._Ad, self._G_hat = C, Ad, None
@@ -135,7 +149,7 @@ class SineOnsetTest:
         if self.buffer.shape[1] != n or len(self.buffer) < self._window:
             raise ValueError(f"record: the columns {columns} of {len(self.rows)} rows {width} wide do not hold "
                              f"{self._window} samples of {n} innovations")
-        self.fired = 0
+        self.fired = self.slow_events = 0
         self.reset()
 
     def reset(self) -> None:
@@ -144,6 +158,28 @@ class SineOnsetTest:
         self._i = self._count = self._due = 0
         self._stat, self._below, self._crossed, self._armed, self._tested = 1.0, self._quiet, 0, True, None
         self._pending = None
+        self._slow_reset()
+
+    def _slow_reset(self) -> None:
+        """No innovation seen by the slow events, which are armed."""
+        self._since_slow, self._slow_armed, self._slow_below, self.bias = 0, True, 0, 0.0
+
+    def _slow(self) -> None:
+        """Every SLOW_EVERY s: :attr:`bias`, the mean of the whitened innovations over the last SLOW_TIME s in its
+        standard deviations, on the mass where it is largest; a slow event when it exceeds SLOW_LEVEL."""
+        new, self._since_slow = self._since_slow, 0
+        if self._count < self._slow_time:
+            return
+        total = self._whiten @ (self._slow_ones @ self._recent(self._slow_time))  # (a sum of the strided rows)
+        self.bias = max(map(abs, total.tolist())) / self._slow_root
+        if self.bias > SLOW_LEVEL:
+            self._slow_below = 0
+            if self._slow_armed:
+                self._slow_armed = False
+                self.slow_events += 1
+        else:
+            self._slow_below += new
+            self._slow_armed = self._slow_armed or self._slow_below >= self._rearm
 
     @property
     def blending(self) -> bool:
@@ -182,6 +218,9 @@ class SineOnsetTest:
         """Every EVERY s (``k`` new samples): the mean square, the event's start, and the test when due."""
         last = self._recent(min(k, self._count))
         mean = float(((last * last) @ self._white).sum()) / last.size
+        self._since_slow += len(last)
+        if self._since_slow >= self._slow_every:
+            self._slow()
         # the exponential average over STAT_TIME, advanced by EVERY samples at once
         self._stat += (1.0 - (1.0 - self._rate) ** len(last)) * (mean - self._stat)
         if self._stat <= STAT_LEVEL:
@@ -203,7 +242,7 @@ class SineOnsetTest:
         if found is None:
             return None
         self._armed = False
-        self._pending = found
+        self._pending, self._pending_blend = found, self._blend
         self.fired += 1
         return self._blend_step()
 
@@ -272,19 +311,21 @@ class SineOnsetTest:
         self.onset_back = k
         return error
 
-    def correct(self, error: np.ndarray) -> None:
+    def correct(self, error: np.ndarray, blend: float | None = None) -> None:
         """Blend the estimate's ``error`` out from the next sample, as a correction of the test's own (the caller then
-        calls :meth:`samples` at every sample while :attr:`blending`)."""
+        calls :meth:`samples` at every sample while :attr:`blending`), or with the time constant ``blend`` [s]."""
         self._pending = np.array(error, dtype=float)
+        self._pending_blend = self._blend if blend is None else 1.0 - math.exp(-self.h / blend)
 
     def _blend_step(self) -> np.ndarray:
         """The part of the pending correction added at this sample; the rest follows the filter's error dynamics."""
-        part = self._blend * self._pending
+        part = self._pending_blend * self._pending
         rest = self._Fc @ (self._pending - part)
         if np.max(np.abs(rest)) < 1e-9:
             self._pending = None
             self.buffer[:] = 0.0
             self._count, self._crossed, self._stat = 0, 0, 1.0
+            self._slow_reset()
         else:
             self._pending = rest
         return part
@@ -307,9 +348,10 @@ class SineFrequency:
     """
 
     def __init__(self, Ad: np.ndarray, Bd: np.ndarray, Gd: np.ndarray, K: np.ndarray, P_pred: np.ndarray, r: float,
-                 n: int, omega0: float, transition):
+                 n: int, omega0: float, transition, h: float):
         m = Ad.shape[0]
         self.n, self.omega0, self._transition = n, float(omega0), transition
+        self._second = max(1, int(round(SECOND_ONSET / h)))  # two_onsets(): the second onset's grid
         C, _, self._whiten, self._correct, self._Fc = _whitened(Ad, K, P_pred, r, n)
         self._Ad, self._Bd, self._Gd, self._K = Ad, Bd, Gd, K
         self._CA = C @ Ad
@@ -381,6 +423,37 @@ class SineFrequency:
         alpha = np.linalg.solve(rows.T @ rows + np.eye(len(b)), b)
         return float(b @ alpha), alpha
 
+    def two_onsets(self, nu: np.ndarray, G0: np.ndarray) -> float:
+        """The largest ``l`` of eq. (onset) of H0 (a step and a ramp on each mass; signatures ``G0``) at the first
+        sample of ``nu`` and at it and again ``s`` samples later, ``s`` every SECOND_ONSET s: a ramp that ends, say.
+
+        With the second onset's signatures ``G0`` shifted by ``s``, ``b`` and ``M`` of eq. (onset) take the
+        correlations ``sum_k G_(k+s)^T G_k`` and ``sum_k G_k^T nu_(k+s)``: for every ``s`` from one product of
+        transforms."""
+        L = len(nu)
+        G0 = G0[:L]
+        q = G0.shape[2]
+        rows = G0.reshape(-1, q)
+        b1, g11 = rows.T @ nu.reshape(-1), rows.T @ rows
+        shifts = np.arange(self._second, L - self._second, self._second)
+        if not len(shifts):
+            return 0.0
+        size = 1 << (2 * L - 1).bit_length()
+        G_hat, nu_hat = np.fft.rfft(G0, n=size, axis=0), np.fft.rfft(nu, n=size, axis=0)
+        # sum_k G_(k+s)^T G_k and sum_k G_k^T nu_(k+s) at every s, and sum_(k<L-s) G_k^T G_k
+        g12 = np.fft.irfft(np.swapaxes(G_hat, 1, 2) @ G_hat.conj(), n=size, axis=0)[shifts]
+        b2 = np.fft.irfft((nu_hat[:, None, :] @ G_hat.conj())[:, 0], n=size, axis=0)[shifts]
+        # sum_(k<L-s) G_k^T G_k: the first (for the longest shift), then blocks of SECOND_ONSET s each
+        ends, n = L - shifts[::-1], self.n
+        head = rows[:ends[0] * n]
+        blocks = rows[ends[0] * n:ends[-1] * n].reshape(len(ends) - 1, self._second * n, q)
+        g22 = np.cumsum(np.concatenate([(head.T @ head)[None], np.swapaxes(blocks, 1, 2) @ blocks]), axis=0)[::-1]
+        gram = np.empty((len(shifts), 2 * q, 2 * q))
+        gram[:, :q, :q], gram[:, :q, q:], gram[:, q:, :q], gram[:, q:, q:] = g11, g12, np.swapaxes(g12, 1, 2), g22
+        gram += np.eye(2 * q)
+        b = np.concatenate([np.broadcast_to(b1, (len(shifts), q)), b2], axis=1)
+        return float(np.max(np.sum(b * np.linalg.solve(gram, b[:, :, None])[:, :, 0], axis=1)))
+
     def _best_frequency(self, white: np.ndarray, ratios: np.ndarray) -> float:
         """The best ``Omega`` of ``ratios`` (times ``Omega_0``, a grid), refined by two parabolas through it and its
         neighbours, the second at a fifth of the grid's step."""
@@ -407,9 +480,11 @@ class SineFrequency:
             step /= 5.0
         return ratio * self.omega0
 
-    def identify(self, white: np.ndarray, x: np.ndarray, onsets, near: float | None = None) -> tuple:
-        """``(Omega, the plant's state now, the onset, l(Omega) - l(Omega_0))``: the sine's frequency that explains
-        the data best, and by how much better than ``Omega_0``.
+    def identify(self, white: np.ndarray, x: np.ndarray, onsets, near: float | None = None,
+                 against_steps: bool = False) -> tuple:
+        """``(Omega, the plant's state now, the onset, gain)``: the sine's frequency that explains the data best, and
+        by how much: ``l(Omega) - l(Omega_0)``, or with ``against_steps`` ``l(Omega)`` less the best ``l`` of H0 alone
+        (a step and a ramp on each mass) at the onset or at it and once more later (:meth:`two_onsets`).
 
         ``white``: the filter's whitened innovations over the samples since some first one and ``x`` its estimate
         after them (:meth:`innovations`); ``onsets``: the onsets to try, in samples after the first (the first of
@@ -426,5 +501,11 @@ class SineFrequency:
         if onset != first:
             omega = self._best_frequency(white[onset:], omega / self.omega0 + RATIO_STEP * np.array([-1.0, 0.0, 1.0]))
         nu = white[onset:]
-        l_best, alpha = self.likelihood(omega, nu)
-        return omega, x + self.error(omega, len(nu)) @ alpha, onset, l_best - self.likelihood(self.omega0, nu)[0]
+        G = self.signatures(omega, len(nu))
+        l_best, alpha = self.likelihood(omega, nu, G)
+        if against_steps:  # H0's signatures are those of every frequency (its jumps leave the band's part at rest)
+            steps = G[:, :, :2 * self.n]
+            other = max(self.likelihood(omega, nu, steps)[0], self.two_onsets(nu, steps))
+        else:
+            other = self.likelihood(self.omega0, nu)[0]
+        return omega, x + self.error(omega, len(nu)) @ alpha, onset, l_best - other

@@ -28,7 +28,7 @@ import numpy as np
 from .adaptive import AdaptiveFlatness
 from .estimators import positions
 from .joint import JointEstimator, observer_matrix
-from .onset import SineFrequency, SineOnsetTest
+from .onset import GAIN, SLOW_LEVEL, SLOW_TIME, SineFrequency, SineOnsetTest
 from .flatness import FlatnessModel
 from .interface import Pipeline
 from .ordered import ordered_view
@@ -42,6 +42,13 @@ from .smc import SlidingSurface
 IDENTIFY_AFTER, RETUNE_GAIN, RETUNE_TOLERANCE = (1.5, 2.5, 4.0), 25.0, 1e-3
 #: onsets tried: the test's, and every ONSET_STEP s from LOOK_BACK s before it; the record keeps RECORD s of samples
 LOOK_BACK, ONSET_STEP, RECORD = 1.5, 0.05, 3.0
+#: after a slow event (a slow sine's bias in the innovations, controller.onset): a look waits up to SLOW_WAIT s past
+#: its time for the bias (which swings with the sine) before the next is due, and the first correction is blended in
+#: with the time constant SLOW_BLEND [s] (the sine has lagged for seconds; at onset.BLEND, 50 ms, a sine from 7 s
+#: corrected at 8.7 s rang in the input through the window of TV(u) late)
+SLOW_WAIT, SLOW_BLEND = 1.0, 0.25
+#: a track copies the record's rows when the oldest it has not is this many of the test's calls from being overwritten
+KEEP_MARGIN = 5
 
 
 __all__ = ["RobustPipeline"]
@@ -51,10 +58,12 @@ class _Track:
     """What the frequency of a sine corrected at its onset is identified from: from the sample ``start`` on (its
     estimate ``x0``), the positions and inputs (the samples up to ``kept``; those not yet filtered), the filter's
     innovations and its estimate ``x`` after those filtered; the onsets to try (samples after ``start``), the
-    samples to identify it at, and the frequency last found."""
+    samples to identify it at, and the frequency last found. ``slow``: opened by a slow event of the onset test,
+    not by its correction: the estimate is not corrected yet, and a look finds a sine only if it explains the data
+    better than H0 at one onset or two (:meth:`controller.onset.SineFrequency.identify`)."""
 
-    def __init__(self, start: int, x0: np.ndarray, onsets: list, due: list):
-        self.x, self.onsets, self.due = np.array(x0), onsets, due
+    def __init__(self, start: int, x0: np.ndarray, onsets: list, due: list, slow: bool = False):
+        self.x, self.onsets, self.due, self.slow = np.array(x0), onsets, due, slow
         self.ys, self.us, self.kept, self.near = [], [], start - 1, None
         self.white = []  # the innovations of the configured band's filter up to the samples kept so far
 
@@ -269,7 +278,8 @@ class RobustPipeline(PlannedReference, Pipeline):
                                             record=(width, self._nu_slots), rows=self._onset.rows if retuned else None,
                                             length=int(round(RECORD / est.h)))
                 if not retuned:  # the frequency is identified through the filter of the configured band, throughout
-                    self._frequency = SineFrequency(Ad, Bd, Gd, K, P_pred, est.r, n, est.band[0], est.transition)
+                    self._frequency = SineFrequency(Ad, Bd, Gd, K, P_pred, est.r, n, est.band[0], est.transition,
+                                                    est.h)
                     self._ring, self._row = list(self._onset.rows), 0
                     self._ring_rows = len(self._ring)
                 # samples until the test reads the record next (a back-off's rebuild goes on counting)
@@ -333,16 +343,17 @@ class RobustPipeline(PlannedReference, Pipeline):
     def _onset_block(self, n: int, row: int, w: np.ndarray) -> None:
         """docs/robust.md, section 1: the onset test's samples since the last call, the newest in the row before
         ``row``; a correction once a sine is recognised, blended over a few samples (called at each one then); and
-        the sine's frequency, IDENTIFY_AFTER s after its onset."""
+        the sine's frequency, IDENTIFY_AFTER s after its onset or after a slow event (a bias in the innovations that
+        no correction explained: a slow sine's, looked for then while the bias lasts)."""
         onset, track = self._onset, self._track
-        fired = onset.fired
+        fired, slow = onset.fired, onset.slow_events
         part = onset.samples(row, self._block)
         self._block = self._due = 1 if onset.blending else onset.every
         if part is not None:
             w[:self._m] += part
             if onset.fired > fired:
                 self.onset_times.append(self.t0 + n * self.estimator.h)
-                if track is None:
+                if track is None or track.slow:
                     h = self.estimator.h
                     onset_at = n - onset.onset_back
                     # onsets from LOOK_BACK s before the test's (within the record, after the hold) are tried
@@ -350,10 +361,32 @@ class RobustPipeline(PlannedReference, Pipeline):
                     onsets = [onset_at - start] + list(range(0, onset_at - start, int(round(ONSET_STEP / h))))
                     self._track = track = _Track(start, self._ring[(row - 1 - (n - start)) % self._ring_rows][:self._m],
                                                  onsets, [onset_at + int(round(after / h)) for after in IDENTIFY_AFTER])
-        if track is not None and (n >= track.due[0] or n - track.kept > onset.every):  # (not at each blended sample)
-            self._keep(track, n, row)
+        if onset.slow_events > slow and track is None and not onset.blending:
+            h = self.estimator.h
+            start = max(n - int(round(LOOK_BACK / h)), n - self._ring_rows + 1, self.learn_steps + 1)
+            # the frequency is looked for first at an onset half the bias's averaging time before the event
+            first = max(n - int(round(0.5 * SLOW_TIME / h)) - start, 0)
+            self._track = track = _Track(start, self._ring[(row - 1 - (n - start)) % self._ring_rows][:self._m],
+                                         [first] + list(range(0, n - start, int(round(ONSET_STEP / h)))),
+                                         [n + int(round(after / h)) for after in IDENTIFY_AFTER], slow=True)
+        if track is None:
+            return
+        if n < track.due[0] or (track.slow and onset.bias <= SLOW_LEVEL):
             if n >= track.due[0]:
-                self._identify(n, track)
+                # a slow event's bias is gone (a step's or a ramp's start, which the filter absorbed): the look waits
+                # for it until the next one is due (after the last, SLOW_WAIT s), then is dropped
+                due = track.due[1] if len(track.due) > 1 else track.due[0] + int(round(SLOW_WAIT / self.estimator.h))
+                if n >= due:
+                    track.due.pop(0)
+                    if not track.due:
+                        self._track = None
+                        return
+            # the record's rows are kept before the ring overwrites them (KEEP_MARGIN calls ahead), not at each call
+            if n - track.kept >= self._ring_rows - KEEP_MARGIN * onset.every:
+                self._keep(track, n, row)
+            return
+        self._keep(track, n, row)
+        self._identify(n, track)
 
     def _keep(self, track: "_Track", n: int, row: int) -> None:
         """The positions and inputs of the samples the record completed since the last call, into ``track``: the
@@ -378,22 +411,34 @@ class RobustPipeline(PlannedReference, Pipeline):
     def _identify(self, n: int, track: "_Track") -> None:
         """docs/robust.md, section 1: the frequency of the sine whose onset was corrected, from the positions since
         (:class:`controller.onset.SineFrequency`); if it is not the band's, the band is tuned to it and the
-        estimate's error blended out as the onset test's correction is."""
+        estimate's error blended out as the onset test's correction is. After a slow event, the sine is first
+        recognised (it explains the data by GAIN more than H0 does at one onset or two), and the estimate
+        corrected: as the band's sine if the frequency is the band's, else retuned as above."""
         track.due.pop(0)
         if not track.due:
             self._track = None
         est = self.estimator
-        omega, state, onset, gain = self._frequency.identify(*self._filtered(track), track.onsets, track.near)
+        omega, state, onset, gain = self._frequency.identify(*self._filtered(track), track.onsets, track.near,
+                                                             against_steps=track.slow)
         track.near, track.onsets = omega, [onset]  # the onset found: the later looks keep it
-        if gain <= RETUNE_GAIN or abs(omega - est.band[0]) <= RETUNE_TOLERANCE * self._frequency.omega0:
+        same = abs(omega - est.band[0]) <= RETUNE_TOLERANCE * self._frequency.omega0
+        slow = track.slow
+        if slow:
+            if gain <= GAIN:
+                track.near = None  # no sine (yet): the next look tries every frequency again, at this onset
+                return
+            track.slow = False
+            self.onset_times.append(self.t0 + n * est.h)
+        elif gain <= RETUNE_GAIN or same:
             return  # the configured band's frequency explains it as well, or the band has this one already
         change = state - self._w[:self._m]
-        self._sync()
-        est.retune(omega)
-        self._build_fold(retuned=True)
-        self._onset.correct(change)
+        if not same:
+            self._sync()
+            est.retune(omega)
+            self._build_fold(retuned=True)
+            self.retunes.append((self.t0 + n * est.h, omega / (2.0 * math.pi)))
+        self._onset.correct(change, SLOW_BLEND if slow else None)
         self._block = self._due = 1
-        self.retunes.append((self.t0 + n * est.h, omega / (2.0 * math.pi)))
 
     def _root_scale(self, b: float) -> float:
         """Eq. (R3): the factor ``lambda = min((b / b_0)^q, lambda_max)`` on the surface's roots at the estimated

@@ -301,16 +301,18 @@ def test_robust_fmu_corrects_a_sines_onset_as_the_library(ctrl_dir):
     assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
 
 
-def test_robust_fmu_tunes_the_band_to_a_sines_frequency_as_the_library(ctrl_dir):
-    """A 0.4 Hz sine, corrected as a 0.5 Hz one: in the FMU its frequency is found (controller.onset.SineFrequency)
-    and the band tuned to it at the same samples as in the library, the same u bit for bit."""
+@pytest.mark.parametrize("f", [0.4, 0.25])
+def test_robust_fmu_tunes_the_band_to_a_sines_frequency_as_the_library(ctrl_dir, f):
+    """A 0.4 Hz sine, corrected as a 0.5 Hz one, and a 0.25 Hz one, found by its bias in the innovations (a slow
+    event): in the FMU its frequency is found (controller.onset.SineFrequency) and the band tuned to it at the same
+    samples as in the library, the same u bit for bit."""
     scenario = _quiet_robust(**{"disturbance.0.kind": "sine", "disturbance.0.amplitude": 0.01,
-                                "disturbance.0.frequency": 0.4, "disturbance.0.start": 2.0, "disturbance.0.mass": 3},
+                                "disturbance.0.frequency": f, "disturbance.0.start": 2.0, "disturbance.0.mass": 3},
                              disturbance=True)
     info = {}
     fmu, lib = _library_and_fmu(ctrl_dir, scenario, 4600, info=info)
     tuned = info["band_retuned"]
-    assert tuned and abs(tuned[-1][1] / 0.4 - 1.0) < 0.02, info
+    assert tuned and abs(tuned[-1][1] / f - 1.0) < 0.02, info
     assert np.array_equal(fmu[0], lib[0]), np.max(np.abs(fmu[0] - lib[0]))
 
 

@@ -28,18 +28,22 @@ def test_a_half_hertz_sine_meets_the_table_with_the_band_model(m_c, k, mass):
     assert m_ramp["controller"]["sine_onsets"] == 0
 
 
-@pytest.mark.parametrize("force", ["none", "step 3", "step 2", "ramp 3", "sine 0.2 Hz"])
-def test_the_onset_test_leaves_noise_steps_ramps_and_slower_sines_alone(force, tmp_path):
-    """No correction where the innovations are white or a step or ramp explains them; at the light, soft
-    cable, whose 0.02 N step is the largest acceleration of the box."""
+@pytest.mark.parametrize("force, m_c", [("none", 0.07), ("step 3", 0.07), ("step 2", 0.07), ("ramp 3", 0.07),
+                                        ("ramp 3", 0.13), ("sine 0.1 Hz", 0.07)])
+def test_the_onset_test_leaves_noise_steps_ramps_and_the_slowest_sines_alone(force, m_c, tmp_path):
+    """No correction and no retune where the innovations are white or a step or ramp explains them; at the light,
+    soft cable, whose 0.02 N step is the largest acceleration of the box, and the heavy, soft one, whose 1 s ramp
+    on mass 3 leaves the innovations a bias beyond its end that a sine explains better than a ramp from one onset
+    (H0 from two onsets explains it: SineFrequency.two_onsets). A sine of 0.1 Hz is as slow as a ramp is
+    in the filter's eyes, and the ramp part follows it (the table is met: tests/test_robust_bounds.py)."""
     over = {"none": {"disturbance.0.amplitude": 0.0},
             "step 3": {"disturbance.0.amplitude": 0.02, "disturbance.0.start": 4.5, "disturbance.0.mass": 3},
             "step 2": {"disturbance.0.amplitude": -0.02, "disturbance.0.start": 2.0, "disturbance.0.mass": 2},
             "ramp 3": {"disturbance.0.kind": "csv", "disturbance.0.file": ramp(tmp_path, 0.02, 3.0, 1.0),
                        "disturbance.0.start": 0.0, "disturbance.0.mass": 3},
-            "sine 0.2 Hz": {**SINE, "disturbance.0.mass": 3}}[force]
-    m, _ = run(**{"plant.m_c": 0.07, "plant.k": 0.7, **over})
-    assert m["controller"]["sine_onsets"] == 0
+            "sine 0.1 Hz": {**SINE, "disturbance.0.frequency": 0.1, "disturbance.0.mass": 3}}[force]
+    m, _ = run(**{"plant.m_c": m_c, "plant.k": 0.7, **over})
+    assert m["controller"]["sine_onsets"] == 0 and m["controller"]["band_retuned"] == []
 
 
 def test_without_the_onset_test_the_band_model_alone_is_slower():
@@ -145,16 +149,20 @@ def test_the_test_reads_the_callers_record_as_its_own_buffer():
 
 
 # sines between 0.25 and 0.5 Hz, which the onset test corrects as 0.5 Hz ones: on the output's mass of a soft and of
-# the light, stiff cable, and on masses 1 and 2 of the heavy, soft one (where that correction cost the table); and
-# two slow ones whose innovations' mean square stays under twice its white value (no event at that level)
-@pytest.mark.parametrize("f, m_c, k, mass", [(0.35, 0.1, 0.7, 3), (0.45, 0.1, 0.7, 3), (0.4, 0.07, 1.3, 3),
-                                             (0.35, 0.13, 0.7, 1), (0.45, 0.13, 0.7, 2),
-                                             (0.3, 0.13, 0.7, 3), (0.25, 0.07, 1.3, 3)])
-def test_a_sine_of_another_frequency_is_identified_and_meets_the_table(f, m_c, k, mass):
+# the light, stiff cable, and on masses 1 and 2 of the heavy, soft one (where that correction cost the table); two
+# slow ones whose innovations' mean square stays under twice its white value (no event at that level); and three
+# whose mean square never crosses the event's level at all, found by the bias they leave (a slow event)
+@pytest.mark.parametrize("f, m_c, k, mass, within", [(0.35, 0.1, 0.7, 3, 5e-3), (0.45, 0.1, 0.7, 3, 5e-3),
+                                                     (0.4, 0.07, 1.3, 3, 5e-3), (0.35, 0.13, 0.7, 1, 5e-3),
+                                                     (0.45, 0.13, 0.7, 2, 5e-3), (0.3, 0.13, 0.7, 3, 5e-3),
+                                                     (0.25, 0.07, 1.3, 3, 5e-3), (0.25, 0.13, 0.7, 3, 1e-2),
+                                                     (0.2, 0.13, 0.7, 3, 1e-2), (0.25, 0.1, 1.3, 3, 1e-2)])
+def test_a_sine_of_another_frequency_is_identified_and_meets_the_table(f, m_c, k, mass, within):
     """Its frequency is identified from the positions since its onset (controller.onset.SineFrequency) and the band
-    tuned to it, within 0.5 %, the estimate's error blended out without a jump of ``u``; the table is met (with
-    the band held at 0.5 Hz these ended 1.1-17.5 mm off at 10 s; the two slow ones were not corrected when the
-    event level was 2). metrics.json keeps the configured band."""
+    tuned to it, within 0.5 % (1 % for the slow events' sines, whose last look is a cycle after the event), the
+    estimate's error blended out without a jump of ``u``; the table is met (with the band held at 0.5 Hz these
+    ended 1.1-17.5 mm off at 10 s; the two slow ones were not corrected when the event level was 2, the last three,
+    1.5-5.6 mm off at 10 s, not before the slow events). metrics.json keeps the configured band."""
     case = {"plant.m_c": m_c, "plant.k": k, "disturbance.0.mass": mass, **SINE, "disturbance.0.frequency": f}
     m, r = run(**case)
     ok, figures = meets_the_table(m, PEAK_FACTOR * feedforward_peak(m_c, k))
@@ -162,9 +170,9 @@ def test_a_sine_of_another_frequency_is_identified_and_meets_the_table(f, m_c, k
     ctrl = m["controller"]
     assert ctrl["sine_onsets"] >= 1 and ctrl["robust_force_band"] == 0.5
     tuned = ctrl["band_retuned"]
-    assert tuned and abs(tuned[-1][1] / f - 1.0) < 5e-3, tuned
-    for t, _ in tuned:
-        du = np.abs(np.diff(r.u[(r.t >= t - 0.01) & (r.t <= t + 0.3)]))
+    assert tuned and abs(tuned[-1][1] / f - 1.0) < within, tuned
+    for t, _ in tuned:  # over the blend's first 50 ms (the reference's own moves, at 4 and 5 s, move u by 0.07 N)
+        du = np.abs(np.diff(r.u[(r.t >= t - 0.005) & (r.t <= t + 0.05)]))
         assert du.max() <= 0.05, (t, du.max())
 
 
@@ -179,7 +187,7 @@ def test_a_sine_through_a_filter_of_another_frequency_gives_its_signature():
     est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
     est.hold_parameters()
     Ad, Bd, Gd, K, P = est.steady_filter()
-    frequency = SineFrequency(Ad, Bd, Gd, K, P, est.r, 3, np.pi, est.transition)
+    frequency = SineFrequency(Ad, Bd, Gd, K, P, est.r, 3, np.pi, est.transition, est.h)
     omega, n, length = 2 * np.pi * 0.35, 3, 2500
     A, _, G_plant = est.transition(omega)
     alpha = np.zeros(4 * n)
@@ -223,3 +231,72 @@ def test_cosim_run_says_when_the_band_was_tuned_to_a_sines_frequency(tmp_path, c
     assert len(lines) == 1, lines
     last = float(lines[0].split("tuned to ")[1].split(", ")[-1].split()[0])
     assert abs(last / 0.4 - 1.0) < 5e-3
+
+
+def _steady_filter():
+    """The steady filter of the band model at 0.5 Hz (the controller's model, its parameters held)."""
+    from controller.joint import JointEstimator
+    from plant_fmu.cable_model import CableParams
+
+    est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
+    est.hold_parameters()
+    return est, est.steady_filter()
+
+
+def test_a_bias_in_the_innovations_is_a_slow_event_and_white_noise_is_none():
+    """SineOnsetTest.bias: the mean of the whitened innovations over SLOW_TIME s in its standard deviations. White
+    innovations give none over 20 s; a bias of 0.6 standard deviations on one mass (13.4 of the mean's) gives one
+    slow event, however long it lasts, and another once it has stopped for REARM s and comes back."""
+    from controller.onset import REARM, SLOW_LEVEL, SLOW_TIME, SineOnsetTest
+
+    est, (Ad, Bd, Gd, K, P) = _steady_filter()
+    test = SineOnsetTest(Ad, K, P, est.r, 3, np.pi, est.h, length=3000)
+    whiten = np.linalg.inv(np.linalg.cholesky(np.eye(3, len(Ad)) @ P @ np.eye(len(Ad), 3) + est.r * np.eye(3)))
+    colour = np.linalg.inv(whiten)  # white, unit innovations through this have the filter's covariance
+    rng = np.random.default_rng(3)
+    levels = []
+    for _ in range(20_000):
+        test.add(colour @ rng.standard_normal(3))
+        levels.append(test.bias)
+    assert test.slow_events == 0 and 2.0 < max(levels) < SLOW_LEVEL
+    shift = np.array([0.0, 0.0, 0.6])
+    for stretch in (3.0, REARM + 0.5, 2.0):  # on, off, on
+        biased = stretch != REARM + 0.5
+        for _ in range(int(stretch / est.h)):
+            test.add(colour @ (rng.standard_normal(3) + (shift if biased else 0.0)))
+        if biased:
+            assert abs(test.bias - 0.6 * np.sqrt(SLOW_TIME / est.h)) < 3.0, test.bias
+    assert test.slow_events == 2
+
+
+def test_h0_from_two_onsets_is_the_direct_least_squares():
+    """SineFrequency.two_onsets: the best l of eq. (onset) of H0 at the first sample and again s samples later, from
+    one product of transforms, is the direct least squares at every s; a ramp that ends (H0's signatures at 0 and
+    at s, no noise) is explained there, whatever a single onset explains."""
+    from controller.onset import SECOND_ONSET, SineFrequency
+
+    est, (Ad, Bd, Gd, K, P) = _steady_filter()
+    frequency = SineFrequency(Ad, Bd, Gd, K, P, est.r, 3, np.pi, est.transition, est.h)
+    length, q = 1800, 6
+    G0 = frequency.signatures(np.pi, length)[:, :, :q]
+    every = int(round(SECOND_ONSET / est.h))
+
+    def direct(nu, shift):
+        second = np.zeros_like(G0)
+        second[shift:] = G0[:length - shift]
+        X = np.hstack([G0.reshape(-1, q), second.reshape(-1, q)])
+        b = X.T @ nu.reshape(-1)
+        return float(b @ np.linalg.solve(X.T @ X + np.eye(2 * q), b))
+
+    rng = np.random.default_rng(5)
+    nu = rng.standard_normal((length, 3))
+    assert np.isclose(frequency.two_onsets(nu, G0), max(direct(nu, s) for s in range(every, length - every, every)),
+                      rtol=1e-9)
+    ramp_ends = np.zeros(q)
+    ramp_ends[5] = 0.02  # the ramp on mass 3
+    shift = 20 * every
+    nu = G0 @ ramp_ends
+    nu[shift:] -= G0[:length - shift] @ ramp_ends
+    energy = float(np.sum(nu ** 2))
+    single = frequency.likelihood(np.pi, nu, G0)[0]
+    assert frequency.two_onsets(nu, G0) > 0.999 * energy > 1.01 * single
