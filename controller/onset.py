@@ -36,7 +36,7 @@ onset, through the same filter; the caller (:mod:`controller.robust`) then tunes
 
 A slow sine (0.15-0.25 Hz) the ramp part follows closely enough that the mean square never crosses
 the event's level, yet the innovations are not white: the ramp part lags one way, then the other, and
-their mean over ``SLOW_TIME`` s stands 15-30 of its standard deviations off zero. That is a slow event
+their mean over ``SLOW_TIME`` s stands 8-52 of its standard deviations off zero (0.15-0.25 Hz). That is a slow event
 (:attr:`SineOnsetTest.bias` above ``SLOW_LEVEL``); the caller then looks for a sine with
 :class:`SineFrequency` while the bias lasts (a step's is gone 1.5 s on), against H0 at one onset or
 two (:meth:`SineFrequency.two_onsets`: a ramp that ends).
