@@ -354,21 +354,11 @@ class RobustPipeline(PlannedReference, Pipeline):
             if onset.fired > fired:
                 self.onset_times.append(self.t0 + n * self.estimator.h)
                 if track is None or track.slow:
-                    h = self.estimator.h
                     onset_at = n - onset.onset_back
-                    # onsets from LOOK_BACK s before the test's (within the record, after the hold) are tried
-                    start = max(onset_at - int(round(LOOK_BACK / h)), n - self._ring_rows + 1, self.learn_steps + 1)
-                    onsets = [onset_at - start] + list(range(0, onset_at - start, int(round(ONSET_STEP / h))))
-                    self._track = track = _Track(start, self._ring[(row - 1 - (n - start)) % self._ring_rows][:self._m],
-                                                 onsets, [onset_at + int(round(after / h)) for after in IDENTIFY_AFTER])
+                    track = self._open_track(n, row, onset_at, onset_at)
         if onset.slow_events > slow and track is None and not onset.blending:
-            h = self.estimator.h
-            start = max(n - int(round(LOOK_BACK / h)), n - self._ring_rows + 1, self.learn_steps + 1)
             # the frequency is looked for first at an onset half the bias's averaging time before the event
-            first = max(n - int(round(0.5 * SLOW_TIME / h)) - start, 0)
-            self._track = track = _Track(start, self._ring[(row - 1 - (n - start)) % self._ring_rows][:self._m],
-                                         [first] + list(range(0, n - start, int(round(ONSET_STEP / h)))),
-                                         [n + int(round(after / h)) for after in IDENTIFY_AFTER], slow=True)
+            track = self._open_track(n, row, n, n - int(round(0.5 * SLOW_TIME / self.estimator.h)), slow=True)
         if track is None:
             return
         if n < track.due[0] or (track.slow and onset.bias <= SLOW_LEVEL):
@@ -387,6 +377,17 @@ class RobustPipeline(PlannedReference, Pipeline):
             return
         self._keep(track, n, row)
         self._identify(n, track)
+
+    def _open_track(self, n: int, row: int, onset_at: int, first: int, slow: bool = False) -> "_Track":
+        """A :class:`_Track` at sample ``n`` for a sine whose onset is ``onset_at`` (its looks IDENTIFY_AFTER s after
+        it): onsets every ONSET_STEP s from LOOK_BACK s before it (within the record, after the hold), ``first``
+        tried first."""
+        h = self.estimator.h
+        start = max(onset_at - int(round(LOOK_BACK / h)), n - self._ring_rows + 1, self.learn_steps + 1)
+        onsets = [max(first - start, 0)] + list(range(0, onset_at - start, int(round(ONSET_STEP / h))))
+        self._track = _Track(start, self._ring[(row - 1 - (n - start)) % self._ring_rows][:self._m], onsets,
+                             [onset_at + int(round(after / h)) for after in IDENTIFY_AFTER], slow=slow)
+        return self._track
 
     def _keep(self, track: "_Track", n: int, row: int) -> None:
         """The positions and inputs of the samples the record completed since the last call, into ``track``: the

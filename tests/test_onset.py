@@ -176,17 +176,23 @@ def test_a_sine_of_another_frequency_is_identified_and_meets_the_table(f, m_c, k
         assert du.max() <= 0.05, (t, du.max())
 
 
-def test_a_sine_through_a_filter_of_another_frequency_gives_its_signature():
-    """SineFrequency's derivation: the onset of a 0.35 Hz sine on mass 3, a free response of the band model at
-    0.35 Hz, run through the steady filter of the 0.5 Hz band (no noise), gives whitened innovations that are
-    exactly its signatures times the jump's amplitudes, and identify() finds the frequency and the plant's state."""
+def _steady_filter():
+    """The steady filter of the band model at 0.5 Hz (the controller's model, its parameters held)."""
     from controller.joint import JointEstimator
-    from controller.onset import SineFrequency, directions
     from plant_fmu.cable_model import CableParams
 
     est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
     est.hold_parameters()
-    Ad, Bd, Gd, K, P = est.steady_filter()
+    return est, est.steady_filter()
+
+
+def test_a_sine_through_a_filter_of_another_frequency_gives_its_signature():
+    """SineFrequency's derivation: the onset of a 0.35 Hz sine on mass 3, a free response of the band model at
+    0.35 Hz, run through the steady filter of the 0.5 Hz band (no noise), gives whitened innovations that are
+    exactly its signatures times the jump's amplitudes, and identify() finds the frequency and the plant's state."""
+    from controller.onset import SineFrequency, directions
+
+    est, (Ad, Bd, Gd, K, P) = _steady_filter()
     frequency = SineFrequency(Ad, Bd, Gd, K, P, est.r, 3, np.pi, est.transition, est.h)
     omega, n, length = 2 * np.pi * 0.35, 3, 2500
     A, _, G_plant = est.transition(omega)
@@ -233,26 +239,15 @@ def test_cosim_run_says_when_the_band_was_tuned_to_a_sines_frequency(tmp_path, c
     assert abs(last / 0.4 - 1.0) < 5e-3
 
 
-def _steady_filter():
-    """The steady filter of the band model at 0.5 Hz (the controller's model, its parameters held)."""
-    from controller.joint import JointEstimator
-    from plant_fmu.cable_model import CableParams
-
-    est = JointEstimator(CableParams(), 1e-3, noise_std=1e-5, bandwidth=12.0, band=(np.pi, 3.5))
-    est.hold_parameters()
-    return est, est.steady_filter()
-
-
 def test_a_bias_in_the_innovations_is_a_slow_event_and_white_noise_is_none():
     """SineOnsetTest.bias: the mean of the whitened innovations over SLOW_TIME s in its standard deviations. White
     innovations give none over 20 s; a bias of 0.6 standard deviations on one mass (13.4 of the mean's) gives one
     slow event, however long it lasts, and another once it has stopped for REARM s and comes back."""
-    from controller.onset import REARM, SLOW_LEVEL, SLOW_TIME, SineOnsetTest
+    from controller.onset import REARM, SLOW_LEVEL, SLOW_TIME, SineOnsetTest, _whitened
 
     est, (Ad, Bd, Gd, K, P) = _steady_filter()
     test = SineOnsetTest(Ad, K, P, est.r, 3, np.pi, est.h, length=3000)
-    whiten = np.linalg.inv(np.linalg.cholesky(np.eye(3, len(Ad)) @ P @ np.eye(len(Ad), 3) + est.r * np.eye(3)))
-    colour = np.linalg.inv(whiten)  # white, unit innovations through this have the filter's covariance
+    colour = np.linalg.inv(_whitened(Ad, K, P, est.r, 3)[2])  # white, unit innovations through this have the filter's covariance
     rng = np.random.default_rng(3)
     levels = []
     for _ in range(20_000):
